@@ -25,7 +25,13 @@ from nfdrive.errors import ConfigError, DriverInitializationError, LogError
 from nfdrive.io.records import EventRecord
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
-from nfdrive.runtime.config import ArmConfig, Config, load_any_config, with_driver_options
+from nfdrive.runtime.config import (
+    ArmConfig,
+    Config,
+    load_any_config,
+    load_router_settings,
+    with_driver_options,
+)
 from nfdrive.runtime.sdnotify import SystemdNotifier
 from nfdrive.runtime.service import Outcome, RunResult, Service, Status
 
@@ -88,6 +94,12 @@ def _parser() -> argparse.ArgumentParser:
     monitor.set_defaults(func=_cmd_monitor)
 
     router = sub.add_parser("router", help="run a Zenoh router for a fleet (loopback default)")
+    router.add_argument(
+        "config",
+        nargs="?",
+        type=Path,
+        help="a file with a [zenoh] table: credentials, roles, daemons, TLS (default: none)",
+    )
     router.add_argument(
         "--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeat)"
     )
@@ -232,16 +244,25 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    import json as _json
-
     import zenoh
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"router"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", _json.dumps(args.listen or ["tcp/127.0.0.1:7447"]))
-    session = zenoh.open(config)
-    print(f"nfdrive router: listening on {args.listen or ['tcp/127.0.0.1:7447']}", flush=True)
+    from nfdrive.io.zenoh_access import router_acl
+    from nfdrive.io.zenoh_link import session_config
+
+    settings = load_router_settings(args.config)
+    if args.listen:
+        source = str(args.config) if args.config is not None else "<no config>"
+        settings = _replace_checked(source, "zenoh", settings, listen=tuple(args.listen))
+    acl = None
+    if settings.operators or settings.viewers:
+        acl = router_acl(settings.daemons, settings.operators, settings.viewers)
+    try:
+        session = zenoh.open(session_config(settings, acl))
+    except zenoh.ZError as exc:
+        listen = list(settings.listen)
+        raise ConfigError(f"zenoh: cannot open the router (listen {listen}): {exc}") from None
+    roles = "access control on" if acl is not None else "no access control"
+    print(f"nfdrive router: listening on {list(settings.listen)}, {roles}", flush=True)
     stop = threading.Event()
     previous = {
         sig: signal.signal(sig, lambda signum, frame: stop.set())

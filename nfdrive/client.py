@@ -9,7 +9,16 @@
 
 A refused command raises :class:`CommandRefusedError` with the daemon's reason; no answer
 within the timeout raises :class:`DaemonUnreachableError`. Sessions connect to the given
-endpoints (the daemon's or the router's), multicast scouting off.
+endpoints (the daemon's or the router's) and nowhere else: multicast scouting off, and no
+connection to a session that gossip tells of.
+
+Only the daemon is listened to: the daemon holds the liveliness token
+``nfdrive/<robot_id>/alive/<zid>`` (``zid`` its session id); a reply is taken only when Zenoh
+says it comes from such a session (``Reply.replier_id``), a sample only when its source info
+names one. With the daemon's or the router's access control on, nobody else may declare that
+token, answer the daemon's queries or publish on its keys. Without access control any local
+process can declare a token too, and source info is whatever the publisher wrote: those checks
+then keep out honest mistakes, not an impostor.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import orjson
 import zenoh
 
 from nfdrive.errors import NfdriveError
+from nfdrive.io.zenoh_access import ALIVE_PATTERN, robot_prefix
 
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 
@@ -56,6 +66,8 @@ def open_session(
     config.insert_json5("listen/endpoints", "[]")
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("connect/exit_on_failure", "false")
+    # Only the endpoints given: a session that gossip tells of could be anyone's.
+    config.insert_json5("scouting/gossip/autoconnect", "[]")
     if tls_root_ca is not None:  # for tls/ endpoints: the CA that signed the daemon's certificate
         config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(tls_root_ca))
     if user is not None:
@@ -80,7 +92,7 @@ class Robot:
         tls_root_ca: str | None = None,
     ) -> None:
         self.robot_id = robot_id
-        self.prefix = f"nfdrive/{robot_id}"
+        self.prefix = robot_prefix(robot_id)
         self.timeout_s = timeout_s
         self._own_session = session is None
         self.session = (
@@ -88,6 +100,9 @@ class Robot:
             if session is not None
             else open_session(connect, user=user, password=password, tls_root_ca=tls_root_ca)
         )
+        self.daemons = DaemonTokens(self.session, f"{self.prefix}/alive/*")
+        #: Replies and samples dropped because they did not come from the daemon.
+        self.dropped = 0
 
     # -- commands ------------------------------------------------------------------------------
     def set_goal(self, x_m: float, y_m: float, tolerance_m: float | None = None) -> dict[str, Any]:
@@ -102,16 +117,17 @@ class Robot:
         return self.query("cmd/stop")
 
     def resume(self) -> dict[str, Any]:
-        """Move again after a stop or a reset."""
+        """Move again after a stop or a reset (refused while latched or faulted)."""
         return self.query("cmd/resume")
 
     def estop(self) -> dict[str, Any]:
         """Emergency stop, latched until :meth:`reset`."""
         return self.query("cmd/estop")
 
-    def reset(self) -> dict[str, Any]:
-        """Clear the e-stop latch and a fault; the robot stays stopped."""
-        return self.query("cmd/reset")
+    def reset(self, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Clear the e-stop latch and a fault; the robot stays stopped. The daemon answers once
+        a faulted driver's restart has been tried (it can take seconds), with its result."""
+        return self.query("cmd/reset", timeout_s=timeout_s)
 
     def status(self) -> dict[str, Any]:
         """The daemon's newest status."""
@@ -126,21 +142,45 @@ class Robot:
         """Set tunable parameters (applied between ticks)."""
         return self.query("params", {"set": values})
 
-    def query(self, name: str, request: dict[str, Any] | bytes | None = None) -> dict[str, Any]:
-        """Send one query and return the ok reply; raise on an error reply or silence."""
+    def query(
+        self,
+        name: str,
+        request: dict[str, Any] | bytes | None = None,
+        *,
+        timeout_s: float | None = None,
+    ) -> dict[str, Any]:
+        """Send one query and return the daemon's ok reply; raise on its error reply or on
+        silence. Replies from any other session are dropped."""
+        timeout = self.timeout_s if timeout_s is None else timeout_s
         payload = (
             request
             if isinstance(request, bytes)
             else (None if request is None else orjson.dumps(request))
         )
-        replies = self.session.get(f"{self.prefix}/{name}", payload=payload, timeout=self.timeout_s)
+        if not self.daemons.wait(timeout):
+            raise DaemonUnreachableError(f"{self.robot_id}: no daemon alive within {timeout} s")
+        # Every queryable on the key, every reply: Zenoh's default target and consolidation
+        # could pick another session's queryable or drop the daemon's reply for another's.
+        replies = self.session.get(
+            f"{self.prefix}/{name}",
+            payload=payload,
+            timeout=timeout,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
         for reply in replies:
+            replier = reply.replier_id
+            if replier is None or str(replier.zid) not in self.daemons.zids():
+                self.dropped += 1
+                continue
             if reply.ok is not None:
                 answer: dict[str, Any] = orjson.loads(reply.ok.payload.to_bytes())
                 return answer
-            error = orjson.loads(reply.err.payload.to_bytes()) if reply.err is not None else {}
+            error = _error_object(reply)
+            if error is None:  # Zenoh's own "Timeout": the daemon got it, and did not answer
+                break
             raise CommandRefusedError(f"{self.robot_id} {name}: {error.get('error', error)}")
-        raise DaemonUnreachableError(f"{self.robot_id} {name}: no answer within {self.timeout_s} s")
+        raise DaemonUnreachableError(f"{self.robot_id} {name}: no answer within {timeout} s")
 
     # -- telemetry -----------------------------------------------------------------------------
     def state(self, timeout_s: float | None = None) -> dict[str, Any]:
@@ -148,12 +188,12 @@ class Robot:
         got: list[dict[str, Any]] = []
         ready = threading.Event()
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        def on_state(state: dict[str, Any]) -> None:
             if not ready.is_set():
-                got.append(orjson.loads(sample.payload.to_bytes()))
+                got.append(state)
                 ready.set()
 
-        subscriber = self.session.declare_subscriber(f"{self.prefix}/state", on_sample)
+        subscriber = self.subscribe("state", on_state)
         try:
             wait = self.timeout_s if timeout_s is None else timeout_s
             if not ready.wait(wait):
@@ -166,15 +206,25 @@ class Robot:
         self, topic: str, callback: Callable[[dict[str, Any]], None]
     ) -> zenoh.Subscriber[None]:
         """Call ``callback`` with every decoded message of ``topic`` (``state``, ``field``,
-        ``scan``, ``diagnostics``, ``event``); undeclare the returned subscriber to stop."""
+        ``scan``, ``diagnostics``, ``event``) that comes from the daemon; undeclare the
+        returned subscriber to stop."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            callback(orjson.loads(sample.payload.to_bytes()))
+            if not self.daemons.sent(sample):
+                self.dropped += 1
+                return
+            try:
+                message = orjson.loads(sample.payload.to_bytes())
+            except orjson.JSONDecodeError:
+                self.dropped += 1
+                return
+            callback(message)
 
         return self.session.declare_subscriber(f"{self.prefix}/{topic}", on_sample)
 
     def close(self) -> None:
         """Close the session if this robot opened it."""
+        self.daemons.close()
         if self._own_session:
             self._own_session = False
             self.session.close()  # type: ignore[no-untyped-call]
@@ -191,6 +241,82 @@ class Robot:
         self.close()
 
 
+def _error_object(reply: zenoh.Reply) -> dict[str, Any] | None:
+    """The daemon's error reply as a dict; None for one that is not a JSON object (Zenoh
+    answers a query nobody replied to in time with the text ``Timeout``)."""
+    if reply.err is None:
+        return None
+    try:
+        error = orjson.loads(reply.err.payload.to_bytes())
+    except orjson.JSONDecodeError:
+        return None
+    return error if isinstance(error, dict) else None
+
+
+class DaemonTokens:
+    """The daemons' liveliness tokens under a key expression (``nfdrive/<id>/alive/*`` or
+    :data:`ALIVE_PATTERN`), by robot id: who is alive, and which session ids speak for them."""
+
+    def __init__(
+        self, session: zenoh.Session, key_expr: str, on_change: Callable[[str], None] | None = None
+    ) -> None:
+        self._changed = threading.Condition()
+        self._zids: dict[str, set[str]] = {}
+        self._on_change = on_change
+        self._closed = False
+        self._subscriber = session.liveliness().declare_subscriber(
+            key_expr, self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 4:
+            return
+        robot_id, zid = parts[1], parts[3]
+        with self._changed:
+            zids = self._zids.setdefault(robot_id, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                zids.add(zid)
+            else:
+                zids.discard(zid)
+            self._changed.notify_all()
+        if self._on_change is not None:
+            self._on_change(robot_id)
+
+    def zids(self, robot_id: str | None = None) -> set[str]:
+        """The session ids holding a token (of one robot, or of the only one watched)."""
+        with self._changed:
+            if robot_id is not None:
+                return set(self._zids.get(robot_id, ()))
+            return set().union(*self._zids.values())
+
+    def alive(self, robot_id: str) -> bool:
+        """Whether some session holds the robot's token."""
+        return bool(self.zids(robot_id))
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait until some token is held; False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while not any(self._zids.values()):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._changed.wait(left)
+            return True
+
+    def sent(self, sample: zenoh.Sample, robot_id: str | None = None) -> bool:
+        """Whether a sample's source info names a session holding the token."""
+        source = sample.source_info
+        return source is not None and str(source.source_id.zid) in self.zids(robot_id)
+
+    def close(self) -> None:
+        """Stop watching (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+
+
 @dataclass
 class RobotView:
     """What the monitor knows of one robot."""
@@ -203,7 +329,8 @@ class RobotView:
 
 class Fleet:
     """Every daemon reachable through a session: liveliness for who is there, ``state`` for
-    what each is doing. Thread-safe snapshot via :meth:`robots`."""
+    what each is doing (only samples from the session holding its token). Thread-safe snapshot
+    via :meth:`robots`."""
 
     def __init__(self, session: zenoh.Session, only: Sequence[str] = ()) -> None:
         self.session = session
@@ -211,9 +338,7 @@ class Fleet:
         self._lock = threading.Lock()
         self._robots: dict[str, RobotView] = {}
         self._state_sub = session.declare_subscriber("nfdrive/*/state", self._on_state)
-        self._alive_sub = session.liveliness().declare_subscriber(
-            "nfdrive/*/alive", self._on_alive, history=True
-        )
+        self.tokens = DaemonTokens(session, ALIVE_PATTERN, self._on_alive)
 
     def _robot_id(self, key: str) -> str | None:
         parts = key.split("/")
@@ -224,7 +349,7 @@ class Fleet:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         robot_id = self._robot_id(str(sample.key_expr))
-        if robot_id is None:
+        if robot_id is None or not self.tokens.sent(sample, robot_id):
             return
         try:
             state = orjson.loads(sample.payload.to_bytes())
@@ -235,13 +360,13 @@ class Fleet:
             view.state = state
             view.last_seen_s = time.monotonic()
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        robot_id = self._robot_id(str(sample.key_expr))
-        if robot_id is None:
+    def _on_alive(self, robot_id: str) -> None:
+        if self.only and robot_id not in self.only:
             return
+        alive = self.tokens.alive(robot_id)
         with self._lock:
             view = self._robots.setdefault(robot_id, RobotView(robot_id))
-            view.alive = sample.kind == zenoh.SampleKind.PUT
+            view.alive = alive
 
     def robots(self) -> list[RobotView]:
         """A copy of every robot seen, sorted by id."""
@@ -254,7 +379,7 @@ class Fleet:
     def close(self) -> None:
         """Stop watching."""
         self._state_sub.undeclare()  # type: ignore[no-untyped-call]
-        self._alive_sub.undeclare()  # type: ignore[no-untyped-call]
+        self.tokens.close()
 
 
 def format_fleet(robots: Sequence[RobotView]) -> str:

@@ -1,4 +1,5 @@
-"""Start daemons and routers as separate processes on free loopback ports, and end them."""
+"""Start daemons and routers as separate processes on free loopback ports, and end them; probe
+them as an outside tester would, with a raw Zenoh session."""
 
 from __future__ import annotations
 
@@ -10,9 +11,14 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from nfdrive.client import DaemonUnreachableError, Robot
+import orjson
+import zenoh
+
+from nfdrive.client import DaemonUnreachableError, Robot, open_session
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.toml"
@@ -102,3 +108,154 @@ def wait_ready(robot: Robot, timeout_s: float = 20.0) -> dict[str, object]:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
+
+
+#: usrpwd users of the access-control tests: operator, viewer, and a daemon per robot id.
+PASSWORDS = {
+    "operator": "op-secret",
+    "viewer": "view-secret",
+    **{rid: f"{rid}-secret" for rid in ("r1", "r2", "r3")},
+}
+
+ACL = """
+[zenoh]
+listen = ["{endpoint}"]
+user = "r1"
+password = "r1-secret"
+credentials_file = "{credentials}"
+operators = ["operator"]
+viewers = ["viewer"]
+"""
+
+
+ROUTER_ACL = """
+[zenoh]
+listen = ["{endpoint}"]
+credentials_file = "{credentials}"
+operators = ["operator"]
+viewers = ["viewer"]
+daemons = ["r1", "r2", "r3"]
+"""
+
+CLIENT = """
+[zenoh]
+mode = "client"
+listen = []
+connect = ["{router}"]
+"""
+
+
+def write_credentials(tmp_path: Path) -> Path:
+    """The ``user:password`` file of :data:`PASSWORDS`."""
+    path = tmp_path / "credentials.txt"
+    path.write_text("".join(f"{user}:{password}\n" for user, password in PASSWORDS.items()))
+    return path
+
+
+def acl_config(tmp_path: Path, endpoint: str, name: str = "acl.toml") -> Path:
+    """A config of robot r1 listening on ``endpoint`` with usrpwd and the ACL on."""
+    table = ACL.format(endpoint=endpoint, credentials=write_credentials(tmp_path))
+    return write_config(tmp_path, name, table)
+
+
+def client_config(tmp_path: Path, robot_id: str, router: str, *, acl: bool) -> Path:
+    """A config of a daemon in client mode to ``router``, as user ``robot_id`` if ``acl``."""
+    table = CLIENT.format(router=router)
+    if acl:
+        table += f'user = "{robot_id}"\npassword = "{PASSWORDS[robot_id]}"\n'
+    return write_config(tmp_path, f"{robot_id}.toml", table, robot_id=robot_id)
+
+
+@contextmanager
+def router(tmp_path: Path, endpoint: str, *, acl: bool, name: str = "router") -> Iterator[Process]:
+    """``nfdrive router`` on ``endpoint``, with the fleet's ACL (:data:`ROUTER_ACL`) if ``acl``;
+    ended by PID on exit."""
+    args = ["router", "--listen", endpoint]
+    if acl:
+        config = tmp_path / f"{name}.toml"
+        config.write_text(
+            ROUTER_ACL.format(endpoint=endpoint, credentials=write_credentials(tmp_path))
+        )
+        args.insert(1, str(config))
+    process = Process(args, tmp_path / f"{name}.out")
+    try:
+        yield process
+    finally:
+        process.end()
+
+
+def raw_session(endpoint: str, user: str | None = None, *, mode: str = "peer") -> zenoh.Session:
+    """A bare Zenoh session to ``endpoint`` (as ``user`` of :data:`PASSWORDS`, if given), a
+    peer like our tools or a client. A router forwards between a client and a peer, not
+    between two peers (they are meant to connect directly)."""
+    password = None if user is None else PASSWORDS[user]
+    if mode == "peer":
+        return open_session([endpoint], user=user, password=password)
+    config = zenoh.Config()
+    config.insert_json5("mode", orjson.dumps(mode).decode())
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", orjson.dumps([endpoint]).decode())
+    if user is not None:
+        credentials = {"user": user, "password": password}
+        config.insert_json5("transport/auth/usrpwd", orjson.dumps(credentials).decode())
+    return zenoh.open(config)
+
+
+@dataclass(frozen=True)
+class Answer:
+    """One reply to a raw query."""
+
+    ok: bool
+    #: The reply decoded, or None if it was not a JSON object.
+    body: dict[str, Any] | None
+    size_bytes: int
+    #: The session id of the replier, as Zenoh reports it.
+    replier: str | None
+
+    @property
+    def error(self) -> str:
+        return "" if self.body is None else str(self.body.get("error", ""))
+
+
+def raw_get(
+    session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 2.0
+) -> list[Answer]:
+    """Every reply to one query within ``timeout_s``, from every queryable it reaches (not
+    Zenoh's own ``Timeout`` error, which says that a queryable reached never answered)."""
+    answers = []
+    replies = session.get(
+        key,
+        payload=payload,
+        timeout=timeout_s,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    for reply in replies:
+        sample = reply.ok if reply.ok is not None else reply.err
+        data = b"" if sample is None else sample.payload.to_bytes()
+        if reply.ok is None and data == b"Timeout":
+            continue
+        try:
+            body = orjson.loads(data)
+        except orjson.JSONDecodeError:
+            body = None
+        replier = reply.replier_id
+        answers.append(
+            Answer(
+                reply.ok is not None,
+                body if isinstance(body, dict) else None,
+                len(data),
+                None if replier is None else str(replier.zid),
+            )
+        )
+    return answers
+
+
+def rss_kib(pid: int) -> dict[str, int]:
+    """A process's resident set now (``VmRSS``) and at its peak (``VmHWM``), in KiB."""
+    fields = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("VmRSS", "VmHWM"):
+            fields[name] = int(value.split()[0])
+    return fields

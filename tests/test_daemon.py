@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 from nfdrive.client import CommandRefusedError, DaemonUnreachableError, Robot
 
-from .daemon_helpers import daemon, free_port, wait_for, wait_ready, write_config
+from .daemon_helpers import acl_config, daemon, free_port, wait_for, wait_ready, write_config
 
 
 @pytest.fixture
@@ -60,7 +60,7 @@ def test_malformed_commands_get_an_error_naming_the_problem_and_change_nothing(r
         with pytest.raises(CommandRefusedError, match=expected):
             robot.query("cmd/goal", payload)
     with pytest.raises(CommandRefusedError, match="unknown key"):
-        robot.query("cmd/stop", {"now": True})
+        robot.query("params", {"now": True})
     with pytest.raises(CommandRefusedError, match=r"set\.tau_s: not a tunable"):
         robot.set_params(tau_s=1.0)
     with pytest.raises(CommandRefusedError, match=r"set\.cruise_speed_mps: expected a value"):
@@ -80,7 +80,8 @@ def test_estop_latches_until_reset_and_resume(running) -> None:  # type: ignore[
     assert robot.state()["command"] == {"linear_mps": 0.0, "angular_radps": 0.0}
     with pytest.raises(CommandRefusedError, match="e-stop is latched"):
         robot.resume()
-    robot.set_goal(30.0, 0.0)  # a goal does not lift the latch
+    with pytest.raises(CommandRefusedError, match="e-stop is latched"):
+        robot.set_goal(30.0, 0.0)  # a goal is refused and does not lift the latch
     time.sleep(0.3)
     assert robot.state()["mode"] == "estop"
     robot.reset()
@@ -105,6 +106,8 @@ def test_stop_ramps_down_and_params_apply_between_ticks(running) -> None:  # typ
 def test_sigterm_stops_cleanly_with_a_valid_log(running) -> None:  # type: ignore[no-untyped-def]
     process, robot, log = running
     wait_for(lambda: robot.state()["command"]["linear_mps"] > 1.0, 10.0, "the robot to move")
+    # Four messages a tick (pose, scan, state, field): 30 ticks are well over the 100 below.
+    wait_for(lambda: robot.state()["tick"] >= 30, 10.0, "30 ticks logged")
     started = time.monotonic()
     process.signal(signal.SIGTERM)
     assert process.wait(10.0) == 0
@@ -136,25 +139,9 @@ def test_liveliness_token_vanishes_with_the_daemon(tmp_path: Path) -> None:
             session.close()  # type: ignore[no-untyped-call]
 
 
-ACL = """
-[zenoh]
-listen = ["{endpoint}"]
-user = "r1"
-password = "robot-secret"
-credentials_file = "{credentials}"
-operators = ["operator"]
-viewers = ["viewer"]
-"""
-
-
 def test_only_the_operator_may_move_the_robot(tmp_path: Path) -> None:
-    credentials = tmp_path / "credentials.txt"
-    credentials.write_text("operator:op-secret\nviewer:view-secret\n")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = write_config(
-        tmp_path, "acl.toml", ACL.format(endpoint=endpoint, credentials=credentials)
-    )
-    with daemon(tmp_path, config):
+    with daemon(tmp_path, acl_config(tmp_path, endpoint)):
         operator = Robot("r1", connect=[endpoint], user="operator", password="op-secret")
         viewer = Robot(
             "r1", connect=[endpoint], user="viewer", password="view-secret", timeout_s=1.0

@@ -1,6 +1,7 @@
 """The daemon's Zenoh side: one session, telemetry publishers, command queryables, liveliness.
 
-Every key lives under ``nfdrive/<robot_id>/``:
+Every key lives under ``nfdrive/<robot_id>/`` (the key space and the roles are in
+:mod:`nfdrive.io.zenoh_access`):
 
 ============================  ============  ====================================================
 key                           kind          payload (JSON, the same messages as the MCAP log)
@@ -10,7 +11,8 @@ key                           kind          payload (JSON, the same messages as 
 ``scan``                      publisher     ``foxglove.LaserScan``
 ``diagnostics``               publisher     ``nfdrive.Diagnostics``
 ``event``                     publisher     ``nfdrive.Event``
-``alive``                     liveliness    (token; vanishes when the daemon does)
+``alive/<zid>``               liveliness    (token; vanishes when the daemon does; ``<zid>`` is
+                                            the session id its replies and samples carry)
 ``cmd/goal`` ``cmd/stop``     queryable     request JSON in the query payload, reply ``{"ok":
 ``cmd/resume`` ``cmd/estop``                true, ...}`` or an error reply ``{"ok": false,
 ``cmd/reset`` ``status``                    "error": "..."}``
@@ -20,13 +22,22 @@ key                           kind          payload (JSON, the same messages as 
 The control loop never waits on Zenoh: it hands the newest tick to :meth:`ZenohLink.offer`
 (a lock and an assignment); a publisher thread encodes and puts at the configured rates with
 congestion control DROP. A tick the thread had no time to publish is counted as dropped.
-Queries are answered on Zenoh's own threads by the handler the service passes in.
+
+Queries are answered on Zenoh's own threads, before anything is parsed: a query whose key
+expression is not exactly the queryable's key (a wildcard reaches every queryable it
+intersects, in no fixed order) gets an error naming the key to use, and runs nothing; a payload
+where none is expected is never read; a payload over ``max_payload_bytes`` is refused unread.
+Zenoh itself drops any message over ``max_message_bytes`` while reassembling it (shared memory
+is off, so no message goes around that), so one huge query cannot hold more memory than that.
+Then the handler the service passes in answers, at once or later (a command the loop must
+apply first): a later answer goes out on a reply thread.
 """
 
 from __future__ import annotations
 
 import enum
 import json
+import queue
 import re
 import threading
 import time
@@ -50,13 +61,17 @@ from nfdrive.io.records import (
     scan_message,
     state_message,
 )
+from nfdrive.io.zenoh_access import QUERIES, TELEMETRY, alive_key, daemon_acl, robot_prefix
 
-#: Commands answered by the daemon, as ``nfdrive/<robot_id>/<name>``.
-QUERY_NAMES = ("cmd/goal", "cmd/stop", "cmd/resume", "cmd/estop", "cmd/reset", "status", "params")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[^\s/]+:\d{1,5}$")
+_USER = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
-#: A query handler: (name, payload or None) -> (ok, reply message).
-QueryHandler = Callable[[str, bytes | None], tuple[bool, Message]]
+#: Answers one query, exactly once: ``(ok, reply message)``. Safe to call from any thread.
+Responder = Callable[[bool, Message], None]
+#: A query handler: ``(name, payload or None, respond)``; it calls ``respond`` at once or later.
+QueryHandler = Callable[[str, bytes | None, Responder], None]
+#: Longest error text sent back; whatever a client sent is never echoed in full.
+MAX_ERROR_CHARS = 240
 
 
 class ZenohMode(enum.Enum):
@@ -73,10 +88,15 @@ class ZenohSettings:
 
     Defaults: peer mode listening on loopback only, multicast scouting always off.
     For a fleet: ``mode = "client"`` and ``connect`` to a router.
-    Access control: ``user``/``password`` identify this daemon; ``credentials_file`` (lines of
-    ``user:password``) lists who may connect to it; when ``operators`` is not empty an ACL denies
-    everything by default, lets ``operators`` send ``cmd/*`` and read everything, and lets
-    ``viewers`` only subscribe and ask ``status``.
+    Access control: ``user``/``password`` identify this daemon to what it connects to;
+    ``credentials_file`` (lines of ``user:password``) lists who may connect to it; when
+    ``operators`` or ``viewers`` are set an ACL denies everything by default and gives each role
+    its rights (:mod:`nfdrive.io.zenoh_access`). A client daemon has no roles of its own: its
+    router enforces them. ``daemons`` is for ``nfdrive router`` only: the users that are
+    daemons, each the robot of the same id.
+
+    Input bounds: a query payload over ``max_payload_bytes`` is refused unread; Zenoh drops a
+    message over ``max_message_bytes`` (16 times that) while reassembling it.
     """
 
     enabled: bool = True
@@ -95,6 +115,9 @@ class ZenohSettings:
     tls_root_ca: Path | None = None
     tls_certificate: Path | None = None
     tls_private_key: Path | None = None
+    #: Longest query payload read (``cmd/goal``, ``params``); larger ones are refused unread.
+    max_payload_bytes: int = 65536
+    daemons: tuple[str, ...] = ()
     #: Longest wait for the session to close at shutdown (a hung peer can stall it).
     close_timeout_s: float = 0.5
 
@@ -123,12 +146,34 @@ class ZenohSettings:
             self.credentials_file,
         )
         require(
+            not (self.operators or self.viewers) or self.mode is not ZenohMode.CLIENT,
+            "operators",
+            "no roles on a client daemon (its router enforces them)",
+            self.operators or self.viewers,
+        )
+        for name in ("operators", "viewers", "daemons"):
+            for user in getattr(self, name):
+                require(bool(_USER.match(user)), name, "names of letters, digits, _ or -", user)
+        require(
+            1024 <= self.max_payload_bytes <= 16 * 1024 * 1024,
+            "max_payload_bytes",
+            "a size in [1024, 16777216] bytes",
+            self.max_payload_bytes,
+        )
+        require(
             self.close_timeout_s > 0.0, "close_timeout_s", "a positive time", self.close_timeout_s
         )
 
+    @property
+    def max_message_bytes(self) -> int:
+        """Zenoh's reassembly limit (``transport/link/rx/max_message_size``): a query between
+        ``max_payload_bytes`` and this still gets an error reply; a larger one is dropped."""
+        return 16 * self.max_payload_bytes
 
-def session_config(settings: ZenohSettings) -> zenoh.Config:
-    """The Zenoh config of a session: mode, endpoints, no multicast scouting, auth, ACL, TLS."""
+
+def session_config(settings: ZenohSettings, acl: Message | None = None) -> zenoh.Config:
+    """The Zenoh config of a session: mode, endpoints, no multicast scouting, message size
+    limit, auth, TLS, and the ACL if given."""
     config = zenoh.Config()
 
     def put(key: str, value: object) -> None:
@@ -138,6 +183,11 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
     put("scouting/multicast/enabled", False)
     put("listen/endpoints", list(settings.listen))
     put("connect/endpoints", list(settings.connect))
+    put("transport/link/rx/max_message_size", settings.max_message_bytes)
+    # Shared memory is on by default and moves every local message over 3 KB into a 16 MiB
+    # pool instead of fragments, around the size limit above (DEFAULT_CONFIG.json5,
+    # transport/shared_memory/transport_optimization): off, so that the limit holds.
+    put("transport/shared_memory/enabled", False)
     if settings.user is not None:
         usrpwd: dict[str, str] = {"user": settings.user, "password": settings.password or ""}
         if settings.credentials_file is not None:
@@ -150,52 +200,9 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.tls_certificate is not None and settings.tls_private_key is not None:
         put("transport/link/tls/listen_certificate", str(settings.tls_certificate))
         put("transport/link/tls/listen_private_key", str(settings.tls_private_key))
+    if acl is not None:
+        put("access_control", acl)
     return config
-
-
-def acl_config(robot_id: str, operators: tuple[str, ...], viewers: tuple[str, ...]) -> Message:
-    """Deny by default; operators may command and read, viewers may only read."""
-    base = f"nfdrive/{robot_id}"
-    read_keys = [f"{base}/{k}" for k in ("state", "field", "scan", "diagnostics", "event")]
-    reading = {
-        "id": "read",
-        "messages": [
-            "put",
-            "declare_subscriber",
-            "liveliness_token",
-            "declare_liveliness_subscriber",
-            "liveliness_query",
-        ],
-        "flows": ["ingress", "egress"],
-        "permission": "allow",
-        "key_exprs": [*read_keys, f"{base}/alive"],
-    }
-    status = {
-        "id": "status",
-        "messages": ["query", "reply", "declare_queryable"],
-        "flows": ["ingress", "egress"],
-        "permission": "allow",
-        "key_exprs": [f"{base}/status"],
-    }
-    commanding = {
-        "id": "command",
-        "messages": ["query", "reply", "declare_queryable"],
-        "flows": ["ingress", "egress"],
-        "permission": "allow",
-        "key_exprs": [f"{base}/cmd/**", f"{base}/params"],
-    }
-    subjects = [{"id": "operators", "usernames": list(operators)}]
-    policies = [{"rules": ["read", "status", "command"], "subjects": ["operators"]}]
-    if viewers:
-        subjects.append({"id": "viewers", "usernames": list(viewers)})
-        policies.append({"rules": ["read", "status"], "subjects": ["viewers"]})
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": [reading, status, commanding],
-        "subjects": subjects,
-        "policies": policies,
-    }
 
 
 @dataclass(slots=True)
@@ -216,23 +223,27 @@ class ZenohLink:
     def __init__(self, settings: ZenohSettings, robot_id: str, handler: QueryHandler) -> None:
         self.settings = settings
         self.robot_id = robot_id
-        self.prefix = f"nfdrive/{robot_id}"
+        self.prefix = robot_prefix(robot_id)
         self._handler = handler
-        self._config = session_config(settings)
+        acl = None
         if settings.operators or settings.viewers:
-            self._config.insert_json5(
-                "access_control",
-                json.dumps(acl_config(robot_id, settings.operators, settings.viewers)),
-            )
+            acl = daemon_acl(robot_id, settings.operators, settings.viewers)
+        self._config = session_config(settings, acl)
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._sent: dict[str, int] = {}
         self._queryables: list[zenoh.Queryable[None]] = []
         self._token: zenoh.LivelinessToken | None = None
+        #: The session's id once open, the last part of the ``alive`` token's key.
+        self.zid: str | None = None
         self._lock = threading.Condition()
         self._latest: TickRecord | None = None
         self._latest_taken = True
         self._diagnostics: Message | None = None
         self._events: list[EventRecord] = []
+        self._replies: queue.SimpleQueue[tuple[zenoh.Query, bool, Message] | None] = (
+            queue.SimpleQueue()
+        )
         self.dropped = 0
         self.published = 0
         self._closed = False
@@ -256,6 +267,12 @@ class ZenohLink:
             self.open_error = None
         self._thread = threading.Thread(target=self._run, name="nfdrive-zenoh", daemon=True)
         self._thread.start()
+        # Answers given after the callback returned (a command the loop applied) go out here:
+        # a reply can wait on a slow querier's link, and neither the loop nor telemetry may.
+        self._replier = threading.Thread(
+            target=self._reply_later, name="nfdrive-zenoh-reply", daemon=True
+        )
+        self._replier.start()
 
     #: Seconds between attempts to reach the router in client mode.
     REOPEN_PERIOD_S = 1.0
@@ -265,13 +282,15 @@ class ZenohLink:
         drop = zenoh.CongestionControl.DROP
         self._publishers = {
             name: session.declare_publisher(f"{self.prefix}/{name}", congestion_control=drop)
-            for name in ("state", "field", "scan", "diagnostics", "event")
+            for name in TELEMETRY
         }
+        self._sent = dict.fromkeys(TELEMETRY, 0)
         self._queryables = [
             session.declare_queryable(f"{self.prefix}/{name}", self._on_query(name))
-            for name in QUERY_NAMES
+            for name in QUERIES
         ]
-        self._token = session.liveliness().declare_token(f"{self.prefix}/alive")
+        self.zid = str(session.zid())
+        self._token = session.liveliness().declare_token(alive_key(self.robot_id, self.zid))
         self._session = session
 
     @property
@@ -300,18 +319,49 @@ class ZenohLink:
             self._events.append(event)
             self._lock.notify()
 
-    # -- threads -------------------------------------------------------------------------------
+    # -- queries (Zenoh's threads) -------------------------------------------------------------
     def _on_query(self, name: str) -> Callable[[zenoh.Query], None]:
+        key = f"{self.prefix}/{name}"
+        takes_payload = QUERIES[name]
+        limit = self.settings.max_payload_bytes
+
         def answer(query: zenoh.Query) -> None:
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            ok, reply = self._handler(name, payload)
-            if ok:
-                query.reply(query.key_expr, encode(reply))
+            reply = _Reply(self, query)
+            asked = str(query.key_expr)
+            if asked != key:
+                reply.refuse(
+                    name,
+                    f"the query's key expression {shown(asked)} is not exactly {key}: "
+                    f"a command runs only on its exact key (send {key})",
+                )
             else:
-                query.reply_err(encode(reply))
+                size = 0 if query.payload is None else len(query.payload)
+                if not takes_payload or size == 0:
+                    self._handler(name, None, reply)
+                elif size > limit:
+                    reply.refuse(
+                        name,
+                        f"payload of {size} bytes is over the limit of {limit} bytes "
+                        "(zenoh.max_payload_bytes); nothing was read",
+                    )
+                else:
+                    assert query.payload is not None
+                    self._handler(name, query.payload.to_bytes(), reply)
 
         return answer
 
+    def _post_reply(self, query: zenoh.Query, ok: bool, message: Message) -> None:
+        self._replies.put((query, ok, message))
+
+    def _reply_later(self) -> None:
+        while True:
+            item = self._replies.get()
+            if item is None:
+                return
+            query, ok, message = item
+            _send(query, ok, message)
+
+    # -- publishing -------------------------------------------------------------------------------
     def _run(self) -> None:
         next_open = time.monotonic()
         while True:
@@ -346,8 +396,13 @@ class ZenohLink:
     def _put(self, name: str, message: Message) -> None:
         sent = False
         if self._session is not None:
+            publisher = self._publishers[name]
+            self._sent[name] += 1
+            # The source (this session's id, the publisher, a sequence number) lets a client
+            # drop samples that do not come from the daemon holding the robot's alive token.
+            source = zenoh.SourceInfo(publisher.id, self._sent[name])
             try:
-                self._publishers[name].put(encode(message))
+                publisher.put(encode(message), source_info=source)
                 sent = True
             except zenoh.ZError:
                 pass  # DROP congestion control: a put that cannot go out is lost, never retried
@@ -359,12 +414,15 @@ class ZenohLink:
 
     # -- lifecycle -----------------------------------------------------------------------------
     def close(self) -> None:
-        """Undeclare everything and close the session within ``close_timeout_s``."""
+        """Send the answers still waiting, undeclare everything and close the session, each
+        within ``close_timeout_s``."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             self._lock.notify()
+        self._replies.put(None)
+        self._replier.join(timeout=self.settings.close_timeout_s)
         self._thread.join(timeout=self.settings.close_timeout_s)
         closer = threading.Thread(
             target=self._close_session, name="nfdrive-zenoh-close", daemon=True
@@ -388,6 +446,63 @@ class ZenohLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _Reply:
+    """The :data:`Responder` of one query: called on the Zenoh thread that received it, it
+    answers there; called from any other thread (the loop, later), it hands the answer to the
+    link's reply thread. The query stays open until then."""
+
+    __slots__ = ("_done", "_link", "_query", "_thread")
+
+    def __init__(self, link: ZenohLink, query: zenoh.Query) -> None:
+        self._link = link
+        self._query = query
+        self._done = False
+        self._thread = threading.get_ident()
+
+    def __call__(self, ok: bool, message: Message) -> None:
+        if self._done:
+            return
+        self._done = True
+        if threading.get_ident() == self._thread:
+            _send(self._query, ok, message)
+        else:
+            self._link._post_reply(self._query, ok, message)
+
+    def refuse(self, name: str, error: str) -> None:
+        """An error reply for ``name``."""
+        self(False, error_message(name, error))
+
+
+def _send(query: zenoh.Query, ok: bool, message: Message) -> None:
+    try:
+        if ok:
+            query.reply(query.key_expr, encode(message))
+        else:
+            query.reply_err(encode(message))
+        query.drop()  # type: ignore[no-untyped-call]  # the final answer: the querier need not wait for its timeout
+    except zenoh.ZError:
+        pass  # the querier went away or timed out; there is nobody left to tell
+
+
+def error_message(name: str, error: str) -> Message:
+    """The error reply to a query, its text cut to :data:`MAX_ERROR_CHARS`."""
+    if len(error) > MAX_ERROR_CHARS:
+        error = error[: MAX_ERROR_CHARS - 3] + "..."
+    return {"ok": False, "command": name, "error": error}
+
+
+def clipped(text: str, limit: int = 48) -> str:
+    """``text`` cut to ``limit`` characters, saying how long it was."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
+def shown(value: object) -> str:
+    """``repr(value)``, clipped."""
+    return clipped(repr(value))
 
 
 def parse_json_object(payload: bytes | None) -> dict[str, Any]:

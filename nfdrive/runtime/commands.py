@@ -1,27 +1,37 @@
 """Operator commands: validated where they arrive, applied by the loop between ticks.
 
-Commands come in on another thread (Zenoh's); :meth:`CommandDesk.handle` checks each one
-completely and answers at once, ok or an error that names what is wrong, and only a valid
-command is queued. The loop drains the queue before each tick, so a command never changes
-anything in the middle of one. A malformed command changes nothing.
+Commands come in on another thread (Zenoh's); :meth:`CommandDesk.submit` checks each one
+completely, and only a valid command is queued. The loop drains the queue before each tick, so a
+command never changes anything in the middle of one. A malformed command changes nothing.
 
 =============  ===========================================  =====================================
 name           payload                                      effect
 =============  ===========================================  =====================================
 ``cmd/goal``   ``{"x_m": X, "y_m": Y, "tolerance_m": T}``   new goal (tolerance optional); the
-                                                            field re-settles; resumes motion
+                                                            field re-settles; resumes motion;
+                                                            refused while the e-stop is latched
 ``cmd/stop``   none                                         ramp to zero and hold (mode stopped)
-``cmd/resume`` none                                         move again after ``cmd/stop``/reset
+``cmd/resume`` none                                         move again after ``cmd/stop``/reset;
+                                                            answered once the loop applied it:
+                                                            refused while latched or faulted
 ``cmd/estop``  none                                         zero at once, latched (mode estop)
-``cmd/reset``  none                                         clear the e-stop latch and a fault;
-                                                            the robot stays stopped until resume
+``cmd/reset``  none                                         clear the e-stop latch and a fault
+                                                            (restarting a faulted driver); the
+                                                            robot stays stopped until resume;
+                                                            answered with the restart's result
 ``status``     none                                         the newest state, lifecycle, health
 ``params``     none, or ``{"set": {NAME: VALUE, ...}}``     get, or set within ``TUNABLE`` bounds
 =============  ===========================================  =====================================
+
+The e-stop never waits in the queue: it latches here, on the caller's thread, at once, and can
+never be refused for load; the loop reads the latch at the start of its next tick, before
+anything queued. ``cmd/stop`` is never refused for load either (it holds one slot of its own).
+A payload where none is expected is ignored.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import enum
 import math
@@ -33,7 +43,7 @@ from typing import Any
 from nfdrive.control import PlanarParams
 from nfdrive.interfaces import Goal2D, require
 from nfdrive.io.records import Message
-from nfdrive.io.zenoh_link import parse_json_object
+from nfdrive.io.zenoh_link import Responder, clipped, error_message, parse_json_object, shown
 
 
 class CommandKind(enum.Enum):
@@ -42,7 +52,6 @@ class CommandKind(enum.Enum):
     GOAL = "goal"
     STOP = "stop"
     RESUME = "resume"
-    ESTOP = "estop"
     RESET = "reset"
     SET_PARAMS = "set_params"
 
@@ -52,8 +61,14 @@ class Command:
     """A validated command waiting for the loop."""
 
     kind: CommandKind
+    #: Order of arrival.
+    seq: int
     goal: Goal2D | None = None
     params: tuple[tuple[str, float], ...] = ()
+    #: The answer, for a command answered once the loop has applied it (resume, reset).
+    reply: Responder | None = None
+    #: For a reset: how many e-stops had been latched when it came (a later one outranks it).
+    estops: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +88,11 @@ class Workspace:
         """Whether a point lies inside (edges included)."""
         return self.x_min_m <= x_m <= self.x_max_m and self.y_min_m <= y_m <= self.y_max_m
 
+    @property
+    def diagonal_m(self) -> float:
+        """The longest distance between two points inside."""
+        return math.hypot(self.x_max_m - self.x_min_m, self.y_max_m - self.y_min_m)
+
 
 #: Controller parameters settable at run time: name -> (low, low included, high).
 #: ``cruise_speed_mps`` is further capped by the robot's speed limit.
@@ -86,6 +106,14 @@ TUNABLE: dict[str, tuple[float, bool, float]] = {
     "obstacle_level": (-100.0, True, 0.0),
 }
 
+#: The largest goal tolerance where no workspace bounds the goals (no known world): beyond any
+#: local goal of a field or indoor robot; with a workspace its diagonal is the bound.
+MAX_TOLERANCE_UNBOUNDED_M = 1000.0
+#: Commands the queue holds; past this a goal, params, resume or reset is refused for load.
+QUEUE_SIZE = 256
+#: How long :meth:`CommandDesk.handle` waits for an answer the loop gives.
+HANDLE_TIMEOUT_S = 30.0
+
 
 class CommandError(ValueError):
     """A command that is refused; the message says why."""
@@ -94,76 +122,143 @@ class CommandError(ValueError):
 class CommandDesk:
     """Validates commands on the caller's thread and queues them for the loop."""
 
-    def __init__(self, workspace: Workspace | None, max_speed_mps: float, params: PlanarParams):
+    def __init__(
+        self,
+        workspace: Workspace | None,
+        max_speed_mps: float,
+        params: PlanarParams,
+        period_s: float,
+    ):
         self.workspace = workspace
         self.max_speed_mps = max_speed_mps
+        self.period_s = period_s
         self._lock = threading.Lock()
-        self._queue: deque[Command] = deque(maxlen=256)
+        self._queue: deque[Command] = deque()
+        self._stop: Command | None = None
+        self._seq = 0
         self._status: Message = {"lifecycle": "unconfigured"}
         self._params = params
+        self._estops = 0
         self._estop_latched = False
+        self._closed = False
 
     # -- loop side -----------------------------------------------------------------------------
+    @property
+    def estop_latched(self) -> bool:
+        """Whether an e-stop is latched (set by ``cmd/estop`` at once, cleared by a reset)."""
+        with self._lock:
+            return self._estop_latched
+
+    @property
+    def estops(self) -> int:
+        """How many e-stops have latched so far."""
+        with self._lock:
+            return self._estops
+
+    def release_estop(self, estops: int) -> bool:
+        """Clear the latch for a reset that came after ``estops`` e-stops; False (and still
+        latched) if another e-stop has latched since."""
+        with self._lock:
+            if self._estops != estops:
+                return False
+            self._estop_latched = False
+            return True
+
     def drain(self) -> list[Command]:
-        """Every queued command, oldest first."""
+        """Every queued command, in order of arrival (the newest stop among them)."""
         with self._lock:
             commands = list(self._queue)
             self._queue.clear()
+            stop, self._stop = self._stop, None
+        if stop is not None:
+            bisect.insort(commands, stop, key=lambda c: c.seq)
         return commands
 
-    def update(self, status: Message, params: PlanarParams, estop_latched: bool) -> None:
+    def update(self, status: Message, params: PlanarParams) -> None:
         """The loop's newest status, for ``status`` and ``params`` queries."""
         with self._lock:
             self._status = status
             self._params = params
-            if not self._queue:  # a queued estop/reset decides the latch, not this snapshot
-                self._estop_latched = estop_latched
+
+    def close(self) -> None:
+        """Refuse what is still queued (the loop has ended) and everything from now on."""
+        with self._lock:
+            self._closed = True
+            waiting = list(self._queue)
+            self._queue.clear()
+        for command in waiting:
+            if command.reply is not None:
+                command.reply(False, error_message(command.kind.value, "the daemon stopped"))
 
     # -- caller side ---------------------------------------------------------------------------
-    def handle(self, name: str, payload: bytes | None) -> tuple[bool, Message]:
-        """Answer one query: (True, reply) or (False, {"ok": False, "error": ...})."""
+    def submit(self, name: str, payload: bytes | None, respond: Responder) -> None:
+        """Take one query; ``respond`` is called once: at once, or by the loop for a command
+        answered with its result (resume, reset)."""
         try:
-            request = parse_json_object(payload)
-            reply = self._dispatch(name, request)
+            reply = self._dispatch(name, payload, respond)
         except (CommandError, ValueError) as exc:
-            return False, {"ok": False, "command": name, "error": str(exc)}
-        return True, {"ok": True, "command": name, **reply}
+            respond(False, error_message(name, str(exc)))
+            return
+        if reply is not None:
+            respond(True, {"ok": True, "command": name, **reply})
 
-    def _dispatch(self, name: str, request: dict[str, Any]) -> Message:
-        if name == "cmd/goal":
-            goal = self._goal(request)
-            self._put(Command(CommandKind.GOAL, goal=goal))
-            return {"goal": {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m}}
+    def handle(
+        self, name: str, payload: bytes | None, timeout_s: float = HANDLE_TIMEOUT_S
+    ) -> tuple[bool, Message]:
+        """:meth:`submit` for a caller that waits for the answer (never the loop itself)."""
+        answered = threading.Event()
+        answer: list[tuple[bool, Message]] = []
+
+        def respond(ok: bool, message: Message) -> None:
+            answer.append((ok, message))
+            answered.set()
+
+        self.submit(name, payload, respond)
+        if not answered.wait(timeout_s):
+            return False, error_message(name, f"no answer from the loop within {timeout_s} s")
+        return answer[0]
+
+    def _dispatch(self, name: str, payload: bytes | None, respond: Responder) -> Message | None:
+        if name == "cmd/estop":
+            with self._lock:  # nothing else: an e-stop is never refused, never waits
+                self._estops += 1
+                self._estop_latched = True
+            return {}
+        if name == "cmd/stop":
+            with self._lock:
+                self._seq += 1
+                self._stop = Command(CommandKind.STOP, self._seq)
+            return {}
         if name == "status":
-            _no_keys(request)
             with self._lock:
                 return {"status": self._status}
+        if name == "cmd/goal":
+            goal = self._goal(parse_json_object(payload))
+            with self._lock:
+                if self._estop_latched:
+                    raise CommandError("e-stop is latched: no goal until cmd/reset")
+                self._put(CommandKind.GOAL, goal=goal)
+            return {"goal": {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m}}
         if name == "params":
-            return self._params_query(request)
-        simple = {
-            "cmd/stop": CommandKind.STOP,
-            "cmd/resume": CommandKind.RESUME,
-            "cmd/estop": CommandKind.ESTOP,
-            "cmd/reset": CommandKind.RESET,
-        }
-        if name not in simple:
-            raise CommandError(f"unknown command {name!r}")
-        _no_keys(request)
-        if simple[name] is CommandKind.RESUME:
+            return self._params_query(parse_json_object(payload))
+        if name == "cmd/resume":
             with self._lock:
-                latched = self._estop_latched
-            if latched:
-                raise CommandError("e-stop is latched: send cmd/reset first")
-        self._put(Command(simple[name]))
-        if simple[name] in (CommandKind.ESTOP, CommandKind.RESET):
+                if self._estop_latched:
+                    raise CommandError("e-stop is latched: send cmd/reset first")
+                self._put(CommandKind.RESUME, reply=respond)
+            return None
+        if name == "cmd/reset":
             with self._lock:
-                self._estop_latched = simple[name] is CommandKind.ESTOP
-        return {}
+                self._put(CommandKind.RESET, reply=respond, estops=self._estops)
+            return None
+        raise CommandError(f"unknown command {shown(name)}")
 
     def _goal(self, request: dict[str, Any]) -> Goal2D:
         unknown = sorted(set(request) - {"x_m", "y_m", "tolerance_m"})
         if unknown:
-            raise CommandError(f"{unknown[0]}: unknown key (expected x_m, y_m, tolerance_m)")
+            raise CommandError(
+                f"{clipped(unknown[0])}: unknown key (expected x_m, y_m, tolerance_m)"
+            )
         for key in ("x_m", "y_m"):
             if key not in request:
                 raise CommandError(f"{key}: missing key")
@@ -172,8 +267,13 @@ class CommandDesk:
         with self._lock:
             default_tolerance = self._status.get("goal", {}).get("tolerance_m", 0.5)
         tolerance = _number(request, "tolerance_m") if "tolerance_m" in request else None
-        if tolerance is not None and tolerance <= 0.0:
-            raise CommandError(f"tolerance_m: expected a positive number, got {tolerance!r}")
+        if tolerance is not None:
+            low, high = self.tolerance_bounds_m()
+            if not low <= tolerance <= high:
+                bounds = f"[{low:g}, {high:g}] m"
+                raise CommandError(
+                    f"tolerance_m: expected a positive value in {bounds}, got {tolerance!r}"
+                )
         if self.workspace is not None and not self.workspace.contains(x, y):
             w = self.workspace
             raise CommandError(
@@ -182,10 +282,23 @@ class CommandDesk:
             )
         return Goal2D(x, y, float(tolerance if tolerance is not None else default_tolerance))
 
+    def tolerance_bounds_m(self) -> tuple[float, float]:
+        """The goal tolerances ``cmd/goal`` accepts.
+
+        Low: half the distance the robot covers in one tick at its top speed, so that the goal
+        disk is at least one tick's travel across and the robot cannot step over it (the
+        controller does not slow down near the goal). High: the workspace's diagonal (a larger
+        disk holds every point of it: reached at once from anywhere), or
+        :data:`MAX_TOLERANCE_UNBOUNDED_M` without one.
+        """
+        low = 0.5 * self.max_speed_mps * self.period_s
+        high = MAX_TOLERANCE_UNBOUNDED_M if self.workspace is None else self.workspace.diagonal_m
+        return low, max(low, high)
+
     def _params_query(self, request: dict[str, Any]) -> Message:
         unknown = sorted(set(request) - {"set"})
         if unknown:
-            raise CommandError(f"{unknown[0]}: unknown key (expected nothing, or 'set')")
+            raise CommandError(f"{clipped(unknown[0])}: unknown key (expected nothing, or 'set')")
         if "set" in request:
             changes = request["set"]
             if not isinstance(changes, dict) or not changes:
@@ -197,7 +310,8 @@ class CommandDesk:
                 dataclasses.replace(params, **dict(checked))
             except ValueError as exc:
                 raise CommandError(str(exc)) from None
-            self._put(Command(CommandKind.SET_PARAMS, params=checked))
+            with self._lock:
+                self._put(CommandKind.SET_PARAMS, params=checked)
             return {"set": dict(checked)}
         with self._lock:
             params = self._params
@@ -214,7 +328,9 @@ class CommandDesk:
 
     def _tunable(self, key: str, changes: dict[str, Any]) -> float:
         if key not in TUNABLE:
-            raise CommandError(f"set.{key}: not a tunable parameter (one of {', '.join(TUNABLE)})")
+            raise CommandError(
+                f"set.{clipped(key)}: not a tunable parameter (one of {', '.join(TUNABLE)})"
+            )
         value = _number(changes, key, f"set.{key}")
         lo, included, _ = TUNABLE[key]
         hi = self._high(key)
@@ -223,23 +339,21 @@ class CommandDesk:
             raise CommandError(f"set.{key}: expected a value in {bracket}{lo}, {hi}], got {value}")
         return value
 
-    def _put(self, command: Command) -> None:
-        with self._lock:
-            if len(self._queue) == self._queue.maxlen:
-                raise CommandError("too many commands waiting; try again")
-            self._queue.append(command)
-
-
-def _no_keys(request: dict[str, Any]) -> None:
-    if request:
-        raise CommandError(f"{sorted(request)[0]}: unknown key (this command takes none)")
+    def _put(self, kind: CommandKind, **fields: Any) -> None:
+        """Queue a command (the lock held)."""
+        if self._closed:
+            raise CommandError("the daemon stopped")
+        if len(self._queue) >= QUEUE_SIZE:
+            raise CommandError("too many commands waiting; try again")
+        self._seq += 1
+        self._queue.append(Command(kind, self._seq, **fields))
 
 
 def _number(table: dict[str, Any], key: str, label: str | None = None) -> float:
     value = table[key]
     name = label or key
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise CommandError(f"{name}: expected a number, got {type(value).__name__} {value!r}")
+        raise CommandError(f"{name}: expected a number, got {type(value).__name__} {shown(value)}")
     if not math.isfinite(value):
         raise CommandError(f"{name}: expected a finite number, got {value!r}")
     return float(value)

@@ -10,10 +10,12 @@ Tables (see ``configs/default.toml`` for every key with its default)::
     [driver]       name = "<registered driver>", and a table [driver.<name>] of its options
     [goal]         x_m, y_m, tolerance_m (optional: a simulated arena brings its own)
     [log]          path of an MCAP log (optional), queue_size
-    [zenoh]        session mode, endpoints, publish rates, authentication and ACL
+    [zenoh]        session mode, endpoints, publish rates, payload limit, authentication, ACL
     [workspace]    x_min_m, x_max_m, y_min_m, y_max_m: where cmd/goal may aim (optional)
 
 Any problem is a :class:`ConfigError` naming the file, the key and what was expected.
+``nfdrive router`` reads a file of one ``[zenoh]`` table, the same keys
+(:func:`load_router_settings`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from nfdrive.drivers.registry import load_driver
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import Goal2D, RobotSpec, require
 from nfdrive.interfaces_arm import ArmGoal
-from nfdrive.io.zenoh_link import ZenohSettings
+from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.runtime.commands import Workspace
 from nfdrive.runtime.schema import Where, parse_dataclass
 
@@ -160,13 +162,17 @@ def load_any_config(path: Path | None = None) -> Config | ArmConfig:
     """Read and validate a config of either kind, as its driver says."""
     source = path if path is not None else default_config_path()
     name = str(path) if path is not None else f"<embedded default> {source}"
+    text = _read_text(source, name)
+    return parse_config(text, name=name, base_dir=source.resolve().parent)
+
+
+def _read_text(path: Path, name: str) -> str:
     try:
-        text = source.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{name}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{name}: cannot read: {exc}") from None
-    return parse_config(text, name=name, base_dir=source.resolve().parent)
 
 
 def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
@@ -202,6 +208,11 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
     if "robot" not in table:
         raise ConfigError(f"{name}: robot: missing key (the robot's radius and limits)")
     workspace = table.get("workspace")
+    zenoh = parse_dataclass(ZenohSettings, table.get("zenoh", {}), where.child("zenoh"))
+    if zenoh.daemons:
+        raise ConfigError(
+            f"{name}: zenoh.daemons: only for nfdrive router (the users that are daemons)"
+        )
     return Config(
         source=name,
         text=text,
@@ -214,7 +225,7 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
         driver_options=driver_options,
         goal=None if goal is None else parse_dataclass(Goal2D, goal, where.child("goal")),
         log=parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
-        zenoh=parse_dataclass(ZenohSettings, table.get("zenoh", {}), where.child("zenoh")),
+        zenoh=zenoh,
         workspace=None
         if workspace is None
         else parse_dataclass(Workspace, workspace, where.child("workspace")),
@@ -258,3 +269,33 @@ def with_driver_options(config: Config, **changes: Any) -> Config:
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{config.source}: driver.{config.driver}: {exc}") from None
     return dataclasses.replace(config, driver_options=options)
+
+
+def load_router_settings(path: Path | None) -> ZenohSettings:
+    """The ``[zenoh]`` table of a router's config file (the only table it may hold): the
+    daemon's keys, in router mode; ``daemons`` names the users that are daemons, needed when
+    ``operators`` or ``viewers`` turn the ACL on. None: a loopback router without access
+    control."""
+    base = ZenohSettings(mode=ZenohMode.ROUTER)
+    if path is None:
+        return base
+    name = str(path)
+    try:
+        table = tomllib.loads(_read_text(path, name))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+    unknown = sorted(set(table) - {"zenoh"})
+    if unknown:
+        raise ConfigError(f"{name}: {unknown[0]}: unknown key (a router's config has [zenoh] only)")
+    where = Where(name, path.resolve().parent)
+    settings = parse_dataclass(ZenohSettings, table.get("zenoh", {}), where.child("zenoh"), base)
+    if settings.mode is not ZenohMode.ROUTER:
+        raise ConfigError(
+            f'{name}: zenoh.mode: expected "router" (or nothing), got "{settings.mode.value}"'
+        )
+    if (settings.operators or settings.viewers) and not settings.daemons:
+        raise ConfigError(
+            f"{name}: zenoh.daemons: expected the users that are daemons when operators or "
+            "viewers are set (nobody else may publish or answer for a robot)"
+        )
+    return settings

@@ -44,7 +44,7 @@ from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, World
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.records import EventRecord, Message, RunHeader, TickRecord
 from nfdrive.io.schemas import ClockKind, Lifecycle, Mode
-from nfdrive.io.zenoh_link import ZenohLink
+from nfdrive.io.zenoh_link import ZenohLink, error_message
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.commands import Command, CommandDesk, CommandKind, Workspace
 from nfdrive.runtime.config import Config
@@ -148,7 +148,12 @@ class Service(ServiceCore):
         self.link: ZenohLink | None = None
         self.use_zenoh = zenoh and config.zenoh.enabled
         self.notifier = notifier
-        self.desk = CommandDesk(config.workspace, config.robot.max_linear_mps, config.controller)
+        self.desk = CommandDesk(
+            config.workspace,
+            config.robot.max_linear_mps,
+            config.controller,
+            config.service.period_ns / 1e9,
+        )
         self.goal: Goal2D | None = None
         self.paused = False
         self.estop = False
@@ -207,7 +212,7 @@ class Service(ServiceCore):
             if self.desk.workspace is None:
                 self.desk.workspace = self._default_workspace(self.goal)
             if self.use_zenoh:
-                self.link = ZenohLink(self.config.zenoh, cfg.robot_id, self.desk.handle)
+                self.link = ZenohLink(self.config.zenoh, cfg.robot_id, self.desk.submit)
             driver.activate()
             self.state = Lifecycle.ACTIVE
             # The grid starts once the devices are up: a slow start-up is not an overrun.
@@ -263,34 +268,32 @@ class Service(ServiceCore):
         )
 
     def _apply_commands(self, now_ns: int) -> None:
+        # The e-stop first: latched by the caller on Zenoh's thread, applied before anything
+        # queued (a reset queued before it is outranked, see _reset).
+        if self.desk.estop_latched and not self.estop:
+            self.estop = True
+            self._write(self.safety.stop())
+            self._event(now_ns, "estop", "emergency stop latched until cmd/reset")
         for command in self.desk.drain():
             self._apply(command, now_ns)
 
     def _apply(self, command: Command, now_ns: int) -> None:
         kind = command.kind
-        if kind is CommandKind.ESTOP:
-            if not self.estop:
-                self.estop = True
-                self._write(self.safety.stop())
-                self._event(now_ns, "estop", "emergency stop latched until cmd/reset")
-        elif kind is CommandKind.RESET:
-            self.estop = False
-            self.paused = True
-            if self.driver.state is DriverState.FAULT and not self._restart_driver(now_ns):
-                return
-            if self.state is Lifecycle.FAULT:
-                self.state = Lifecycle.ACTIVE
-                self._tally.fault = None
-            self._event(now_ns, "reset", "latches cleared; stopped until cmd/resume")
+        if kind is CommandKind.RESET:
+            self._answer(command, now_ns, self._reset(command, now_ns))
         elif kind is CommandKind.STOP:
             self.paused = True
             self._event(now_ns, "stop", "stopping on request")
         elif kind is CommandKind.RESUME:
+            refusal = None
             if self.estop:
-                self._event(now_ns, "refused", "resume while the e-stop is latched")
+                refusal = "e-stop is latched: send cmd/reset first"
+            elif self.state is Lifecycle.FAULT:
+                refusal = f"faulted ({self._tally.fault}): send cmd/reset first"
             else:
                 self.paused = False
                 self._event(now_ns, "resume", "moving again")
+            self._answer(command, now_ns, refusal)
         elif kind is CommandKind.GOAL and command.goal is not None:
             self.goal = command.goal
             self.controller.reset()
@@ -305,10 +308,40 @@ class Service(ServiceCore):
             self.controller.params = dataclasses.replace(self.controller.params, **changes)
             self._event(now_ns, "params", ", ".join(f"{k}={v}" for k, v in command.params))
 
-    def _restart_driver(self, now_ns: int) -> bool:
+    def _answer(self, command: Command, now_ns: int, refusal: str | None) -> None:
+        """Answer a command the loop applied: ok, or refused with the reason (an event too)."""
+        name = f"cmd/{command.kind.value}"
+        if refusal is not None:
+            self._event(now_ns, "refused", f"{name}: {refusal}")
+        if command.reply is not None:
+            if refusal is None:
+                command.reply(True, {"ok": True, "command": name, "lifecycle": self.state.value})
+            else:
+                command.reply(False, error_message(name, refusal))
+
+    def _reset(self, command: Command, now_ns: int) -> str | None:
+        """Clear the e-stop latch and a fault, restarting a faulted driver; the robot stays
+        stopped. Returns why not, if it could not: then nothing changed."""
+        if command.estops != self.desk.estops:
+            return "an e-stop latched after this reset was sent: send cmd/reset again"
+        if self.driver.state is DriverState.FAULT:
+            failure = self._restart_driver(now_ns)
+            if failure is not None:
+                return failure
+        if not self.desk.release_estop(command.estops):
+            return "an e-stop latched during the reset: send cmd/reset again"
+        self.estop = False
+        self.paused = True
+        if self.state is Lifecycle.FAULT:
+            self.state = Lifecycle.ACTIVE
+            self._tally.fault = None
+        self._event(now_ns, "reset", "latches cleared; stopped until cmd/resume")
+        return None
+
+    def _restart_driver(self, now_ns: int) -> str | None:
         """Bring a faulted driver back while the robot stays stopped: its own ``reset()`` (the
         device's start-up again) where it has one, else a fresh instance of the same class,
-        configured and activated again.
+        configured and activated again. Returns why it failed, if it did.
 
         The loop waits for it: nothing is commanded meanwhile, and the overrun is counted.
         """
@@ -326,13 +359,14 @@ class Service(ServiceCore):
                 driver.configure()
             driver.activate()
         except DriverError as exc:
-            self._tally.fault = f"driver {self.config.driver}: restart failed: {exc}"
-            self._event(now_ns, "reset_failed", self._tally.fault)
-            return False
+            failure = f"driver {self.config.driver}: restart failed: {exc}"
+            self._tally.fault = failure
+            self._event(now_ns, "reset_failed", failure)
+            return failure
         self.safety.stop()
         self.controller.reset()
         self._event(now_ns, "driver_restarted", f"driver {self.config.driver} configured again")
-        return True
+        return None
 
     def _tick(self, tick: int, now_ns: int, period_ns: int, overruns: int, work_start: int) -> None:
         assert self.goal is not None
@@ -453,7 +487,7 @@ class Service(ServiceCore):
                     "angular_radps": last.command.angular_radps,
                 },
             )
-        self.desk.update(status, self.controller.params, self.estop)
+        self.desk.update(status, self.controller.params)
         if now_ns >= self._next_diagnostics_ns:
             # Period statistics sort thousands of samples: build them at the publish rate only.
             self._next_diagnostics_ns = now_ns + round(1e9 / self.config.zenoh.diagnostics_hz)
@@ -660,6 +694,7 @@ class Service(ServiceCore):
             finally:
                 if self.state is not Lifecycle.FAULT:
                     self.state = Lifecycle.STOPPED
+                self.desk.close()  # what is still waiting is refused, before the link goes
                 try:
                     if self.link is not None:
                         self.link.close()

@@ -1,0 +1,258 @@
+"""Benchmark of the daemon's command plane under abuse, with a raw Zenoh client on loopback.
+
+Runs ``nfdrive run`` as its own process on the embedded default robot (50 Hz loop, ``state``
+at 50 Hz so that an e-stop shows within a tick) and reports
+
+* e-stop latency: from sending ``cmd/estop`` to the first ``state`` message in mode ``estop``
+  (includes up to one tick of waiting and one publish period), quiet and while another process
+  sends 10 MB payloads to ``status`` as fast as its link takes them;
+* the loop's missed slots (``overruns``/``skipped``, from the daemon's own clock: slots elapsed
+  on its ``stamp_ns`` minus ticks run) in each case;
+* a goal flood (5000 goals at once, an e-stop after every 100): e-stops answered ok / refused;
+* the daemon's RSS before and after 20 queries of 30 MB, and its peak (VmHWM).
+
+Only raw Zenoh calls on exact keys, so the same script measures an older daemon too::
+
+    python tools/bench_command_plane.py [--samples 20] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+#: Goals sent at once in the flood case, with an e-stop after every 100.
+FLOOD_GOALS = 5000
+
+ATTACKER = r"""
+import json, sys, time, zenoh
+config = zenoh.Config()
+config.insert_json5("mode", '"peer"')
+config.insert_json5("scouting/multicast/enabled", "false")
+config.insert_json5("listen/endpoints", "[]")
+config.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+session = zenoh.open(config)
+payload = b'{"pad": "' + b"a" * (10 * 1024 * 1024) + b'"}'
+print("ready", flush=True)
+while True:
+    session.get(sys.argv[2], lambda reply: None, payload=payload, timeout=2.0)
+    time.sleep(0.02)
+"""
+
+
+def free_port() -> int:
+    """A free TCP port on loopback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def open_raw(endpoint: str) -> zenoh.Session:
+    """A peer session that listens nowhere and connects to ``endpoint`` only."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(config)
+
+
+class Watch:
+    """Every ``state`` message of r1 from now on, with its receive time."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.lock = threading.Condition()
+        self.states: list[tuple[float, dict[str, Any]]] = []
+        self.sub = session.declare_subscriber("nfdrive/r1/state", self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        state = orjson.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.states.append((time.perf_counter(), state))
+            self.lock.notify_all()
+
+    def wait(self, predicate: Any, timeout_s: float) -> tuple[float, dict[str, Any]] | None:
+        """The first state arriving from now on that satisfies ``predicate``."""
+        deadline = time.perf_counter() + timeout_s
+        with self.lock:
+            seen = len(self.states)
+            while True:
+                for received, state in self.states[seen:]:
+                    if predicate(state):
+                        return received, state
+                seen = len(self.states)
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    return None
+                self.lock.wait(left)
+
+    def latest(self) -> dict[str, Any]:
+        found = self.wait(lambda s: True, 5.0)
+        assert found is not None, "no state from the daemon"
+        return found[1]
+
+
+def ask(session: zenoh.Session, name: str, timeout_s: float = 3.0) -> dict[str, Any] | None:
+    for reply in session.get(f"nfdrive/r1/{name}", timeout=timeout_s):
+        if reply.ok is not None:
+            answer: dict[str, Any] = orjson.loads(reply.ok.payload.to_bytes())
+            return answer
+        if reply.err is not None:
+            refused: dict[str, Any] = orjson.loads(reply.err.payload.to_bytes())
+            return refused
+    return None
+
+
+def missed_slots(before: dict[str, Any], after: dict[str, Any], period_ns: int) -> tuple[int, int]:
+    """(slots elapsed on the daemon's clock, slots it did not run a tick in)."""
+    slots = round((after["stamp_ns"] - before["stamp_ns"]) / period_ns)
+    return slots, slots - (after["tick"] - before["tick"])
+
+
+def estop_latencies(session: zenoh.Session, watch: Watch, samples: int) -> list[float]:
+    out = []
+    for _ in range(samples):
+        watch.wait(lambda s: s["mode"] == "moving" and s["command"]["linear_mps"] > 0.5, 10.0)
+        sent = time.perf_counter()
+        ask(session, "cmd/estop")
+        found = watch.wait(lambda s: s["mode"] == "estop", 5.0)
+        if found is not None:
+            out.append((found[0] - sent) * 1e3)
+        ask(session, "cmd/reset", 10.0)
+        ask(session, "cmd/resume")
+    return out
+
+
+def rss_kib(pid: int) -> dict[str, int]:
+    fields = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("VmRSS", "VmHWM"):
+            fields[name] = int(value.split()[0])
+    return fields
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=20)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    results: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        text = (REPO / "configs" / "default.toml").read_text()
+        text = text.replace("state_hz = 20.0", "state_hz = 50.0")
+        arena = REPO / "configs" / "arenas" / "paper_fig2.toml"
+        config = Path(tmp) / "bench.toml"
+        config.write_text(text.replace('"arenas/paper_fig2.toml"', f'"{arena}"'))
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "nfdrive", "run", str(config), "--listen", endpoint],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        attacker: subprocess.Popen[str] | None = None
+        session = open_raw(endpoint)
+        try:
+            watch = Watch(session)
+            watch.latest()
+            memory = {"start": rss_kib(daemon.pid)}
+            period_ns = 20_000_000
+
+            before = watch.latest()
+            quiet = estop_latencies(session, watch, args.samples)
+            slots, missed = missed_slots(before, watch.latest(), period_ns)
+            results["quiet"] = {"estop_ms": quiet, "slots": slots, "missed": missed}
+
+            attacker = subprocess.Popen(
+                [sys.executable, "-c", ATTACKER, endpoint, "nfdrive/r1/status"],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            assert attacker.stdout is not None
+            attacker.stdout.readline()
+            time.sleep(1.0)
+            before = watch.latest()
+            attacked = estop_latencies(session, watch, args.samples)
+            slots, missed = missed_slots(before, watch.latest(), period_ns)
+            results["10MB_status_flood"] = {"estop_ms": attacked, "slots": slots, "missed": missed}
+            os.kill(attacker.pid, signal.SIGKILL)
+            attacker.wait()
+            attacker = None
+
+            counts = {"ok": 0, "refused": 0, "none": 0}
+            lock = threading.Lock()
+            answered = threading.Semaphore(0)
+
+            def on_estop(reply: zenoh.Reply) -> None:
+                with lock:
+                    counts["ok" if reply.ok is not None else "refused"] += 1
+
+            estops = 0
+            goal = orjson.dumps({"x_m": 30.0, "y_m": 0.0})
+            for i in range(FLOOD_GOALS):
+                session.get("nfdrive/r1/cmd/goal", lambda reply: None, payload=goal, timeout=5.0)
+                if i % 100 == 99:
+                    estops += 1
+                    session.get(
+                        "nfdrive/r1/cmd/estop",
+                        zenoh.handlers.Callback(on_estop, answered.release),
+                        timeout=5.0,
+                    )
+            for _ in range(estops):
+                answered.acquire(timeout=10.0)
+            counts["none"] = estops - counts["ok"] - counts["refused"]
+            results["goal_flood_estops"] = counts
+            ask(session, "cmd/reset", 10.0)
+            ask(session, "cmd/resume")
+
+            memory["before"] = rss_kib(daemon.pid)
+            big = b'{"pad": "' + b"a" * (30 * 1024 * 1024) + b'"}'
+            for _ in range(20):
+                for _reply in session.get("nfdrive/r1/status", payload=big, timeout=3.0):
+                    pass
+            time.sleep(1.0)
+            memory["after"] = rss_kib(daemon.pid)
+            results["memory_kib"] = memory
+        finally:
+            if attacker is not None:
+                os.kill(attacker.pid, signal.SIGKILL)
+                attacker.wait()
+            session.close()  # type: ignore[no-untyped-call]
+            daemon.send_signal(signal.SIGTERM)
+            daemon.wait(timeout=20)
+    for case in ("quiet", "10MB_status_flood"):
+        r = results[case]
+        ms = np.asarray(r["estop_ms"])
+        print(
+            f"{case:>18}: e-stop to state median {np.median(ms):6.1f} ms, max {ms.max():6.1f} ms "
+            f"({ms.size} samples); missed slots {r['missed']} of {r['slots']}"
+        )
+    print(f"goal flood: e-stops {results['goal_flood_estops']}")
+    mib = {k: v["VmRSS"] / 1024 for k, v in results["memory_kib"].items()}
+    peak = results["memory_kib"]["after"]["VmHWM"] / 1024
+    print(
+        f"RSS: {mib['start']:.0f} MiB at start, {mib['before']:.0f} MiB after the floods, "
+        f"{mib['after']:.0f} MiB after 20 x 30 MB, peak {peak:.0f} MiB"
+    )
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
