@@ -264,8 +264,11 @@ class DaemonTokens:
         self._zids: dict[str, set[str]] = {}
         self._on_change = on_change
         self._closed = False
+        # A direct callback (on Zenoh's thread, it only updates a set): zenoh-python's default
+        # runs a Python thread per callback, which keeps the interpreter from exiting while
+        # the subscriber is declared.
         self._subscriber = session.liveliness().declare_subscriber(
-            key_expr, self._on_token, history=True
+            key_expr, zenoh.handlers.Callback(self._on_token, indirect=False), history=True
         )
 
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -337,7 +340,9 @@ class Fleet:
         self.only = set(only)
         self._lock = threading.Lock()
         self._robots: dict[str, RobotView] = {}
-        self._state_sub = session.declare_subscriber("nfdrive/*/state", self._on_state)
+        self._state_sub = session.declare_subscriber(
+            "nfdrive/*/state", zenoh.handlers.Callback(self._on_state, indirect=False)
+        )
         self.tokens = DaemonTokens(session, ALIVE_PATTERN, self._on_alive)
 
     def _robot_id(self, key: str) -> str | None:

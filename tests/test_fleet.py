@@ -1,90 +1,102 @@
-"""A fleet through one router, in separate processes on loopback."""
+"""A fleet through one router with access control on, in separate processes on loopback."""
 
 from __future__ import annotations
 
 import signal
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
-from nfdrive.client import Fleet, Robot, open_session
+import pytest
+
+from nfdrive.client import DaemonUnreachableError, Fleet, Robot
 from nfdrive.io.mcap_read import read_log
 
-from .daemon_helpers import Process, daemon, free_port, wait_for, wait_ready, write_config
-
-CLIENT = """
-[zenoh]
-mode = "client"
-listen = []
-connect = ["{router}"]
-"""
+from .daemon_helpers import (
+    PASSWORDS,
+    Process,
+    client_config,
+    daemon,
+    free_port,
+    raw_session,
+    router,
+    wait_for,
+    wait_ready,
+)
 
 
 def test_three_daemons_one_router_monitor_sees_one_vanish(tmp_path: Path) -> None:
-    router = f"tcp/127.0.0.1:{free_port()}"
-    router_process = Process(["router", "--listen", router], tmp_path / "router.out")
-    try:
-        configs = {
-            rid: write_config(tmp_path, f"{rid}.toml", CLIENT.format(router=router), robot_id=rid)
-            for rid in ("r1", "r2", "r3")
-        }
-        with (
-            daemon(tmp_path, configs["r1"], name="r1"),
-            daemon(tmp_path, configs["r2"], name="r2") as r2,
-            daemon(tmp_path, configs["r3"], name="r3"),
-        ):
-            session = open_session([router])
-            fleet = Fleet(session)
-            try:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    configs = {rid: client_config(tmp_path, rid, endpoint, acl=True) for rid in ("r1", "r2", "r3")}
+    with (
+        router(tmp_path, endpoint, acl=True),
+        daemon(tmp_path, configs["r1"], name="r1"),
+        daemon(tmp_path, configs["r2"], name="r2") as r2,
+        daemon(tmp_path, configs["r3"], name="r3"),
+        ExitStack() as stack,
+    ):
+        session = raw_session(endpoint, "viewer")
+        stack.callback(session.close)
+        fleet = Fleet(session)
+        stack.callback(fleet.close)
+        operator = Robot("r1", connect=[endpoint], user="operator", password=PASSWORDS["operator"])
+        stack.callback(operator.close)
+        viewer = Robot("r1", session=session, timeout_s=1.0)
+        stack.callback(viewer.close)
+        wait_ready(operator, 30.0)  # the router is up: a client session can open now
+        # A viewer claiming to be r2: a token shaped like a daemon's.
+        stranger = raw_session(endpoint, "viewer", mode="client")
+        stack.callback(stranger.close)
+        token = stranger.liveliness().declare_token("nfdrive/r2/alive/0123456789abcdef")
+        stack.callback(token.undeclare)
 
-                def alive() -> list[str]:
-                    return sorted(v.robot_id for v in fleet.robots() if v.alive)
+        def alive() -> list[str]:
+            return sorted(v.robot_id for v in fleet.robots() if v.alive)
 
-                wait_for(lambda: alive() == ["r1", "r2", "r3"], 30.0, "three robots")
-                monitor = Process(
-                    ["monitor", "--connect", router, "--duration", "3", "--period", "1"],
-                    tmp_path / "monitor.out",
-                )
-                assert monitor.wait(30.0) == 0
-                table = monitor.output()
-                monitor.end()
-                for rid in ("r1", "r2", "r3"):
-                    assert f"\n{rid} " in table, table
-                r2.signal(signal.SIGKILL)
-                wait_for(lambda: alive() == ["r1", "r3"], 15.0, "r2 to vanish")
-                assert [v.alive for v in fleet.robots() if v.robot_id == "r2"] == [False]
-            finally:
-                fleet.close()
-                session.close()  # type: ignore[no-untyped-call]
-    finally:
-        router_process.end()
+        wait_for(lambda: alive() == ["r1", "r2", "r3"], 30.0, "three robots")
+        viewing = ["--user", "viewer", "--password", PASSWORDS["viewer"]]
+        monitor = Process(
+            ["monitor", "--connect", endpoint, "--duration", "3", "--period", "1", *viewing],
+            tmp_path / "monitor.out",
+        )
+        assert monitor.wait(30.0) == 0
+        table = monitor.output()
+        monitor.end()
+        for rid in ("r1", "r2", "r3"):
+            assert f"\n{rid} " in table, table
+        # Roles hold through the router: the operator commands, the viewer only watches.
+        operator.set_goal(10.0, 10.0)
+        wait_for(lambda: viewer.status()["goal"]["x_m"] == 10.0, 5.0, "the operator's goal")
+        with pytest.raises(DaemonUnreachableError):
+            viewer.estop()
+        assert viewer.status()["mode"] == "moving"
+        r2.signal(signal.SIGKILL)
+        # Gone when its own token goes: the stranger's was never let through.
+        wait_for(lambda: alive() == ["r1", "r3"], 15.0, "r2 to vanish")
+        assert [v.alive for v in fleet.robots() if v.robot_id == "r2"] == [False]
 
 
 def test_robot_keeps_driving_while_the_router_is_down(tmp_path: Path) -> None:
-    router = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "r1.mcap"
-    config = write_config(tmp_path, "r1.toml", CLIENT.format(router=router))
-    first = Process(["router", "--listen", router], tmp_path / "router1.out")
-    try:
-        with daemon(tmp_path, config, "--log", str(log)) as process:
-            robot = Robot("r1", connect=[router])
-            try:
-                wait_ready(robot, 30.0)
-                before = robot.state()
-                first.end()  # the router dies mid-run
-                time.sleep(3.0)
-                second = Process(["router", "--listen", router], tmp_path / "router2.out")
-                try:
-                    wait_for(lambda: _state_or_none(robot) is not None, 30.0, "reconnection")
-                    after = robot.state()
-                finally:
-                    process.signal(signal.SIGTERM)
-                    process.wait(10.0)
-                    robot.close()
-                    second.end()
-            finally:
-                robot.close()
-    finally:
-        first.end()
+    config = client_config(tmp_path, "r1", endpoint, acl=True)
+    with (
+        router(tmp_path, endpoint, acl=True, name="router1") as first,
+        daemon(tmp_path, config, "--log", str(log)) as process,
+    ):
+        robot = Robot("r1", connect=[endpoint], user="viewer", password=PASSWORDS["viewer"])
+        try:
+            wait_ready(robot, 30.0)
+            before = robot.state()
+            first.end()  # the router dies mid-run
+            time.sleep(3.0)
+            with router(tmp_path, endpoint, acl=True, name="router2"):
+                wait_for(lambda: _state_or_none(robot) is not None, 30.0, "reconnection")
+                after = robot.state()
+                process.signal(signal.SIGTERM)
+                process.wait(10.0)
+        finally:
+            robot.close()
     # The robot drove on while nobody could see it: the log has every tick.
     assert after["tick"] > before["tick"] + 100
     data = read_log(log)
@@ -96,8 +108,6 @@ def test_robot_keeps_driving_while_the_router_is_down(tmp_path: Path) -> None:
 
 
 def _state_or_none(robot: Robot) -> dict[str, object] | None:
-    from nfdrive.client import DaemonUnreachableError
-
     try:
         return robot.state(timeout_s=0.5)
     except DaemonUnreachableError:

@@ -285,8 +285,15 @@ class ZenohLink:
             for name in TELEMETRY
         }
         self._sent = dict.fromkeys(TELEMETRY, 0)
+        # Direct callbacks (not zenoh-python's default of a Python thread fed by a 256-query
+        # channel per queryable): each query is handled on the Zenoh thread that received it,
+        # so an e-stop waits in no channel behind a flood of goals, and no query is held
+        # in memory beyond the one being answered.
         self._queryables = [
-            session.declare_queryable(f"{self.prefix}/{name}", self._on_query(name))
+            session.declare_queryable(
+                f"{self.prefix}/{name}",
+                zenoh.handlers.Callback(self._on_query(name), indirect=False),
+            )
             for name in QUERIES
         ]
         self.zid = str(session.zid())
