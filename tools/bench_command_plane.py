@@ -8,7 +8,8 @@ at 50 Hz so that an e-stop shows within a tick) and reports
   sends 10 MB payloads to ``status`` as fast as its link takes them;
 * the loop's missed slots (``overruns``/``skipped``, from the daemon's own clock: slots elapsed
   on its ``stamp_ns`` minus ticks run) in each case;
-* a goal flood (5000 goals at once, an e-stop after every 100): e-stops answered ok / refused;
+* a goal flood (3 processes sending goals as fast as they can, 200 e-stops meanwhile, one
+  every 20 ms): e-stops answered ok / refused / not at all;
 * the daemon's RSS before and after 20 queries of 30 MB, and its peak (VmHWM).
 
 Only raw Zenoh calls on exact keys, so the same script measures an older daemon too::
@@ -36,8 +37,9 @@ import orjson
 import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
-#: Goals sent at once in the flood case, with an e-stop after every 100.
-FLOOD_GOALS = 5000
+#: Processes sending goals as fast as they can in the flood case, and e-stops sent meanwhile.
+FLOODERS = 3
+FLOOD_ESTOPS = 200
 
 ATTACKER = r"""
 import json, sys, time, zenoh
@@ -52,6 +54,20 @@ print("ready", flush=True)
 while True:
     session.get(sys.argv[2], lambda reply: None, payload=payload, timeout=2.0)
     time.sleep(0.02)
+"""
+
+FLOODER = r"""
+import json, sys, zenoh
+config = zenoh.Config()
+config.insert_json5("mode", '"peer"')
+config.insert_json5("scouting/multicast/enabled", "false")
+config.insert_json5("listen/endpoints", "[]")
+config.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+session = zenoh.open(config)
+goal = json.dumps({"x_m": 30.0, "y_m": 0.0}).encode()
+print("ready", flush=True)
+while True:
+    session.get("nfdrive/r1/cmd/goal", lambda reply: None, payload=goal, timeout=5.0)
 """
 
 
@@ -195,29 +211,32 @@ def main() -> None:
             attacker.wait()
             attacker = None
 
+            flooders = [
+                subprocess.Popen(
+                    [sys.executable, "-c", FLOODER, endpoint], stdout=subprocess.PIPE, text=True
+                )
+                for _ in range(FLOODERS)
+            ]
+            for flooder in flooders:
+                assert flooder.stdout is not None
+                flooder.stdout.readline()
+            time.sleep(1.0)
             counts = {"ok": 0, "refused": 0, "none": 0}
-            lock = threading.Lock()
-            answered = threading.Semaphore(0)
-
-            def on_estop(reply: zenoh.Reply) -> None:
-                with lock:
-                    counts["ok" if reply.ok is not None else "refused"] += 1
-
-            estops = 0
-            goal = orjson.dumps({"x_m": 30.0, "y_m": 0.0})
-            for i in range(FLOOD_GOALS):
-                session.get("nfdrive/r1/cmd/goal", lambda reply: None, payload=goal, timeout=5.0)
-                if i % 100 == 99:
-                    estops += 1
-                    session.get(
-                        "nfdrive/r1/cmd/estop",
-                        zenoh.handlers.Callback(on_estop, answered.release),
-                        timeout=5.0,
-                    )
-            for _ in range(estops):
-                answered.acquire(timeout=10.0)
-            counts["none"] = estops - counts["ok"] - counts["refused"]
-            results["goal_flood_estops"] = counts
+            refusals: list[str] = []
+            for _ in range(FLOOD_ESTOPS):
+                answer = ask(session, "cmd/estop", 5.0)
+                if answer is None:
+                    counts["none"] += 1
+                elif answer.get("ok"):
+                    counts["ok"] += 1
+                else:
+                    counts["refused"] += 1
+                    refusals.append(str(answer.get("error")))
+                time.sleep(0.02)
+            for flooder in flooders:
+                os.kill(flooder.pid, signal.SIGKILL)
+                flooder.wait()
+            results["goal_flood_estops"] = {**counts, "refusals": sorted(set(refusals))}
             ask(session, "cmd/reset", 10.0)
             ask(session, "cmd/resume")
 
