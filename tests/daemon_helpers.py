@@ -4,6 +4,7 @@ them as an outside tester would, with a raw Zenoh session."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import orjson
+import pytest
 import zenoh
 
 from nfdrive.client import DaemonUnreachableError, Robot, open_session
@@ -167,15 +169,18 @@ def client_config(tmp_path: Path, robot_id: str, router: str, *, acl: bool) -> P
 
 
 @contextmanager
-def router(tmp_path: Path, endpoint: str, *, acl: bool, name: str = "router") -> Iterator[Process]:
-    """``nfdrive router`` on ``endpoint``, with the fleet's ACL (:data:`ROUTER_ACL`) if ``acl``;
-    ended by PID on exit."""
+def router(
+    tmp_path: Path, endpoint: str, *, acl: bool, name: str = "router", extra: str = ""
+) -> Iterator[Process]:
+    """``nfdrive router`` on ``endpoint``, with the fleet's ACL (:data:`ROUTER_ACL`) if ``acl``
+    and ``extra`` keys in its ``[zenoh]`` table; ended by PID on exit."""
     args = ["router", "--listen", endpoint]
-    if acl:
+    if acl or extra:
+        table = f'[zenoh]\nlisten = ["{endpoint}"]\n'
+        if acl:
+            table = ROUTER_ACL.format(endpoint=endpoint, credentials=write_credentials(tmp_path))
         config = tmp_path / f"{name}.toml"
-        config.write_text(
-            ROUTER_ACL.format(endpoint=endpoint, credentials=write_credentials(tmp_path))
-        )
+        config.write_text(table + extra)
         args.insert(1, str(config))
     process = Process(args, tmp_path / f"{name}.out")
     try:
@@ -259,3 +264,59 @@ def rss_kib(pid: int) -> dict[str, int]:
         if name in ("VmRSS", "VmHWM"):
             fields[name] = int(value.split()[0])
     return fields
+
+
+def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
+    """A throwaway CA and a server certificate for 127.0.0.1, made with the openssl CLI."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
+
+    run(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=nfdrive-test-ca",
+    )
+    run(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+        "-subj",
+        "/CN=localhost",
+    )
+    (folder / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    run(
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "server.pem",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+    )
+    return folder / "ca.pem", folder / "server.pem", folder / "server.key"

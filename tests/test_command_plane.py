@@ -494,3 +494,46 @@ def test_without_the_daemon_the_client_believes_no_impostor() -> None:
     finally:
         robot.close()
         impostor.close()
+
+
+DAEMON_TABLES = {
+    'mode = "client"\nlisten = []\nconnect = ["tcp/127.0.0.1:7447"]\n'
+    'credentials_file = "c.txt"\noperators = ["operator"]\n': (
+        "zenoh.operators: expected no roles on a client daemon (its router enforces them)"
+    ),
+    'daemons = ["r1"]\n': "zenoh.daemons: only for nfdrive router",
+    "max_payload_bytes = 10\n": (
+        "zenoh.max_payload_bytes: expected a size in [1024, 16777216] bytes, got 10"
+    ),
+    'credentials_file = "c.txt"\nviewers = ["a b"]\n': "zenoh.viewers: expected names of",
+}
+ROUTER_TABLES = {
+    '[zenoh]\nmode = "peer"\n': 'zenoh.mode: expected "router" (or nothing), got "peer"',
+    '[zenoh]\ncredentials_file = "c.txt"\noperators = ["operator"]\n': (
+        "zenoh.daemons: expected the users that are daemons when operators or viewers are set"
+    ),
+    '[service]\nrobot_id = "r1"\n': "service: unknown key (a router's config has [zenoh] only)",
+}
+
+
+@pytest.mark.parametrize(("table", "message"), DAEMON_TABLES.items())
+def test_a_bad_zenoh_table_is_refused_naming_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, message: str
+) -> None:
+    from nfdrive.cli import main
+
+    config = write_config(tmp_path, "bad.toml", "[zenoh]\n" + table)
+    assert main(["check", str(config)]) == 2
+    assert f"{config}: {message}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("text", "message"), ROUTER_TABLES.items())
+def test_a_bad_router_config_is_refused_naming_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    from nfdrive.cli import main
+
+    config = tmp_path / "router.toml"
+    config.write_text(text)
+    assert main(["router", str(config), "--duration", "0.1"]) == 2
+    assert f"{config}: {message}" in capsys.readouterr().err

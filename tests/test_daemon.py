@@ -11,7 +11,15 @@ from mcap.reader import make_reader
 
 from nfdrive.client import CommandRefusedError, DaemonUnreachableError, Robot
 
-from .daemon_helpers import acl_config, daemon, free_port, wait_for, wait_ready, write_config
+from .daemon_helpers import (
+    acl_config,
+    daemon,
+    free_port,
+    make_certificates,
+    wait_for,
+    wait_ready,
+    write_config,
+)
 
 
 @pytest.fixture
@@ -209,65 +217,6 @@ listen = ["{endpoint}"]
 tls_certificate = "{cert}"
 tls_private_key = "{key}"
 """
-
-
-def make_certificates(folder: Path) -> tuple[Path, Path, Path]:
-    """A throwaway CA and a server certificate for 127.0.0.1, made with the openssl CLI."""
-    import shutil
-    import subprocess
-
-    if shutil.which("openssl") is None:
-        pytest.skip("openssl is not installed")
-
-    def run(*args: str) -> None:
-        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
-
-    run(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        "ca.key",
-        "-out",
-        "ca.pem",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=nfdrive-test-ca",
-    )
-    run(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        "server.key",
-        "-out",
-        "server.csr",
-        "-subj",
-        "/CN=localhost",
-    )
-    (folder / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
-    run(
-        "x509",
-        "-req",
-        "-in",
-        "server.csr",
-        "-CA",
-        "ca.pem",
-        "-CAkey",
-        "ca.key",
-        "-CAcreateserial",
-        "-out",
-        "server.pem",
-        "-days",
-        "2",
-        "-extfile",
-        "ext.cnf",
-    )
-    return folder / "ca.pem", folder / "server.pem", folder / "server.key"
 
 
 def test_tls_endpoint_needs_the_ca(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from .daemon_helpers import (
     client_config,
     daemon,
     free_port,
+    make_certificates,
     raw_session,
     router,
     wait_for,
@@ -105,6 +106,35 @@ def test_robot_keeps_driving_while_the_router_is_down(tmp_path: Path) -> None:
     assert data.ticks > 0
     assert float(data.x_m[outage][-1] - data.x_m[outage][0]) > 5.0
     print(f"overruns during the run: {int(data.overruns[-1])} in {data.ticks} ticks")
+
+
+def test_a_fleet_over_tls_with_access_control(tmp_path: Path) -> None:
+    ca, cert, key = make_certificates(tmp_path)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    tls = f'tls_certificate = "{cert}"\ntls_private_key = "{key}"\n'
+    config = client_config(tmp_path, "r1", endpoint, acl=True)
+    config.write_text(config.read_text() + f'tls_root_ca = "{ca}"\n')
+    with (
+        router(tmp_path, endpoint, acl=True, extra=tls),
+        daemon(tmp_path, config),
+        ExitStack() as stack,
+    ):
+        operator = Robot(
+            "r1",
+            connect=[endpoint],
+            user="operator",
+            password=PASSWORDS["operator"],
+            tls_root_ca=str(ca),
+        )
+        stack.callback(operator.close)
+        untrusted = Robot("r1", connect=[endpoint], user="operator", password=PASSWORDS["operator"])
+        stack.callback(untrusted.close)
+        assert wait_ready(operator, 30.0)["lifecycle"] == "active"
+        operator.set_goal(10.0, 10.0)
+        wait_for(lambda: operator.status()["goal"]["x_m"] == 10.0, 5.0, "the operator's goal")
+        untrusted.timeout_s = 1.0
+        with pytest.raises(DaemonUnreachableError):
+            untrusted.status()
 
 
 def _state_or_none(robot: Robot) -> dict[str, object] | None:
