@@ -23,7 +23,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,56 +36,46 @@ import orjson
 import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # the raw client and /proc reader of the daemon tests
+from tests.daemon_helpers import free_port, raw_session, rss_kib  # noqa: E402
+
 #: Processes sending goals as fast as they can in the flood case, and e-stops sent meanwhile.
 FLOODERS = 3
 FLOOD_ESTOPS = 200
 
-ATTACKER = r"""
-import json, sys, time, zenoh
-config = zenoh.Config()
-config.insert_json5("mode", '"peer"')
-config.insert_json5("scouting/multicast/enabled", "false")
-config.insert_json5("listen/endpoints", "[]")
-config.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-session = zenoh.open(config)
-payload = b'{"pad": "' + b"a" * (10 * 1024 * 1024) + b'"}'
-print("ready", flush=True)
-while True:
-    session.get(sys.argv[2], lambda reply: None, payload=payload, timeout=2.0)
-    time.sleep(0.02)
-"""
-
-FLOODER = r"""
-import json, sys, zenoh
-config = zenoh.Config()
-config.insert_json5("mode", '"peer"')
-config.insert_json5("scouting/multicast/enabled", "false")
-config.insert_json5("listen/endpoints", "[]")
-config.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-session = zenoh.open(config)
-goal = json.dumps({"x_m": 30.0, "y_m": 0.0}).encode()
-print("ready", flush=True)
-while True:
-    session.get("nfdrive/r1/cmd/goal", lambda reply: None, payload=goal, timeout=5.0)
-"""
+#: Sent by the ``attack`` role, as fast as its link takes it.
+ATTACK_PAYLOAD_BYTES = 10 * 1024 * 1024
 
 
-def free_port() -> int:
-    """A free TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+def attack(endpoint: str) -> None:
+    """The ``attack`` role (its own process): 10 MB payloads to ``status``, one every 20 ms."""
+    session = raw_session(endpoint)
+    payload = b'{"pad": "' + b"a" * ATTACK_PAYLOAD_BYTES + b'"}'
+    print("ready", flush=True)
+    while True:
+        session.get("nfdrive/r1/status", lambda reply: None, payload=payload, timeout=2.0)
+        time.sleep(0.02)
 
 
-def open_raw(endpoint: str) -> zenoh.Session:
-    """A peer session that listens nowhere and connects to ``endpoint`` only."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(config)
+def flood(endpoint: str) -> None:
+    """The ``flood`` role (its own process): goals as fast as it can send them."""
+    session = raw_session(endpoint)
+    goal = orjson.dumps({"x_m": 30.0, "y_m": 0.0})
+    print("ready", flush=True)
+    while True:
+        session.get("nfdrive/r1/cmd/goal", lambda reply: None, payload=goal, timeout=5.0)
+
+
+def start_role(role: str, endpoint: str) -> subprocess.Popen[str]:
+    """This script in another process, in ``role``, once it is connected."""
+    process = subprocess.Popen(
+        [sys.executable, __file__, "--role", role, "--endpoint", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert process.stdout is not None
+    process.stdout.readline()
+    return process
 
 
 class Watch:
@@ -155,20 +144,16 @@ def estop_latencies(session: zenoh.Session, watch: Watch, samples: int) -> list[
     return out
 
 
-def rss_kib(pid: int) -> dict[str, int]:
-    fields = {}
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        name, _, value = line.partition(":")
-        if name in ("VmRSS", "VmHWM"):
-            fields[name] = int(value.split()[0])
-    return fields
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=20)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--role", choices=["attack", "flood"], help=argparse.SUPPRESS)
+    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.role is not None:
+        (attack if args.role == "attack" else flood)(args.endpoint)
+        return
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -183,7 +168,7 @@ def main() -> None:
             stderr=subprocess.DEVNULL,
         )
         attacker: subprocess.Popen[str] | None = None
-        session = open_raw(endpoint)
+        session = raw_session(endpoint)
         try:
             watch = Watch(session)
             watch.latest()
@@ -195,13 +180,7 @@ def main() -> None:
             slots, missed = missed_slots(before, watch.latest(), period_ns)
             results["quiet"] = {"estop_ms": quiet, "slots": slots, "missed": missed}
 
-            attacker = subprocess.Popen(
-                [sys.executable, "-c", ATTACKER, endpoint, "nfdrive/r1/status"],
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            assert attacker.stdout is not None
-            attacker.stdout.readline()
+            attacker = start_role("attack", endpoint)
             time.sleep(1.0)
             before = watch.latest()
             attacked = estop_latencies(session, watch, args.samples)
@@ -211,15 +190,7 @@ def main() -> None:
             attacker.wait()
             attacker = None
 
-            flooders = [
-                subprocess.Popen(
-                    [sys.executable, "-c", FLOODER, endpoint], stdout=subprocess.PIPE, text=True
-                )
-                for _ in range(FLOODERS)
-            ]
-            for flooder in flooders:
-                assert flooder.stdout is not None
-                flooder.stdout.readline()
+            flooders = [start_role("flood", endpoint) for _ in range(FLOODERS)]
             time.sleep(1.0)
             counts = {"ok": 0, "refused": 0, "none": 0}
             refusals: list[str] = []
