@@ -122,8 +122,10 @@ def run_battery(operator: zenoh.Session, viewer: zenoh.Session, pid: int) -> Rep
     """The battery: ``operator`` sends commands, ``viewer`` the abuse a reader can send."""
     report = Report()
     robot = Robot("r1", session=operator)
+    watcher = Robot("r1", session=viewer)
     try:
         wait_ready(robot)
+        wait_ready(watcher)  # both sessions connected (they opened before the daemon listened)
         wait_for(lambda: robot.state()["mode"] == "moving", 10.0, "the robot to move")
         report.state_before = robot.state()
         Path(f"/proc/{pid}/clear_refs").write_text("5")  # the peak (VmHWM) starts from now
@@ -174,6 +176,7 @@ def run_battery(operator: zenoh.Session, viewer: zenoh.Session, pid: int) -> Rep
         report.resumed = True
     finally:
         robot.close()
+        watcher.close()
     return report
 
 

@@ -92,8 +92,10 @@ class ZenohSettings:
     ``credentials_file`` (lines of ``user:password``) lists who may connect to it; when
     ``operators`` or ``viewers`` are set an ACL denies everything by default and gives each role
     its rights (:mod:`nfdrive.io.zenoh_access`). A client daemon has no roles of its own: its
-    router enforces them. ``daemons`` is for ``nfdrive router`` only: the users that are
-    daemons, each the robot of the same id.
+    router enforces them (usrpwd authenticates only the connecting side, so the daemon could
+    not even tell its router by name: ``recv_open_syn`` in Zenoh's ``auth/usrpwd.rs``).
+    ``daemons`` is for ``nfdrive router`` only: the users that are daemons, each the robot of
+    the same id.
 
     Input bounds: a query payload over ``max_payload_bytes`` is refused unread; Zenoh drops a
     message over ``max_message_bytes`` (16 times that) while reassembling it.

@@ -14,9 +14,11 @@ overruns, or on a :class:`VirtualClock` as fast as the CPU goes, deterministic f
 Lifecycle: UNCONFIGURED -> INACTIVE (driver configured) -> ACTIVE (commanding) -> STOPPED at
 the end; FAULT when a driver fails or data goes stale: the command is zero at once and stays
 zero. Recovery is explicit and never moves the robot by itself: ``cmd/reset`` clears the fault
-(and the e-stop latch) and leaves the robot stopped; ``cmd/resume`` (or a new goal) moves it.
-A fault whose cause persists (data still stale) comes back on the next tick. A fault of the
-driver itself cannot be reset here: restart the daemon.
+(and the e-stop latch), starting a faulted driver again, and leaves the robot stopped; it is
+answered once that has been tried. ``cmd/resume`` (or a new goal) moves it; a resume while
+latched or faulted is refused with the reason. A fault whose cause persists (data still stale)
+comes back on the next tick. The e-stop is latched by the desk on the caller's thread and
+applied at the start of the next tick, before any queued command.
 
 With Zenoh on (``nfdrive run``), state and telemetry go out through :class:`ZenohLink` and
 commands come in through :class:`CommandDesk`, both off the control thread.
@@ -321,7 +323,8 @@ class Service(ServiceCore):
 
     def _reset(self, command: Command, now_ns: int) -> str | None:
         """Clear the e-stop latch and a fault, restarting a faulted driver; the robot stays
-        stopped. Returns why not, if it could not: then nothing changed."""
+        stopped. Returns why not, if it could not: then the latch and the fault stay (the fault
+        naming the failed restart)."""
         if command.estops != self.desk.estops:
             return "an e-stop latched after this reset was sent: send cmd/reset again"
         if self.driver.state is DriverState.FAULT:
