@@ -101,8 +101,18 @@ class Robot:
             else open_session(connect, user=user, password=password, tls_root_ca=tls_root_ca)
         )
         self.daemons = DaemonTokens(self.session, f"{self.prefix}/alive/*")
-        #: Replies and samples dropped because they did not come from the daemon.
-        self.dropped = 0
+        self._dropped = 0
+        self._dropped_lock = threading.Lock()
+
+    @property
+    def dropped(self) -> int:
+        """Replies and samples dropped: not from the daemon, or not JSON."""
+        with self._dropped_lock:
+            return self._dropped
+
+    def _drop(self) -> None:
+        with self._dropped_lock:
+            self._dropped += 1
 
     # -- commands ------------------------------------------------------------------------------
     def set_goal(self, x_m: float, y_m: float, tolerance_m: float | None = None) -> dict[str, Any]:
@@ -157,6 +167,7 @@ class Robot:
             if isinstance(request, bytes)
             else (None if request is None else orjson.dumps(request))
         )
+        deadline = time.monotonic() + timeout
         if not self.daemons.wait(timeout):
             raise DaemonUnreachableError(f"{self.robot_id}: no daemon alive within {timeout} s")
         # Every queryable on the key, every reply: Zenoh's default target and consolidation
@@ -164,14 +175,14 @@ class Robot:
         replies = self.session.get(
             f"{self.prefix}/{name}",
             payload=payload,
-            timeout=timeout,
+            timeout=max(deadline - time.monotonic(), 0.001),
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.ConsolidationMode.NONE,
         )
         for reply in replies:
             replier = reply.replier_id
             if replier is None or str(replier.zid) not in self.daemons.zids():
-                self.dropped += 1
+                self._drop()
                 continue
             if reply.ok is not None:
                 answer: dict[str, Any] = orjson.loads(reply.ok.payload.to_bytes())
@@ -211,12 +222,12 @@ class Robot:
 
         def on_sample(sample: zenoh.Sample) -> None:
             if not self.daemons.sent(sample):
-                self.dropped += 1
+                self._drop()
                 return
             try:
                 message = orjson.loads(sample.payload.to_bytes())
             except orjson.JSONDecodeError:
-                self.dropped += 1
+                self._drop()
                 return
             callback(message)
 

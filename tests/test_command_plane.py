@@ -7,6 +7,7 @@ run the daemon as its own process on loopback and talk to it with raw Zenoh sess
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Iterator
@@ -155,8 +156,9 @@ class ScriptedDriver(SimPlanarDriver):
 
 
 @contextmanager
-def running_service() -> Iterator[tuple[Service, list[EventRecord]]]:
-    """The default robot on the real-time clock in a thread, with the scripted driver."""
+def running_service(listen: str | None = None) -> Iterator[tuple[Service, list[EventRecord]]]:
+    """The default robot on the real-time clock in a thread, with the scripted driver; on
+    Zenoh, listening on ``listen``, if given."""
 
     class Driver(ScriptedDriver):
         holding = threading.Event()
@@ -165,12 +167,17 @@ def running_service() -> Iterator[tuple[Service, list[EventRecord]]]:
         fault_now = threading.Event()
 
     config = load_config(DEFAULT_CONFIG)
+    if listen is not None:
+        config = dataclasses.replace(
+            config, zenoh=dataclasses.replace(config.zenoh, listen=(listen,))
+        )
     events: list[EventRecord] = []
     service = Service(
         config,
         MonotonicClock(),
         driver=Driver(config.driver_options, config.robot),
         on_event=events.append,
+        zenoh=listen is not None,
     )
     runner = threading.Thread(target=lambda: service.run(60.0))
     runner.start()
@@ -249,6 +256,25 @@ def test_the_estop_is_applied_before_anything_queued_and_outranks_an_earlier_res
         time.sleep(0.2)
         assert mode(service) is Mode.ESTOP
         assert service.desk.estop_latched
+
+
+def test_an_answer_the_loop_gives_too_late_is_no_answer_and_the_command_still_applies() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with running_service(endpoint) as (service, _):
+        cls = driver_class(service)
+        robot = Robot("r1", connect=[endpoint])
+        try:
+            wait_ready(robot)
+            robot.estop()
+            cls.holding.set()
+            assert cls.held.wait(5.0)  # the loop is held: the reset waits for it
+            with pytest.raises(DaemonUnreachableError, match=r"no answer within 0\.5 s"):
+                robot.reset(timeout_s=0.5)  # Zenoh's own "Timeout" is not the daemon's error
+            cls.release.set()
+            wait_for(lambda: not service.desk.estop_latched, 5.0, "the reset to apply")
+            assert robot.reset()["ok"] is True  # a second reset: nothing latched, answered ok
+        finally:
+            robot.close()
 
 
 # -- the daemon on loopback, probed with raw sessions ----------------------------------------
