@@ -9,7 +9,10 @@ A backend **must** implement:
 A backend **may** implement:
     ``_configure()``, ``_activate()``, ``_deactivate()``, ``_close()`` (each defaults to nothing),
     ``_reset()`` (recovery from a fault by the device's start-up; without it the service replaces
-    a faulted driver by a new instance), and call ``_report_fault(exc)`` from its threads.
+    a faulted driver by a new instance), and call ``_report_fault(exc)`` from its threads;
+    ``authority_lost()`` (a device that someone else can take over: the service stops and
+    faults while it answers), ``diagnostics()`` (its counters, for the service's diagnostics
+    and log), and call ``_warn(text)`` for what the operator should know but that stops nothing.
 
 Lifecycle (ros2_control's hardware lifecycle)::
 
@@ -25,6 +28,7 @@ silently. ``close()`` is idempotent and the driver is a context manager.
 from __future__ import annotations
 
 import enum
+import logging
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -33,6 +37,9 @@ from typing import Any, Generic, Self, TypeVar
 
 from nfdrive.errors import DriverError, DriverOperationError, DriverStateError
 from nfdrive.interfaces import Goal2D, WorldGeometry
+
+#: Where drivers' warnings go (besides the service's events): stderr when nothing is set up.
+log = logging.getLogger("nfdrive.drivers")
 
 ObsT = TypeVar("ObsT")
 CmdT = TypeVar("CmdT")
@@ -61,6 +68,7 @@ class Driver(ABC, Generic[ObsT, CmdT]):
         self._state = DriverState.UNCONFIGURED
         self._fault: BaseException | None = None
         self._lock = threading.Lock()
+        self._warnings: list[str] = []
 
     # -- lifecycle -------------------------------------------------------------------------
     @property
@@ -170,6 +178,32 @@ class Driver(ABC, Generic[ObsT, CmdT]):
     def check_config(cls, config: Any) -> None:
         """Validate the options beyond their types, without touching hardware (``nfdrive
         check``): e.g. that referenced files load. Raises ConfigError; may be overridden."""
+
+    # -- what the service consults every tick ----------------------------------------------
+    def authority_lost(self) -> str | None:
+        """Why the device does not take our commands now, or took them away since the last
+        call (a pilot's mode change, a disarm, the device's own failsafe), else None.
+
+        The service stops and faults while this is not None; motion needs ``cmd/reset`` and
+        ``cmd/resume`` after it. Devices nobody else can command return None (the default)."""
+        return None
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        """The backend's counters and health (bad frames, refused requests, ...), for the
+        service's ``diagnostics`` and log; empty by default."""
+        return {}
+
+    def take_warnings(self) -> list[str]:
+        """The warnings reported since the last call (oldest first), for the service's events."""
+        with self._lock:
+            warnings, self._warnings = self._warnings, []
+        return warnings
+
+    def _warn(self, text: str) -> None:
+        """Something the operator should know that stops nothing (any thread)."""
+        log.warning("nfdrive: %s: warning: %s", self.name, text)
+        with self._lock:
+            self._warnings.append(text)
 
     # -- what a backend may know of its world ----------------------------------------------
     def suggested_goal(self) -> Goal2D | None:

@@ -47,6 +47,11 @@ class RangeScan:
     ``angles_rad`` are beam directions relative to the robot's heading (any number, any order);
     ``ranges_m`` the measured distance per beam, ``inf`` where nothing was hit within
     ``range_max_m``. Both arrays have the same length and must not be modified.
+
+    ``widths_rad`` (optional, same length) is the full angular width each reading covers,
+    centred on its angle: a sector or sonar cone reports the nearest echo somewhere within it
+    (OBSTACLE_DISTANCE's 5-degree sectors, DISTANCE_SENSOR's 45-degree proximity sectors).
+    None, or 0 for a beam, means a ray: the obstacle lies on the beam itself.
     """
 
     stamp_ns: int
@@ -54,6 +59,22 @@ class RangeScan:
     ranges_m: FloatArray
     range_max_m: float
     range_min_m: float = 0.0
+    widths_rad: FloatArray | None = None
+
+    def rays(self, max_step_rad: float) -> tuple[FloatArray, FloatArray]:
+        """Angles and ranges with every sector spread into rays at most ``max_step_rad`` apart
+        across its width (edges included), each at the sector's range: the sector as the arc of
+        points it may stand for. A scan without widths comes back unchanged."""
+        widths = self.widths_rad
+        if widths is None or not np.any(widths > 0.0):
+            return self.angles_rad, self.ranges_m
+        counts = np.where(widths > 0.0, np.ceil(widths / max_step_rad).astype(np.int64) + 1, 1)
+        index = np.repeat(np.arange(counts.size), counts)
+        starts = np.cumsum(counts) - counts
+        position = np.arange(index.size) - starts[index]
+        spread = np.where(counts[index] > 1, position / np.maximum(counts[index] - 1, 1) - 0.5, 0.0)
+        angles = self.angles_rad[index] + spread * widths[index]
+        return angles, self.ranges_m[index]
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,223 +1,41 @@
 """Hardware in the loop: the daemon's service and MavlinkDriver against the emulated autopilot
 (``python -m nfdrive.sim.autopilot``) in another process, over UDP on 127.0.0.1.
 
-Every test takes its own free ports (``udpin`` sets SO_REUSEADDR, so a shared fixed port would
-let tests steal each other's packets), ends only the process it started, by its PID, and closes
-every socket. The arena-crossing test runs the robot at 15 units/s (the shipped config: 5) to
-stay well under a minute; the arena is the paper's, unchanged.
+The arena-crossing tests run the robot at 15 units/s (the shipped configs: 5) to stay well under
+a minute; the arena is the paper's, unchanged. The emulator follows ArduPilot's and PX4's rules
+(see ``sim/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
+``tests/test_mavlink_rules.py``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
-import json
 import math
-import os
-import select
-import socket
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from nfdrive.drivers import DriverState
-from nfdrive.drivers.mavlink import AutopilotKind, MavlinkDriver
+from nfdrive.drivers.mavlink import AutopilotKind, MavlinkDriver, RangeMessages
 from nfdrive.drivers.mavlink.protocol import MavAutopilot
 from nfdrive.errors import DriverInitializationError, DriverTimeoutError
 from nfdrive.interfaces import VelocityCommand
-from nfdrive.io.records import EventRecord
-from nfdrive.runtime.clock import MonotonicClock
-from nfdrive.runtime.config import Config, load_config, with_driver_options
-from nfdrive.runtime.service import RunResult, Service
+from nfdrive.runtime.config import load_config
 
-REPO = Path(__file__).resolve().parents[1]
-ROVER_CONFIG = REPO / "configs" / "mavlink_rover.toml"
-PAPER_ARENA = REPO / "configs" / "arenas" / "paper_fig2.toml"
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nothing holds right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-class Autopilot:
-    """The emulated autopilot process and its JSON control channel."""
-
-    def __init__(self, proc: subprocess.Popen[str], control_port: int) -> None:
-        self.proc = proc
-        self.control_port = control_port
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1", 0))
-        self._sock.settimeout(3.0)
-
-    def control(self, **request: Any) -> dict[str, Any]:
-        """Send one control request and return the reply."""
-        self._sock.sendto(json.dumps(request).encode(), ("127.0.0.1", self.control_port))
-        data, _ = self._sock.recvfrom(65536)
-        reply: dict[str, Any] = json.loads(data)
-        assert reply["ok"], reply
-        return reply
-
-    def status(self) -> dict[str, Any]:
-        """The emulator's status."""
-        return self.control(cmd="status")
-
-    def wait_for(
-        self, what: str, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 10.0
-    ) -> dict[str, Any]:
-        """Poll the status until ``ready`` holds."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            status = self.status()
-            if ready(status):
-                return status
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}: {status}")
-            time.sleep(0.05)
-
-    def close(self) -> None:
-        """Quit the process (by its PID only) and close the sockets and pipes."""
-        try:
-            if self.proc.poll() is None:
-                try:
-                    self._sock.sendto(b'{"cmd": "quit"}', ("127.0.0.1", self.control_port))
-                    self.proc.wait(timeout=3.0)
-                except (OSError, subprocess.TimeoutExpired):
-                    self.proc.terminate()
-                    try:
-                        self.proc.wait(timeout=3.0)
-                    except subprocess.TimeoutExpired:
-                        self.proc.kill()
-                        self.proc.wait(timeout=3.0)
-        finally:
-            self._sock.close()
-            for pipe in (self.proc.stdout, self.proc.stderr):
-                if pipe is not None:
-                    pipe.close()
-
-
-@contextmanager
-def autopilot(port: int, *args: str, arena: Path = PAPER_ARENA) -> Iterator[Autopilot]:
-    """Start ``python -m nfdrive.sim.autopilot`` sending to ``port``; quit it afterwards."""
-    control_port = free_udp_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "nfdrive.sim.autopilot",
-        "--port",
-        str(port),
-        "--control-port",
-        str(control_port),
-        "--arena",
-        str(arena),
-        *args,
-    ]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO
-    )
-    ap = Autopilot(proc, control_port)
-    try:
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], 20.0)
-        line = proc.stdout.readline() if ready else ""
-        if line.strip() != "ready":
-            raise AssertionError(f"autopilot did not start: {line!r}")
-        yield ap
-    finally:
-        ap.close()
-
-
-def rover_config(port: int, *, fast: bool = True, **driver_options: Any) -> Config:
-    """``configs/mavlink_rover.toml`` on ``port``; ``fast`` triples the speed (15 units/s)."""
-    config = load_config(ROVER_CONFIG)
-    config = with_driver_options(config, connection=f"udpin:127.0.0.1:{port}", **driver_options)
-    if fast:
-        config = dataclasses.replace(
-            config,
-            robot=dataclasses.replace(
-                config.robot,
-                max_linear_mps=15.0,
-                max_angular_radps=3.0,
-                max_linear_accel_mps2=8.0,
-            ),
-            controller=dataclasses.replace(config.controller, cruise_speed_mps=15.0),
-        )
-    return config
-
-
-class ServiceThread:
-    """The daemon's service on the real-time clock, on a thread of the test process."""
-
-    def __init__(self, config: Config, duration_s: float) -> None:
-        self.driver = MavlinkDriver(config.driver_options, config.robot)
-        self.events: list[EventRecord] = []
-        self._lock = threading.Lock()
-        self.service = Service(
-            config, MonotonicClock(), driver=self.driver, on_event=self._on_event
-        )
-        self.result: RunResult | None = None
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(duration_s,), daemon=True)
-
-    def _on_event(self, event: EventRecord) -> None:
-        with self._lock:
-            self.events.append(event)
-
-    def _run(self, duration_s: float) -> None:
-        try:
-            self.result = self.service.run(duration_s, hold_at_goal=False)
-        except BaseException as exc:  # noqa: BLE001 - handed to the test thread by join()
-            self.error = exc
-
-    def start(self) -> ServiceThread:
-        """Start the loop."""
-        self._thread.start()
-        return self
-
-    def event(self, kind: str, timeout_s: float) -> EventRecord:
-        """Wait for the first event of ``kind``."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                for event in self.events:
-                    if event.kind == kind:
-                        return event
-            if not self._thread.is_alive():
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"no {kind!r} event; events: {self.events}, error: {self.error}")
-
-    def stop(self) -> RunResult:
-        """Stop the loop and return its result (re-raising what the thread raised)."""
-        self.service.request_stop()
-        self._thread.join(timeout=15.0)
-        assert not self._thread.is_alive(), "service did not stop"
-        if self.error is not None:
-            raise self.error
-        assert self.result is not None
-        return self.result
-
-
-def wait_for_motion(ap: Autopilot, run: ServiceThread, x_m: float) -> dict[str, Any]:
-    """Wait until the rover is past ``x_m``; on a timeout, say what the daemon went through."""
-    try:
-        return ap.wait_for(f"x > {x_m}", lambda s: bool(s["x_m"] > x_m))
-    except AssertionError as exc:
-        raise AssertionError(
-            f"{exc}; events: {run.events}; driver fault: {run.driver.fault!r}; "
-            f"stats: {run.driver.stats}; error: {run.error!r}"
-        ) from None
+from .mavlink_helpers import (
+    PROXIMITY_CONFIG,
+    ROVER_CONFIG,
+    ServiceThread,
+    autopilot,
+    free_udp_port,
+    rover_config,
+    wait_for_motion,
+)
 
 
 # -- the tests ---------------------------------------------------------------------------------
@@ -242,9 +60,13 @@ def test_daemon_drives_the_emulated_rover_across_the_paper_arena() -> None:
     assert goal is not None
     assert math.hypot(status["x_m"] - goal.x_m, status["y_m"] - goal.y_m) < goal.tolerance_m + 1
     assert result.min_clearance_m > 0.0
-    # The driver asked for the streams it needs at its rate; the autopilot obeyed.
+    # The driver asked for the streams it needs at its rate; the autopilot obeyed. The ranges
+    # came from the lidar beside it: nothing asked ArduPilot for a range stream (it has no
+    # OBSTACLE_DISTANCE stream; PX4's is asked for in test_px4_...obstacle_distance below).
     assert status["intervals_s"]["32"] == pytest.approx(0.02)
-    assert status["intervals_s"]["330"] == pytest.approx(0.02)
+    assert status["intervals_s"]["30"] == pytest.approx(0.02)
+    assert status["intervals_s"]["330"] is None
+    assert status["intervals_s"]["132"] is None
     assert stats.setpoints_sent > 500
     assert stats.bad_packets == 0
     assert stats.malformed_messages == 0
@@ -380,7 +202,7 @@ def test_garbage_and_out_of_range_values_are_counted_and_ignored() -> None:
 
 def test_a_refused_arm_fails_start_up_with_the_autopilots_result() -> None:
     port = free_udp_port()
-    config = rover_config(port)
+    config = rover_config(port, path=PROXIMITY_CONFIG)
     with autopilot(port, "--refuse-arm") as ap:
         driver = MavlinkDriver(config.driver_options, config.robot)
         with driver:
@@ -393,22 +215,38 @@ def test_a_refused_arm_fails_start_up_with_the_autopilots_result() -> None:
     assert not status["armed"]
 
 
-def test_px4_offboard_after_streaming_setpoints() -> None:
+def test_px4_offboard_streams_obstacle_distance_and_drives_round_the_first_obstacles() -> None:
+    """PX4 streams OBSTACLE_DISTANCE (streams/OBSTACLE_DISTANCE.hpp, increment_f): the driver
+    asks for it, enters OFFBOARD after streaming set-points and steers round obstacles on it."""
     port = free_udp_port()
-    config = rover_config(port, autopilot=AutopilotKind.PX4)
+    config = rover_config(
+        port,
+        path=PROXIMITY_CONFIG,
+        autopilot=AutopilotKind.PX4,
+        ranges=RangeMessages.OBSTACLE_DISTANCE,
+    )
     with autopilot(port, "--identity", "px4") as ap:
         run = ServiceThread(config, duration_s=30.0).start()
-        status = wait_for_motion(ap, run, 5.0)
+        status = wait_for_motion(ap, run, 120.0, 25.0)  # past the first group of obstacles
         assert run.driver.autopilot is MavAutopilot.PX4
+        stats = run.driver.stats
         run.stop()
     assert status["mode"] == "OFFBOARD"
+    assert not status["collided"]
+    assert status["failsafes"] == 0
     assert "176:ACCEPTED" in status["commands"]
     assert "176:TEMPORARILY_REJECTED" not in status["commands"]
+    assert status["intervals_s"]["330"] == pytest.approx(0.02)
+    assert status["intervals_s"]["32"] == pytest.approx(0.02)
+    assert stats.invalid_sectors == 0
+    # PX4 fixes its heartbeat rate: that request was refused, a warning, nothing more.
+    assert stats.refused_streams == 1
+    assert any(e.kind == "driver_warning" and "HEARTBEAT" in e.detail for e in run.events)
 
 
 def test_heartbeat_watchdog_faults_the_driver_and_stops_setpoints() -> None:
     port = free_udp_port()
-    config = rover_config(port, heartbeat_timeout_s=1.2)
+    config = rover_config(port, path=PROXIMITY_CONFIG, heartbeat_timeout_s=1.2)
     with autopilot(port) as ap:
         driver = MavlinkDriver(config.driver_options, config.robot)
         with driver:
@@ -432,16 +270,22 @@ def test_heartbeat_watchdog_faults_the_driver_and_stops_setpoints() -> None:
     assert stats.heartbeat_losses == 1
 
 
-def test_the_shipped_rover_config_checks(capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_shipped_rover_configs_check(capsys: pytest.CaptureFixture[str]) -> None:
     from nfdrive.cli import main
 
-    assert main(["check", str(ROVER_CONFIG)]) == 0
-    assert "driver mavlink" in capsys.readouterr().out
-    config = load_config(ROVER_CONFIG)
-    assert config.goal is not None
-    assert (config.goal.x_m, config.goal.y_m) == (280.0, 0.0)
-    assert config.robot.radius_m == 2.0
-    assert config.driver_options.connection.startswith("udpin:127.0.0.1:")
+    for path in (ROVER_CONFIG, PROXIMITY_CONFIG):
+        assert main(["check", str(path)]) == 0
+        assert "driver mavlink" in capsys.readouterr().out
+        config = load_config(path)
+        assert config.goal is not None
+        assert (config.goal.x_m, config.goal.y_m) == (280.0, 0.0)
+        assert config.robot.radius_m == 2.0
+        assert config.driver_options.connection.startswith("udpin:127.0.0.1:")
+    # The lidar beside the autopilot: pose and actuation from MAVLink, the scan from it.
+    rover = load_config(ROVER_CONFIG)
+    assert rover.ranges == "sim_lidar"
+    assert rover.driver_options.ranges is RangeMessages.NONE
+    assert load_config(PROXIMITY_CONFIG).driver_options.ranges is RangeMessages.DISTANCE_SENSOR
 
 
 @contextmanager

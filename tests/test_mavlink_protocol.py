@@ -1,5 +1,6 @@
 """MAVLink decoding and frames without a link: OBSTACLE_DISTANCE, DISTANCE_SENSOR, NED <-> world,
-set-points, the options' validation, and our constants against pymavlink's dialect."""
+set-points per autopilot, EKF origins, the options' validation, and our constants against
+pymavlink's dialect."""
 
 from __future__ import annotations
 
@@ -12,8 +13,11 @@ from nfdrive.drivers.mavlink import MavlinkConfig
 from nfdrive.drivers.mavlink._pymavlink import mavlink
 from nfdrive.drivers.mavlink.protocol import (
     OBSTACLE_SECTORS,
+    TYPE_MASK_POSITION_XY,
     TYPE_MASK_VELOCITY_YAW_RATE,
     UINT16_MAX,
+    DistanceReading,
+    GeoOrigin,
     LocalOrigin,
     MavAutopilot,
     MavCmd,
@@ -28,7 +32,7 @@ from nfdrive.drivers.mavlink.protocol import (
     decode_obstacle_distance,
     mode_name,
     px4_custom_mode,
-    velocity_setpoint_ned,
+    rover_setpoint,
 )
 from nfdrive.interfaces import Pose2D
 
@@ -78,6 +82,8 @@ def test_obstacle_distance_sectors_run_clockwise_from_the_front() -> None:
     assert s.angles_rad[18] == pytest.approx(-90 * DEG)
     assert s.angles_rad[54] == pytest.approx(90 * DEG)
     assert np.all(s.ranges_m == pytest.approx(10.0))
+    # Each element is a sector as wide as the increment.
+    assert np.all(s.widths_rad == pytest.approx(5 * DEG))
     assert s.range_max_m == 50.0
     assert s.range_min_m == pytest.approx(0.2)
 
@@ -86,6 +92,7 @@ def test_increment_f_overrides_increment_and_may_turn_counter_clockwise() -> Non
     d = [500] * OBSTACLE_SECTORS
     s = decode(d, increment_deg=10, increment_f_deg=2.5)
     assert s.angles_rad[4] == pytest.approx(-10 * DEG)
+    assert s.widths_rad[4] == pytest.approx(2.5 * DEG)
     ccw = decode(d, increment_deg=10, increment_f_deg=-2.5)
     assert ccw.angles_rad[4] == pytest.approx(10 * DEG)
     plain = decode(d, increment_deg=10)
@@ -148,30 +155,57 @@ def test_malformed_obstacle_distance_raises(overrides: dict[str, float], match: 
         decode([100] * OBSTACLE_SECTORS, **overrides)
 
 
+def distance(
+    current_cm: int = 250,
+    min_cm: int = 20,
+    max_cm: int = 4000,
+    orientation: int = 0,
+    fov: float = 0,
+) -> DistanceReading | None:
+    return decode_distance_sensor(
+        current_cm=current_cm,
+        min_cm=min_cm,
+        max_cm=max_cm,
+        orientation=orientation,
+        horizontal_fov_rad=fov,
+        default_width_rad=45 * DEG,
+    )
+
+
 def test_distance_sensor_orientation_maps_to_scan_angles() -> None:
     for k in range(8):
-        r = decode_distance_sensor(current_cm=250, min_cm=20, max_cm=4000, orientation=k)
+        r = distance(orientation=k)
         assert r is not None
         expected = math.remainder(-k * math.pi / 4, 2 * math.pi)
         assert math.cos(r.angle_rad - expected) == pytest.approx(1.0)
         assert r.range_m == pytest.approx(2.5)
-    right = decode_distance_sensor(current_cm=250, min_cm=20, max_cm=4000, orientation=2)
+    right = distance(orientation=2)
     assert right is not None
     assert right.angle_rad == pytest.approx(-math.pi / 2)  # YAW_90: to the right
     # Down, up and custom orientations do not look into the plane.
     for orientation in (24, 25, 100):
-        assert (
-            decode_distance_sensor(current_cm=250, min_cm=20, max_cm=4000, orientation=orientation)
-            is None
-        )
-    far = decode_distance_sensor(current_cm=4001, min_cm=20, max_cm=4000, orientation=0)
-    near = decode_distance_sensor(current_cm=5, min_cm=20, max_cm=4000, orientation=0)
+        assert distance(orientation=orientation) is None
+    far = distance(current_cm=4001)
+    near = distance(current_cm=5)
     assert far is not None
     assert far.range_m == math.inf
     assert near is not None
     assert near.range_m == pytest.approx(0.2)
     with pytest.raises(ValueError, match="min_distance"):
-        decode_distance_sensor(current_cm=50, min_cm=500, max_cm=100, orientation=0)
+        distance(current_cm=50, min_cm=500, max_cm=100)
+    with pytest.raises(ValueError, match="horizontal_fov"):
+        distance(fov=math.nan)
+
+
+def test_distance_sensor_width_is_its_field_of_view_or_the_configured_sector() -> None:
+    """ArduPilot's proximity sectors come with horizontal_fov 0 (GCS_Common.cpp,
+    send_proximity): the configured width (45 degrees) stands in; PX4 fills h_fov in."""
+    ardupilot = distance(fov=0.0)
+    px4 = distance(fov=10 * DEG)
+    assert ardupilot is not None
+    assert px4 is not None
+    assert ardupilot.width_rad == pytest.approx(45 * DEG)
+    assert px4.width_rad == pytest.approx(10 * DEG)
 
 
 def test_ned_maps_to_the_world_with_counter_clockwise_yaw() -> None:
@@ -192,15 +226,82 @@ def test_ned_maps_to_the_world_with_counter_clockwise_yaw() -> None:
         )
 
 
-def test_velocity_setpoint_follows_the_heading_and_flips_the_yaw_rate() -> None:
-    vx, vy, yaw_rate = velocity_setpoint_ned(2.0, 0.5, math.pi / 2)  # heading east
-    assert (vx, vy) == pytest.approx((0.0, 2.0))
-    assert yaw_rate == -0.5  # a left turn is counter-clockwise: negative in NED
+def test_ardupilot_setpoint_carries_the_signed_forward_speed_in_vx_of_the_body_frame() -> None:
+    """Rover/GCS_Mavlink.cpp handle_set_position_target_local_ned: with a yaw rate the
+    direction of travel is the sign of vx, in every frame; vy adds to the speed, never to the
+    direction. So: BODY_NED, vx = forward speed, vy = 0, whatever the heading."""
+    forward = rover_setpoint(
+        MavAutopilot.ARDUPILOTMEGA,
+        2.0,
+        0.5,
+        course_lookahead_s=0.5,
+        turn_speed_mps=0.05,
+        hold_ned_m=(1.0, 2.0),
+    )
+    assert forward.frame is MavFrame.BODY_NED
+    assert (forward.vx_mps, forward.vy_mps) == (2.0, 0.0)
+    assert forward.yaw_rate_radps == -0.5  # a left turn is counter-clockwise: negative in NED
+    assert forward.type_mask == TYPE_MASK_VELOCITY_YAW_RATE
+    back = rover_setpoint(
+        MavAutopilot.ARDUPILOTMEGA,
+        -1.0,
+        0.0,
+        course_lookahead_s=0.5,
+        turn_speed_mps=0.05,
+        hold_ned_m=None,
+    )
+    assert back.vx_mps == -1.0  # reversing is a negative vx
+    stop = rover_setpoint(
+        MavAutopilot.ARDUPILOTMEGA,
+        0.0,
+        0.0,
+        course_lookahead_s=0.5,
+        turn_speed_mps=0.05,
+        hold_ned_m=(1.0, 2.0),
+    )
+    assert (stop.vx_mps, stop.vy_mps, stop.yaw_rate_radps) == (0.0, 0.0, 0.0)
     # Velocity (bits 3-5) and yaw rate (bit 11) used; position, acceleration, yaw ignored.
     assert TYPE_MASK_VELOCITY_YAW_RATE == 1479
     assert TYPE_MASK_VELOCITY_YAW_RATE & 0b111_000 == 0
     assert TYPE_MASK_VELOCITY_YAW_RATE & 0x800 == 0
     assert TYPE_MASK_VELOCITY_YAW_RATE & 0x1C0 == 0x1C0
+
+
+def test_px4_setpoint_points_the_velocity_along_the_course_and_holds_position_to_stop() -> None:
+    """PX4's rover takes speed = norm(v) and yaw = atan2(v) of the velocity, not the yaw rate
+    (DifferentialOffboardMode::offboardControl)."""
+    left = rover_setpoint(
+        MavAutopilot.PX4, 2.0, 0.5, course_lookahead_s=0.5, turn_speed_mps=0.05, hold_ned_m=None
+    )
+    assert left.frame is MavFrame.BODY_NED
+    assert math.hypot(left.vx_mps, left.vy_mps) == pytest.approx(2.0)
+    # 0.5 rad/s to the left for 0.5 s: a course 0.25 rad counter-clockwise (negative in FRD).
+    assert math.atan2(left.vy_mps, left.vx_mps) == pytest.approx(-0.25)
+    in_place = rover_setpoint(
+        MavAutopilot.PX4, 0.0, -1.0, course_lookahead_s=0.5, turn_speed_mps=0.05, hold_ned_m=None
+    )
+    assert math.hypot(in_place.vx_mps, in_place.vy_mps) == pytest.approx(0.05)
+    assert math.atan2(in_place.vy_mps, in_place.vx_mps) == pytest.approx(math.pi / 2)  # right
+    stop = rover_setpoint(
+        MavAutopilot.PX4,
+        0.0,
+        0.0,
+        course_lookahead_s=0.5,
+        turn_speed_mps=0.05,
+        hold_ned_m=(3.0, -4.0),
+    )
+    assert stop.frame is MavFrame.LOCAL_NED
+    assert stop.type_mask == TYPE_MASK_POSITION_XY
+    assert (stop.x_m, stop.y_m) == (3.0, -4.0)
+    assert TYPE_MASK_POSITION_XY & 0b11 == 0  # x and y used, everything else ignored
+    assert TYPE_MASK_POSITION_XY | 0b11 == 0xDFF
+
+
+def test_geo_origin_distance_and_shift_agree() -> None:
+    home = GeoOrigin(481_000_000, 115_000_000, 520_000)
+    moved = home.shifted(2.0, 1.0)
+    assert home.distance_m(moved) == pytest.approx(math.hypot(2.0, 1.0), abs=0.02)
+    assert home.distance_m(home) == 0.0
 
 
 def test_our_constants_match_the_dialect() -> None:
@@ -244,6 +345,11 @@ def test_our_constants_match_the_dialect() -> None:
         ("heartbeat_timeout_s", 0.5),
         ("stream_rate_hz", -1.0),
         ("origin_yaw_rad", math.nan),
+        ("heartbeat_rate_hz", 500.0),
+        ("init_timeout_s", 0.0),
+        ("obey_ratio", 1.0),
+        ("origin_lon_deg", 11.0),
+        ("distance_sensor_width_deg", 0.0),
     ],
 )
 def test_options_are_validated(field: str, value: object) -> None:

@@ -11,8 +11,7 @@ from nfdrive.drivers.mavlink.driver import (
     MavlinkConfig,
     MavlinkDriver,
     MavlinkStats,
-    PilotOverrideError,
-    RangeSource,
+    RangeMessages,
 )
 
 __all__ = [
@@ -20,6 +19,5 @@ __all__ = [
     "MavlinkConfig",
     "MavlinkDriver",
     "MavlinkStats",
-    "PilotOverrideError",
-    "RangeSource",
+    "RangeMessages",
 ]

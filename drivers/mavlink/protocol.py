@@ -12,6 +12,26 @@ world::
 With the default origin (0, 0, 0) world x is north and world y is west. Range angles in a
 :class:`~nfdrive.interfaces.RangeScan` are counter-clockwise from the heading, so a MAVLink
 angle measured clockwise from the vehicle's front becomes its negative.
+
+Set-points (:func:`rover_setpoint`) follow what each autopilot does with
+SET_POSITION_TARGET_LOCAL_NED, read at the source:
+
+* ArduPilot Rover (``Rover/GCS_Mavlink.cpp``, ``GCS_MAVLINK_Rover::
+  handle_set_position_target_local_ned``): with velocity and yaw rate given it calls
+  ``set_desired_turn_rate_and_speed(yaw_rate, speed_dir * norm(vx, vy))`` where ``speed_dir``
+  is the sign of ``vx`` *in every frame* ("we are using the x-axis velocity to determine
+  direction even though the frame may have been provided in MAV_FRAME_LOCAL_OFFSET_NED or
+  MAV_FRAME_LOCAL_NED"). A LOCAL_NED velocity pointing south therefore drives backwards. So
+  nfdrive sends MAV_FRAME_BODY_NED with ``vx`` = the signed forward speed and ``vy`` = 0: the
+  sign of ``vx`` is then the direction of travel, as that line of ArduPilot expects.
+* PX4 (``src/modules/mavlink/mavlink_receiver.cpp``, ``handle_message_set_position_target_
+  local_ned``, accepts LOCAL_NED and BODY_NED, a BODY_NED velocity rotated into NED by the
+  attitude; ``src/modules/rover_differential/.../DifferentialOffboardMode.cpp``,
+  ``offboardControl``): a velocity becomes speed ``norm(v)`` and yaw set-point ``atan2(vy, vx)``
+  of the NED vector, the yaw rate is not used. So for PX4 the BODY_NED velocity points along the
+  course to steer (the heading plus ``-yaw_rate * lookahead``), turning in place is a creep at
+  ``turn_speed_mps`` toward the side to turn to, and a stop is a position set-point at the
+  vehicle's own position (a zero velocity vector has no direction: ``atan2(0, 0)`` is north).
 """
 
 from __future__ import annotations
@@ -35,6 +55,21 @@ OBSTACLE_SECTORS = 72
 #: (bits 0-2), acceleration (6-8, which ArduPilot requires set) and yaw (10); use vx, vy, vz
 #: (3-5) and yaw_rate (11 clear). 0b0101_1100_0111 = 1479.
 TYPE_MASK_VELOCITY_YAW_RATE = 0x5C7
+#: type_mask for "x and y position only": z (2), velocity (3-5), acceleration (6-8), yaw (10) and
+#: yaw rate (11) ignored. 0b1101_1111_1100 = 3580.
+TYPE_MASK_POSITION_XY = 0xDFC
+#: The ignore bits of the type mask, by what they ignore.
+IGNORE_POSITION = 0x7
+IGNORE_VELOCITY = 0x38
+IGNORE_ACCELERATION = 0x1C0
+IGNORE_YAW = 0x400
+IGNORE_YAW_RATE = 0x800
+
+#: ArduPilot's DISTANCE_SENSOR ids for proximity sectors (``PROXIMITY_SENSOR_ID_START`` in
+#: ``GCS_Common.cpp``, ``GCS_MAVLINK::send_proximity``): sector ``i`` of 8 is id ``10 + i``.
+PROXIMITY_SENSOR_ID_START = 10
+#: AP_Proximity's horizontal sectors: 8 of 45 degrees.
+PROXIMITY_SECTORS = 8
 
 
 class MavType(enum.IntEnum):
@@ -54,10 +89,21 @@ class MavAutopilot(enum.IntEnum):
 
 
 class MavState(enum.IntEnum):
-    """MAV_STATE values nfdrive sends or emulates."""
+    """MAV_STATE: HEARTBEAT.system_status."""
 
+    UNINIT = 0
+    BOOT = 1
+    CALIBRATING = 2
     STANDBY = 3
     ACTIVE = 4
+    CRITICAL = 5
+    EMERGENCY = 6
+    POWEROFF = 7
+    FLIGHT_TERMINATION = 8
+
+
+#: System states of an autopilot that has not finished starting up.
+STARTING_STATES = frozenset({MavState.UNINIT, MavState.BOOT, MavState.CALIBRATING})
 
 
 class MavFrame(enum.IntEnum):
@@ -94,9 +140,11 @@ class MavResult(enum.IntEnum):
 class MsgId(enum.IntEnum):
     """Message ids nfdrive requests with SET_MESSAGE_INTERVAL (or acknowledges)."""
 
+    HEARTBEAT = 0
     SET_MODE = 11
     ATTITUDE = 30
     LOCAL_POSITION_NED = 32
+    GPS_GLOBAL_ORIGIN = 49
     DISTANCE_SENSOR = 132
     OBSTACLE_DISTANCE = 330
 
@@ -149,14 +197,30 @@ def px4_main_mode(custom_mode: int) -> int:
     return (custom_mode >> 16) & 0xFF
 
 
+def px4_sub_mode(custom_mode: int) -> int:
+    """The sub mode in PX4's ``custom_mode`` word."""
+    return (custom_mode >> 24) & 0xFF
+
+
 def mode_name(autopilot: MavAutopilot, custom_mode: int) -> str:
-    """A readable name of a HEARTBEAT's custom mode."""
+    """A readable name of a HEARTBEAT's custom mode (PX4's AUTO.LOITER is a rover's HOLD)."""
     try:
         if autopilot is MavAutopilot.PX4:
-            return Px4MainMode(px4_main_mode(custom_mode)).name
+            main = Px4MainMode(px4_main_mode(custom_mode))
+            if main is Px4MainMode.AUTO and px4_sub_mode(custom_mode) == PX4_SUB_MODE_AUTO_LOITER:
+                return "HOLD"
+            return main.name
         return RoverMode(custom_mode).name
     except ValueError:
         return f"mode {custom_mode}"
+
+
+def state_name(state: int) -> str:
+    """``MAV_STATE_CRITICAL`` and the like."""
+    try:
+        return f"MAV_STATE_{MavState(state).name}"
+    except ValueError:
+        return f"MAV_STATE {state}"
 
 
 def result_name(result: int) -> str:
@@ -196,19 +260,96 @@ class LocalOrigin:
         return xl, -yl, wrap_angle(self.yaw_rad - pose.yaw_rad)
 
 
-def velocity_setpoint_ned(
-    linear_mps: float, angular_radps: float, yaw_ned_rad: float
-) -> tuple[float, float, float]:
-    """A differential-drive command as LOCAL_NED ``(vx north, vy east, yaw_rate)``.
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """The fields of one SET_POSITION_TARGET_LOCAL_NED that carry meaning."""
 
-    The forward speed points along the vehicle's heading; NED yaw rate is clockwise, the
-    controller's counter-clockwise, hence the sign.
+    frame: MavFrame
+    type_mask: int
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    yaw_rate_radps: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+
+def rover_setpoint(
+    autopilot: MavAutopilot,
+    linear_mps: float,
+    angular_radps: float,
+    *,
+    course_lookahead_s: float,
+    turn_speed_mps: float,
+    hold_ned_m: tuple[float, float] | None,
+) -> Setpoint:
+    """A differential-drive command (forward speed, counter-clockwise yaw rate) as the set-point
+    the autopilot turns into that motion; see the module docstring for the source of each rule.
+
+    NED yaw rate is clockwise, the command's counter-clockwise, hence the sign. ``hold_ned_m``:
+    the vehicle's local (north, east), where PX4 is told to stay for a stop (None: not known,
+    a zero velocity is sent instead).
     """
-    return (
-        linear_mps * math.cos(yaw_ned_rad),
-        linear_mps * math.sin(yaw_ned_rad),
-        -angular_radps,
+    yaw_rate = -angular_radps
+    if autopilot is not MavAutopilot.PX4:
+        # ArduPilot: the sign of vx is the direction of travel, the yaw rate the turn rate.
+        return Setpoint(MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, linear_mps, 0.0, yaw_rate)
+    speed = max(linear_mps, 0.0)  # PX4 steers along the velocity: it cannot reverse on it
+    if speed == 0.0 and angular_radps == 0.0:
+        if hold_ned_m is None:
+            return Setpoint(MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE)
+        north, east = hold_ned_m
+        return Setpoint(MavFrame.LOCAL_NED, TYPE_MASK_POSITION_XY, x_m=north, y_m=east)
+    if speed == 0.0:
+        # Turning in place: a creep toward the side to turn to.
+        course = math.copysign(math.pi / 2.0, yaw_rate)
+    else:
+        course = max(-math.pi / 2.0, min(math.pi / 2.0, yaw_rate * course_lookahead_s))
+    speed = max(speed, turn_speed_mps)
+    return Setpoint(
+        MavFrame.BODY_NED,
+        TYPE_MASK_VELOCITY_YAW_RATE,
+        speed * math.cos(course),
+        speed * math.sin(course),
+        yaw_rate,
     )
+
+
+@dataclass(frozen=True, slots=True)
+class GeoOrigin:
+    """GPS_GLOBAL_ORIGIN: where the autopilot's local NED frame starts on the earth."""
+
+    latitude_e7: int
+    longitude_e7: int
+    altitude_mm: int
+
+    def distance_m(self, other: GeoOrigin) -> float:
+        """Horizontal distance to another origin (equirectangular: exact enough at metres)."""
+        lat = math.radians(0.5 * (self.latitude_e7 + other.latitude_e7) * 1e-7)
+        dn = math.radians((other.latitude_e7 - self.latitude_e7) * 1e-7) * EARTH_RADIUS_M
+        de = (
+            math.radians((other.longitude_e7 - self.longitude_e7) * 1e-7)
+            * EARTH_RADIUS_M
+            * math.cos(lat)
+        )
+        return math.hypot(dn, de)
+
+    def shifted(self, north_m: float, east_m: float) -> GeoOrigin:
+        """The origin moved by a local offset (what an EKF reset after a reboot may do)."""
+        lat = math.radians(self.latitude_e7 * 1e-7)
+        dlat = math.degrees(north_m / EARTH_RADIUS_M)
+        dlon = math.degrees(east_m / (EARTH_RADIUS_M * math.cos(lat)))
+        return GeoOrigin(
+            self.latitude_e7 + round(dlat * 1e7),
+            self.longitude_e7 + round(dlon * 1e7),
+            self.altitude_mm,
+        )
+
+    def __str__(self) -> str:
+        return f"({self.latitude_e7 * 1e-7:.7f}, {self.longitude_e7 * 1e-7:.7f})"
+
+
+#: WGS-84 equatorial radius, as ArduPilot's and PX4's local projections use.
+EARTH_RADIUS_M = 6378137.0
 
 
 # -- ranges ----------------------------------------------------------------------------------
@@ -222,6 +363,8 @@ class SectorRanges:
 
     angles_rad: FloatArray
     ranges_m: FloatArray
+    #: The angular width of each kept element: the message's increment.
+    widths_rad: FloatArray
     range_min_m: float
     range_max_m: float
     #: Elements marked unknown (UINT16_MAX) or holding values above max_distance + 1.
@@ -243,14 +386,14 @@ def decode_obstacle_distance(
 ) -> SectorRanges:
     """Decode OBSTACLE_DISTANCE into ranges relative to the heading.
 
-    Element ``i`` points ``angle_offset + i * increment`` degrees clockwise from the frame's
+    Element ``i`` is centred ``angle_offset + i * increment`` degrees clockwise from the frame's
     zero: the vehicle's front in MAV_FRAME_BODY_FRD, north in MAV_FRAME_GLOBAL and
     MAV_FRAME_LOCAL_NED (the vehicle's yaw then turns it into a relative angle).
     ``increment_f``, when non-zero, replaces ``increment`` and may be negative
     (counter-clockwise). Values: ``0..max_distance`` centimetres are obstacles (0 is touching,
     and values below ``min_distance`` are taken as measured), ``max_distance + 1`` is "nothing
     there" (``inf``), UINT16_MAX is unknown (left out), anything else above ``max_distance + 1``
-    is invalid (left out and counted).
+    is invalid (left out and counted). Each element is a sector ``|increment|`` wide.
 
     Raises ValueError for a malformed message: no usable increment, a non-finite angle
     offset or yaw, ``max_distance`` of 0, ``min_distance > max_distance``, an unknown frame.
@@ -288,11 +431,13 @@ def decode_obstacle_distance(
     keep = obstacle | nothing
     ranges = np.where(obstacle, values * 0.01, math.inf)[keep].astype(np.float64)
     angles = rel[keep].astype(np.float64)
-    angles.setflags(write=False)
-    ranges.setflags(write=False)
+    widths = np.full(angles.size, math.radians(abs(step_deg)))
+    for array in (angles, ranges, widths):
+        array.setflags(write=False)
     return SectorRanges(
         angles_rad=angles,
         ranges_m=ranges,
+        widths_rad=widths,
         range_min_m=min_distance_cm * 0.01,
         range_max_m=max_distance_cm * 0.01,
         unknown=int(np.count_nonzero(unknown | invalid)),
@@ -313,24 +458,39 @@ class DistanceReading:
     range_m: float
     range_min_m: float
     range_max_m: float
+    #: The angular width the reading covers (its field of view).
+    width_rad: float
 
 
 def decode_distance_sensor(
-    *, current_cm: int, min_cm: int, max_cm: int, orientation: int
+    *,
+    current_cm: int,
+    min_cm: int,
+    max_cm: int,
+    orientation: int,
+    horizontal_fov_rad: float,
+    default_width_rad: float,
 ) -> DistanceReading | None:
     """Decode DISTANCE_SENSOR; None for a sensor that does not look into the plane.
 
     Orientation ``k`` in 0..7 (MAV_SENSOR_ROTATION_NONE .. YAW_315) points ``45 k`` degrees
     clockwise from the front, that is ``-k pi/4`` in the scan. A reading above ``max_cm`` is
     "nothing within range" (``inf``); one below ``min_cm`` means something closer than the
-    sensor can measure and is taken at ``min_cm``, so the direction stays blocked.
+    sensor can measure and is taken at ``min_cm``, so the direction stays blocked. The reading
+    covers ``horizontal_fov`` when the sender fills it in; ArduPilot sends 0 there (its
+    proximity sectors are 45 degrees wide), and then ``default_width_rad`` is used.
 
-    Raises ValueError for ``max_cm <= 0`` or ``min_cm > max_cm``.
+    Raises ValueError for ``max_cm <= 0``, ``min_cm > max_cm`` or a negative or non-finite
+    ``horizontal_fov``.
     """
     if max_cm <= 0 or not 0 <= min_cm <= max_cm:
         raise ValueError(
             f"min_distance/max_distance: expected 0 <= min <= max, max > 0, got {min_cm} and "
             f"{max_cm}"
+        )
+    if not (math.isfinite(horizontal_fov_rad) and 0.0 <= horizontal_fov_rad <= 2.0 * math.pi):
+        raise ValueError(
+            f"horizontal_fov: expected an angle in [0, 2 pi], got {horizontal_fov_rad}"
         )
     if orientation not in PLANAR_SENSOR_ORIENTATIONS:
         return None
@@ -340,4 +500,5 @@ def decode_distance_sensor(
         range_m=range_m,
         range_min_m=min_cm * 0.01,
         range_max_m=max_cm * 0.01,
+        width_rad=horizontal_fov_rad if horizontal_fov_rad > 0.0 else default_width_rad,
     )

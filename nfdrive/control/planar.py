@@ -6,7 +6,8 @@ Each tick:
    is fixed to the world, fig. 1);
 2. eq. 7-8: every beam closer than ``d_thres = min(distance to goal, sensor range)`` blocks the
    codebook directions within ``asin(r / d)`` of it (the obstacle grown by the robot radius
-   ``r`` into configuration space); blocked directions get ``s''``;
+   ``r`` into configuration space; a sector of a coarse sensor is grown as its whole arc);
+   blocked directions get ``s''``;
 3. eq. 3: the field is stepped (sub-stepped so that ``dt/tau <= 0.5``);
 4. eq. 9-11: the most active neuron is the direction, ``v' sigma(u_w)`` the speed; no neuron
    at or above zero means stop;
@@ -150,11 +151,15 @@ def blocked_directions(
     ranges_m: FloatArray,
     radius_m: float,
     threshold_m: float,
+    widths_rad: FloatArray | None = None,
 ) -> npt.NDArray[np.bool_]:
     """Eq. 8 with configuration-space growing, for a uniform circle of ``n`` directions.
 
     A beam that hits at ``d < threshold_m`` blocks every direction within ``asin(r / d)`` of it
-    (all of the half-plane when ``d <= r``). Beams may come at any angles and in any number.
+    (all of the half-plane when ``d <= r``). A sector of width ``w`` (``widths_rad``) says only
+    that the nearest echo lies somewhere on its arc at ``d``: it is grown as that whole arc,
+    blocking the directions within ``w / 2 + asin(r / d)`` of its centre, so that a sector never
+    blocks less than the rays inside it would. Beams may come at any angles and in any number.
     Cost O(n + beams): each beam marks an index interval in a difference array.
     """
     close = ranges_m < threshold_m
@@ -163,10 +168,13 @@ def blocked_directions(
         return np.zeros(n, dtype=np.bool_)
     phi = world_angles_rad[close]
     half = np.arcsin(np.clip(radius_m / d, 0.0, 1.0))
+    if widths_rad is not None:
+        half = np.minimum(half + 0.5 * widths_rad[close], math.pi)
     step = TWO_PI / n
     centre = np.mod(phi, TWO_PI) / step
     width = half / step
-    # Indices on the unrolled line [0, 2n): an interval never spans more than n/2 neurons.
+    # Indices on the unrolled line [0, 3n): an interval never spans more than n/2 neurons on
+    # either side of its centre.
     lo = np.ceil(centre - width - 1e-9).astype(np.int64) + n
     hi = np.floor(centre + width + 1e-9).astype(np.int64) + n
     keep = lo <= hi
@@ -215,6 +223,7 @@ class PlanarController:
             scan.ranges_m,
             self.robot.radius_m + p.inflation_m,
             min(distance_m, scan.range_max_m),
+            scan.widths_rad,
         )
         apply_obstacles(self._target, blocked, p.obstacle_level, out=self._stimulus)
 

@@ -48,6 +48,9 @@ from nfdrive.interfaces import (
     require,
 )
 
+#: Sectors (beams with a width) are spread into rays this far apart for the obstacle memory.
+SECTOR_RAY_STEP_RAD = math.radians(1.0)
+
 
 @dataclass(frozen=True, slots=True)
 class PlusParams:
@@ -160,10 +163,12 @@ class PlanarPlusController(PlanarController):
     def _remember(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
         """World-frame obstacle points: this scan's hits merged with the remembered ones."""
         q = self.plus
-        pose, scan = observation.pose, observation.scan
-        hit = np.isfinite(scan.ranges_m)
-        angles = scan.angles_rad[hit] + pose.yaw_rad
-        ranges = scan.ranges_m[hit]
+        pose = observation.pose
+        # A sector of a coarse sensor stands for the arc of points it may hold.
+        scan_angles, scan_ranges = observation.scan.rays(SECTOR_RAY_STEP_RAD)
+        hit = np.isfinite(scan_ranges)
+        angles = scan_angles[hit] + pose.yaw_rad
+        ranges = scan_ranges[hit]
         fresh = np.stack(
             [pose.x_m + ranges * np.cos(angles), pose.y_m + ranges * np.sin(angles)], axis=1
         )

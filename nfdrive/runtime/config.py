@@ -7,7 +7,9 @@ Tables (see ``configs/default.toml`` for every key with its default)::
     [robot]        radius_m and the speed, turn-rate and acceleration limits (RobotSpec)
     [controller]   PlanarParams; [controller.field] FieldParams; [controller.field.kernel]
     [plus]         PlusParams: opt in to the ``plus`` mode (default: the paper's controller)
-    [driver]       name = "<registered driver>", and a table [driver.<name>] of its options
+    [driver]       name = "<registered driver>", and a table [driver.<name>] of its options;
+                   optionally ranges = "<range source>" and [driver.<ranges>] (the scan from a
+                   sensor beside the driver, e.g. a lidar beside a MAVLink base)
     [goal]         x_m, y_m, tolerance_m (optional: a simulated arena brings its own)
     [log]          path of an MCAP log (optional), queue_size
     [zenoh]        session mode, endpoints, publish rates, authentication and ACL
@@ -28,7 +30,7 @@ from typing import Any
 
 from nfdrive.control import ArmControlParams, PlanarParams
 from nfdrive.control.planar_plus import PlusParams
-from nfdrive.drivers.registry import load_driver
+from nfdrive.drivers.registry import load_driver, load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import Goal2D, RobotSpec, require
 from nfdrive.interfaces_arm import ArmGoal
@@ -108,6 +110,10 @@ class Config:
     #: ``[plus]``: run the opt-in ``plus`` mode of the planar controller with these extensions
     #: (None: the paper's controller exactly as written, the default).
     plus: PlusParams | None = None
+    #: ``[driver] ranges``: the range source whose scan joins the driver's (None: the driver's
+    #: own scan only), and its options from ``[driver.<ranges>]``.
+    ranges: str | None = None
+    ranges_options: Any = None
 
 
 @dataclass(frozen=True)
@@ -178,13 +184,17 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
     where = Where(name, base_dir)
     if "driver" not in table:
         raise ConfigError(f'{name}: driver: missing key (a table with name = "sim" or another)')
-    driver_name, driver_options, kind = _parse_driver(table["driver"], where.child("driver"))
+    driver_name, driver_options, kind, ranges = _parse_driver(
+        table["driver"], where.child("driver")
+    )
     keys = _ARM_TOP_KEYS if kind == "arm" else _TOP_KEYS
     unknown = sorted(set(table) - set(keys))
     if unknown:
         raise ConfigError(f"{name}: {unknown[0]}: unknown key (expected one of: {', '.join(keys)})")
     goal = table.get("goal")
     if kind == "arm":
+        if ranges is not None:
+            raise ConfigError(f"{name}: driver.ranges: an arm driver takes no range source")
         return ArmConfig(
             source=name,
             text=text,
@@ -221,32 +231,49 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
         plus=None
         if "plus" not in table
         else parse_dataclass(PlusParams, table["plus"], where.child("plus")),
+        ranges=None if ranges is None else ranges[0],
+        ranges_options=None if ranges is None else ranges[1],
     )
 
 
-def _parse_driver(table: object, where: Where) -> tuple[str, Any, str]:
+def _parse_driver(table: object, where: Where) -> tuple[str, Any, str, tuple[str, Any] | None]:
+    """The driver's name, options and kind, and the range source's name and options."""
     if not isinstance(table, dict):
         raise where.error("a table with a name key", table)
     name = table.get("name")
     if not isinstance(name, str):
         raise where.child("name").error("the name of a registered driver", name)
-    extra = sorted(set(table) - {"name", name})
+    ranges = table.get("ranges")
+    if ranges is not None and (not isinstance(ranges, str) or ranges == name):
+        raise where.child("ranges").error("the name of a registered range source", ranges)
+    extra = sorted(set(table) - {"name", name, "ranges", ranges})
     if extra:
         raise ConfigError(
             f"{where.file}: {where.child(extra[0]).key}: unknown key "
-            f"(expected name and a table [{where.key}.{name}])"
+            f"(expected name, a table [{where.key}.{name}], and optionally ranges and its table)"
         )
     try:
         cls = load_driver(name)
     except DriverInitializationError as exc:
         raise ConfigError(f"{where.file}: {where.child('name').key}: {exc}") from None
     kind = str(getattr(cls, "controller_kind", "planar"))
-    options_cls = getattr(cls, "Config", None)
+    options = _parse_options(getattr(cls, "Config", None), table, name, where)
+    source = None
+    if ranges is not None:
+        try:
+            source_cls = load_range_source(ranges)
+        except DriverInitializationError as exc:
+            raise ConfigError(f"{where.file}: {where.child('ranges').key}: {exc}") from None
+        source = (ranges, _parse_options(source_cls.Config, table, ranges, where))
+    return name, options, kind, source
+
+
+def _parse_options(options_cls: Any, table: dict[str, Any], name: str, where: Where) -> Any:
     if options_cls is None:
         if name in table:
-            raise ConfigError(f"{where.file}: {where.child(name).key}: driver takes no options")
-        return name, None, kind
-    return name, parse_dataclass(options_cls, table.get(name, {}), where.child(name)), kind
+            raise ConfigError(f"{where.file}: {where.child(name).key}: takes no options")
+        return None
+    return parse_dataclass(options_cls, table.get(name, {}), where.child(name))
 
 
 def with_driver_options(config: Config, **changes: Any) -> Config:

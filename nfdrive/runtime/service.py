@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import time
@@ -39,6 +40,8 @@ import numpy as np
 from nfdrive.control import PlanarController, PlanarMode, PlanarOutput
 from nfdrive.control.planar_plus import PlanarPlusController
 from nfdrive.drivers import Driver, DriverState, load_driver
+from nfdrive.drivers.ranges import RangeComposedDriver
+from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, WorldGeometry
 from nfdrive.io.mcap_log import McapRecorder
@@ -97,10 +100,18 @@ _CONTROLLER_MODE = {
 
 
 def create_driver(config: Config) -> Driver[Any, Any]:
-    """Instantiate the configured driver (not yet configured)."""
+    """Instantiate the configured driver (not yet configured), joined with its range source
+    when ``[driver] ranges`` names one."""
     cls = load_driver(config.driver)
-    driver: Driver[Any, Any] = cls(config.driver_options, config.robot)  # type: ignore[call-arg]
-    return driver
+
+    def make() -> Driver[Any, Any]:
+        driver: Driver[Any, Any] = cls(config.driver_options, config.robot)  # type: ignore[call-arg]
+        return driver
+
+    if config.ranges is None:
+        return make()
+    source = load_range_source(config.ranges)(config.ranges_options, config.robot)
+    return RangeComposedDriver(make(), source, make)
 
 
 __all__ = ["Outcome", "RunResult", "Service", "Status", "create_driver"]
@@ -158,6 +169,8 @@ class Service(ServiceCore):
         self._last: TickRecord | None = None
         self._deadlines: Deadlines | None = None
         self._next_diagnostics_ns = 0
+        self._next_counters_ns = 0
+        self._counters: dict[str, int | float | str] = {}
         #: Why recording stopped, if it failed (the run goes on without a log).
         self.log_error: str | None = None
 
@@ -210,6 +223,7 @@ class Service(ServiceCore):
                 self.link = ZenohLink(self.config.zenoh, cfg.robot_id, self.desk.handle)
             driver.activate()
             self.state = Lifecycle.ACTIVE
+            self._driver_notes(self.clock.now_ns())
             # The grid starts once the devices are up: a slow start-up is not an overrun.
             loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
             self._loop = loop
@@ -344,6 +358,11 @@ class Service(ServiceCore):
             self._fault(now_ns, f"driver {self.config.driver}: {exc}")
             self._record_fault_tick(tick, now_ns, period_ns, work_start)
             return
+        lost = self.driver.authority_lost()
+        if lost is not None:
+            # Someone else commands the device: zero now, and only cmd/reset + cmd/resume move it.
+            self._fault(now_ns, f"driver {self.config.driver}: {lost}")
+        self._driver_notes(now_ns)
         out = self.controller.update(observation, goal, now_ns, period_s)
         # One pass through the filter per tick: a stop ramps down within the limits.
         wanted = VelocityCommand.zero() if self.paused else out.command
@@ -471,13 +490,30 @@ class Service(ServiceCore):
             "rate_hz": self.config.service.rate_hz,
             "overruns": 0 if deadlines is None else deadlines.overruns,
             "skipped_ticks": 0 if deadlines is None else deadlines.skipped,
-            "driver": {"name": self.config.driver, "state": self.driver.state.value},
+            "driver": {
+                "name": self.config.driver,
+                "state": self.driver.state.value,
+                "counters": self.driver.diagnostics(),
+            },
             "log_error": self.log_error,
             "dropped": {
                 "log": 0 if self.recorder is None else self.recorder.dropped,
                 "zenoh": 0 if self.link is None else self.link.dropped,
             },
         }
+
+    def _driver_notes(self, now_ns: int, *, final: bool = False) -> None:
+        """The driver's warnings as events, and its counters as an event when they changed (at
+        most once a second, and once more at the end), so that the log holds them."""
+        for text in self.driver.take_warnings():
+            self._event(now_ns, "driver_warning", text)
+        if not final and now_ns < self._next_counters_ns:
+            return
+        self._next_counters_ns = now_ns + 1_000_000_000
+        counters = self.driver.diagnostics()
+        if counters and counters != self._counters:
+            self._counters = counters
+            self._event(now_ns, "driver_counters", json.dumps(counters, sort_keys=True))
 
     def _account(
         self,
@@ -653,6 +689,7 @@ class Service(ServiceCore):
                         command=VelocityCommand.zero(),
                     )
                     self._to_log(lambda recorder: recorder.record(stop))
+            self._driver_notes(self.clock.now_ns(), final=True)
             self._event(self.clock.now_ns(), "shutdown", "")
         finally:
             try:

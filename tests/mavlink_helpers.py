@@ -1,0 +1,271 @@
+"""The emulated autopilot as a process, the daemon's service on a thread, configs: what the
+MAVLink hardware-in-the-loop tests share.
+
+Every test takes its own free ports (``udpin`` sets SO_REUSEADDR, so a shared fixed port would
+let tests steal each other's packets), ends only the process it started, by its PID, and closes
+every socket.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from nfdrive.drivers import Driver
+from nfdrive.drivers.mavlink import MavlinkDriver
+from nfdrive.drivers.ranges import RangeComposedDriver
+from nfdrive.io.records import EventRecord
+from nfdrive.runtime.clock import MonotonicClock
+from nfdrive.runtime.config import Config, load_config, with_driver_options
+from nfdrive.runtime.service import RunResult, Service, create_driver
+
+REPO = Path(__file__).resolve().parents[1]
+ROVER_CONFIG = REPO / "configs" / "mavlink_rover.toml"
+PROXIMITY_CONFIG = REPO / "configs" / "mavlink_proximity.toml"
+PAPER_ARENA = REPO / "configs" / "arenas" / "paper_fig2.toml"
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing holds right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+class Autopilot:
+    """The emulated autopilot process and its JSON control channel."""
+
+    def __init__(self, proc: subprocess.Popen[str], control_port: int) -> None:
+        self.proc = proc
+        self.control_port = control_port
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.settimeout(3.0)
+
+    def control(self, **request: Any) -> dict[str, Any]:
+        """Send one control request and return the reply."""
+        self._sock.sendto(json.dumps(request).encode(), ("127.0.0.1", self.control_port))
+        data, _ = self._sock.recvfrom(65536)
+        reply: dict[str, Any] = json.loads(data)
+        assert reply["ok"], reply
+        return reply
+
+    def status(self) -> dict[str, Any]:
+        """The emulator's status."""
+        return self.control(cmd="status")
+
+    def wait_for(
+        self, what: str, ready: Callable[[dict[str, Any]], bool], timeout_s: float = 10.0
+    ) -> dict[str, Any]:
+        """Poll the status until ``ready`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status()
+            if ready(status):
+                return status
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for {what}: {status}")
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        """Quit the process (by its PID only) and close the sockets and pipes."""
+        try:
+            if self.proc.poll() is None:
+                try:
+                    self._sock.sendto(b'{"cmd": "quit"}', ("127.0.0.1", self.control_port))
+                    self.proc.wait(timeout=3.0)
+                except (OSError, subprocess.TimeoutExpired):
+                    self.proc.terminate()
+                    try:
+                        self.proc.wait(timeout=3.0)
+                    except subprocess.TimeoutExpired:
+                        self.proc.kill()
+                        self.proc.wait(timeout=3.0)
+        finally:
+            self._sock.close()
+            for pipe in (self.proc.stdout, self.proc.stderr):
+                if pipe is not None:
+                    pipe.close()
+
+
+@contextmanager
+def autopilot(port: int, *args: str, arena: Path = PAPER_ARENA) -> Iterator[Autopilot]:
+    """Start ``python -m nfdrive.sim.autopilot`` sending to ``port``; quit it afterwards."""
+    control_port = free_udp_port()
+    cmd = [
+        sys.executable,
+        "-m",
+        "nfdrive.sim.autopilot",
+        "--port",
+        str(port),
+        "--control-port",
+        str(control_port),
+        "--arena",
+        str(arena),
+        *args,
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO
+    )
+    ap = Autopilot(proc, control_port)
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 20.0)
+        line = proc.stdout.readline() if ready else ""
+        if line.strip() != "ready":
+            raise AssertionError(f"autopilot did not start: {line!r}")
+        yield ap
+    finally:
+        ap.close()
+
+
+def faster(config: Config) -> Config:
+    """The robot at 15 units/s (the shipped configs: 5), to keep the tests short."""
+    return dataclasses.replace(
+        config,
+        robot=dataclasses.replace(
+            config.robot, max_linear_mps=15.0, max_angular_radps=3.0, max_linear_accel_mps2=8.0
+        ),
+        controller=dataclasses.replace(config.controller, cruise_speed_mps=15.0),
+    )
+
+
+def rover_config(
+    port: int, *, fast: bool = True, path: Path = ROVER_CONFIG, **driver_options: Any
+) -> Config:
+    """A shipped MAVLink config on ``port``; ``fast`` triples the speed (15 units/s)."""
+    config = load_config(path)
+    config = with_driver_options(config, connection=f"udpin:127.0.0.1:{port}", **driver_options)
+    return faster(config) if fast else config
+
+
+def open_arena(tmp_path: Path, yaw_rad: float, *, name: str = "open") -> Path:
+    """An arena without obstacles, the rover at the origin heading ``yaw_rad``."""
+    path = tmp_path / f"{name}.toml"
+    path.write_text(
+        f'name = "{name}"\n\n[start]\nx_m = 0.0\ny_m = 0.0\nyaw_rad = {yaw_rad!r}\n\n'
+        "[goal]\nx_m = 100.0\ny_m = 0.0\ntolerance_m = 1.0\n"
+    )
+    return path
+
+
+def with_arena(config: Config, arena: Path) -> Config:
+    """``config`` with its simulated lidar in ``arena``."""
+    assert config.ranges == "sim_lidar"
+    return dataclasses.replace(
+        config, ranges_options=dataclasses.replace(config.ranges_options, arena=arena)
+    )
+
+
+def mavlink_of(driver: Driver[Any, Any]) -> MavlinkDriver:
+    """The MAVLink driver itself, also when a range source is joined to it."""
+    base = driver.base if isinstance(driver, RangeComposedDriver) else driver
+    assert isinstance(base, MavlinkDriver)
+    return base
+
+
+class ServiceThread:
+    """The daemon's service on the real-time clock, on a thread of the test process."""
+
+    def __init__(self, config: Config, duration_s: float, *, log_path: Path | None = None):
+        self.events: list[EventRecord] = []
+        self._lock = threading.Lock()
+        self.service = Service(
+            config,
+            MonotonicClock(),
+            driver=create_driver(config),
+            on_event=self._on_event,
+            log_path=log_path,
+        )
+        self.result: RunResult | None = None
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(duration_s,), daemon=True)
+
+    @property
+    def driver(self) -> MavlinkDriver:
+        """The service's MAVLink driver (the one in use: a reset may replace it)."""
+        return mavlink_of(self.service.driver)
+
+    def _on_event(self, event: EventRecord) -> None:
+        with self._lock:
+            self.events.append(event)
+
+    def _run(self, duration_s: float) -> None:
+        try:
+            self.result = self.service.run(duration_s, hold_at_goal=False)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread by join()
+            self.error = exc
+
+    def start(self) -> ServiceThread:
+        """Start the loop."""
+        self._thread.start()
+        return self
+
+    def event(self, kind: str, timeout_s: float, after: int = 0) -> EventRecord:
+        """Wait for the first event of ``kind`` (among the events after the first ``after``)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                for event in self.events[after:]:
+                    if event.kind == kind:
+                        return event
+            if not self._thread.is_alive():
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no {kind!r} event; events: {self.events}, error: {self.error}")
+
+    def kinds(self) -> list[str]:
+        """The kinds of the events so far."""
+        with self._lock:
+            return [event.kind for event in self.events]
+
+    def command(self, name: str, payload: bytes | None = None) -> dict[str, Any]:
+        """An operator command, as ``cmd/...`` over Zenoh would give it; must be accepted."""
+        ok, reply = self.service.desk.handle(name, payload)
+        assert ok, reply
+        return reply
+
+    def stop(self) -> RunResult:
+        """Stop the loop and return its result (re-raising what the thread raised)."""
+        self.service.request_stop()
+        self._thread.join(timeout=15.0)
+        assert not self._thread.is_alive(), "service did not stop"
+        if self.error is not None:
+            raise self.error
+        assert self.result is not None
+        return self.result
+
+
+def wait_for_motion(
+    ap: Autopilot, run: ServiceThread, x_m: float, timeout_s: float = 10.0
+) -> dict[str, Any]:
+    """Wait until the rover is past ``x_m``; on a timeout, say what the daemon went through."""
+    try:
+        return ap.wait_for(f"x > {x_m}", lambda s: bool(s["x_m"] > x_m), timeout_s)
+    except AssertionError as exc:
+        raise AssertionError(
+            f"{exc}; events: {run.events}; driver fault: {run.driver.fault!r}; "
+            f"stats: {run.driver.stats}; error: {run.error!r}"
+        ) from None
+
+
+def still(ap: Autopilot, seconds: float) -> float:
+    """How far the rover moved over ``seconds``."""
+    before = ap.status()
+    time.sleep(seconds)
+    after = ap.status()
+    return math.hypot(after["x_m"] - before["x_m"], after["y_m"] - before["y_m"])
