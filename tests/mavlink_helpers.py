@@ -269,3 +269,58 @@ def still(ap: Autopilot, seconds: float) -> float:
     time.sleep(seconds)
     after = ap.status()
     return math.hypot(after["x_m"] - before["x_m"], after["y_m"] - before["y_m"])
+
+
+class RawCompanion:
+    """A bare MAVLink peer listening where the emulator sends: what any companion is to it.
+
+    For the tests of the emulator's own rules, with no nfdrive driver in between."""
+
+    def __init__(self, port: int) -> None:
+        from nfdrive.drivers.mavlink._pymavlink import DIALECT_NAME, mavutil
+
+        self.conn: Any = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            source_system=1,
+            source_component=191,
+            dialect=DIALECT_NAME,
+        )
+
+    def wait(self, kind: str, timeout_s: float = 10.0) -> Any:
+        """The next message of ``kind`` from the autopilot."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(type=kind, blocking=True, timeout=0.1)
+            if msg is not None:
+                return msg
+        raise AssertionError(f"no {kind} from the emulator within {timeout_s} s")
+
+    def command(self, command: int, *params: float) -> int:
+        """COMMAND_LONG to the autopilot; its MAV_RESULT."""
+        padded = (*params, *([0.0] * (7 - len(params))))
+        self.conn.mav.command_long_send(1, 1, command, 0, *padded)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if ack is not None and ack.command == command:
+                return int(ack.result)
+        raise AssertionError(f"no COMMAND_ACK for {command}")
+
+    def setpoint(self, frame: int, mask: int, vx: float, vy: float, yaw_rate: float) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED velocity set-point."""
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, frame, mask, 0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate
+        )
+
+    def stream(
+        self, seconds: float, frame: int, mask: int, vx: float, vy: float, yaw_rate: float
+    ) -> None:
+        """The same set-point at about 20 Hz for ``seconds`` (reading what comes meanwhile)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.setpoint(frame, mask, vx, vy, yaw_rate)
+            self.conn.recv_match(blocking=True, timeout=0.05)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.conn.close()

@@ -143,3 +143,85 @@ def test_turns_in_place_when_the_direction_is_behind() -> None:
 def test_parameters_are_validated() -> None:
     with pytest.raises(ValueError, match="obstacle_level: expected a negative number"):
         PlanarParams(obstacle_level=1.0)
+
+
+# -- sectors of a coarse sensor (issue 12, defect 10) -------------------------------------------
+def doorway_world_scans() -> tuple[RangeScan, RangeScan, RangeScan]:
+    """One room with a doorway, seen from one pose three ways: 360 one-degree rays, 72 sectors
+    of 5 degrees as widths (OBSTACLE_DISTANCE), and the same sectors as points at their
+    centres (what a sector was before it had a width)."""
+    from nfdrive.sim.sensor import RangeSensor
+    from nfdrive.sim.world import World
+
+    walls = [[3, 1.3, 3, 3], [3, -0.3, 3, -3], [-3, -3, 3, -3], [-3, 3, 3, 3], [-3, -3, -3, 3]]
+    world = World(
+        segments=np.array(walls, dtype=float),
+        circles=np.array([[1.5, -1.6, 0.3], [-1.0, 1.8, 0.4]]),
+    )
+    rays = RangeSensor(beams=360, fov_rad=2 * math.pi, range_max_m=8.0).scan(world, DOOR_POSE, 0)
+    beam_deg = np.degrees(rays.angles_rad)
+    centres = np.arange(72) * 5.0
+    sectors = np.empty(72)
+    for i, c in enumerate(centres):
+        off = (beam_deg - c + 180.0) % 360.0 - 180.0
+        sectors[i] = rays.ranges_m[np.abs(off) <= 2.0].min()  # the nearest echo in the sector
+    angles = np.radians(centres)
+    widths = np.full(72, math.radians(5.0))
+    return (
+        rays,
+        RangeScan(0, angles, sectors, 8.0, widths_rad=widths),
+        RangeScan(0, angles, sectors, 8.0),
+    )
+
+
+DOOR_POSE = Pose2D(0.0, 0.0, 0.3)
+DOOR_RADIUS = 0.4
+
+
+def blocked_by(scan: RangeScan) -> np.ndarray:
+    return blocked_directions(
+        360, scan.angles_rad + DOOR_POSE.yaw_rad, scan.ranges_m, DOOR_RADIUS, 7.0, scan.widths_rad
+    )
+
+
+def test_a_sector_grown_by_its_arc_never_frees_a_direction_its_rays_block() -> None:
+    rays, sectors, points = doorway_world_scans()
+    by_rays, by_sectors, by_points = blocked_by(rays), blocked_by(sectors), blocked_by(points)
+    # A sector as a point at its centre frees directions the rays block (aiming at the door
+    # frame); grown by its arc it never does.
+    assert np.any(by_rays & ~by_points)
+    assert not np.any(by_rays & ~by_sectors)
+    # The same free directions: the doorway, narrowed by at most one sector width at each edge.
+    free_rays, free_sectors = np.flatnonzero(~by_rays), np.flatnonzero(~by_sectors)
+    assert free_sectors.size > 0
+    assert free_sectors.min() - free_rays.min() <= 5
+    assert free_rays.max() - free_sectors.max() <= 5
+    assert np.all(np.diff(free_sectors) == 1)  # one opening, as the rays see it
+
+
+def test_sector_and_ray_scans_of_one_world_send_the_robot_through_the_same_doorway() -> None:
+    rays, sectors, _ = doorway_world_scans()
+    robot = RobotSpec(DOOR_RADIUS, 1.0, 2.0, 2.0, 8.0)
+    goal = Goal2D(6.0, 0.5, 0.2)  # beyond the doorway
+    chosen = []
+    for scan in (rays, sectors):
+        obs = PlanarObservation(0, DOOR_POSE, 0, scan)
+        out = run(PlanarController(PlanarParams(), robot), obs, goal, 2.0)
+        assert out.mode is PlanarMode.MOVING
+        chosen.append(out.selected_rad)
+    door_lo, door_hi = math.atan2(-0.3 + DOOR_RADIUS, 3.0), math.atan2(1.3 - DOOR_RADIUS, 3.0)
+    for direction in chosen:
+        assert door_lo <= direction <= door_hi
+    assert abs(chosen[0] - chosen[1]) <= math.radians(5.0)
+
+
+def test_sectors_spread_into_rays_for_the_obstacle_memory() -> None:
+    scan = RangeScan(
+        0, np.array([0.0, 1.0]), np.array([2.0, 3.0]), 5.0, widths_rad=np.array([0.1, 0.0])
+    )
+    angles, ranges = scan.rays(0.05)
+    assert angles.min() == pytest.approx(-0.05)
+    assert angles[ranges == 2.0].max() == pytest.approx(0.05)
+    assert np.count_nonzero(ranges == 3.0) == 1  # a ray stays a ray
+    plain = RangeScan(0, np.array([0.5]), np.array([1.0]), 5.0)
+    assert plain.rays(0.05)[0] is plain.angles_rad
