@@ -93,6 +93,52 @@ def test_ardupilot_emulator_reverses_on_a_negative_vx_even_in_local_ned(tmp_path
     assert ignored["ignored_setpoints"] - status["ignored_setpoints"] >= 8
 
 
+def test_ardupilot_emulator_keeps_its_guided_target_through_a_disarm(tmp_path: Path) -> None:
+    """handle_set_position_target_local_ned sets the target whether armed or not, and
+    ModeGuided::update stops only 3 s after the last set-point: a pilot who disarms and re-arms
+    at once in GUIDED gets the old target back."""
+    port = free_udp_port()
+    with autopilot(port, arena=open_arena(tmp_path, 0.0)) as ap:
+        peer = RawCompanion(port)
+        try:
+            peer.wait("HEARTBEAT")
+            assert peer.command(MavCmd.DO_SET_MODE, 1.0, float(RoverMode.GUIDED)) == 0
+            assert peer.command(MavCmd.COMPONENT_ARM_DISARM, 1.0) == 0
+            peer.stream(0.5, MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, 2.0, 0.0, 0.0)
+            ap.control(cmd="disarm")
+            stopped = still(ap, 0.3)
+            ap.control(cmd="arm")  # no set-point since the disarm
+            moved = still(ap, 0.5)
+        finally:
+            peer.close()
+    assert stopped < 0.05
+    assert moved > 0.5
+
+
+def test_px4_emulator_leaves_offboard_when_even_zero_set_points_stop() -> None:
+    """offboardCheck.cpp: the signal is the stream, not its values; failsafe.cpp: armed in
+    OFFBOARD without it, the vehicle holds, and HEARTBEAT.hpp reports MAV_STATE_CRITICAL."""
+    port = free_udp_port()
+    with autopilot(port, "--identity", "px4") as ap:
+        peer = RawCompanion(port)
+        try:
+            peer.wait("HEARTBEAT")
+            peer.stream(0.5, MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0)
+            assert peer.command(MavCmd.DO_SET_MODE, 1.0, 6.0) == MavResult.ACCEPTED
+            peer.stream(0.3, MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0)
+            assert peer.command(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.ACCEPTED
+            peer.stream(0.3, MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0)
+            streaming = ap.status()
+            time.sleep(1.3)  # COM_OF_LOSS_T is 1 s
+            lost = ap.status()
+        finally:
+            peer.close()
+    assert streaming["mode"] == "OFFBOARD"
+    assert lost["mode"] == "HOLD"
+    assert lost["system_status"] == 5  # MAV_STATE_CRITICAL
+    assert lost["failsafes"] == 1
+
+
 QUADRANTS = {  # world yaw (counter-clockwise from north): the heading's quadrant
     "north-east": -45.0 * DEG,
     "south-east": -135.0 * DEG,
@@ -102,21 +148,26 @@ QUADRANTS = {  # world yaw (counter-clockwise from north): the heading's quadran
 
 
 @pytest.mark.parametrize("quadrant", sorted(QUADRANTS))
-def test_reaches_a_goal_behind_and_a_goal_beside_in_every_heading_quadrant(
+def test_reaches_goals_behind_and_beside_in_every_heading_quadrant(
     quadrant: str, tmp_path: Path
 ) -> None:
+    """From a start heading into each quadrant: a goal 8 m behind, then 8 m to the left of the
+    start, then 8 m to its right. Every quadrant has a leg whose heading points more than
+    90 degrees from north, where a LOCAL_NED velocity had ArduPilot drive backwards."""
     yaw = QUADRANTS[quadrant]
     arena = open_arena(tmp_path, yaw)
     port = free_udp_port()
-    # At the shipped 5 m/s and 1.5 rad/s (at 15 m/s the rover would circle a goal 12 m away).
+    # At the shipped 5 m/s and 1.5 rad/s: much faster, the rover circles a goal this close.
     config = with_arena(rover_config(port, fast=False), arena)
-    behind = Goal2D(-12.0 * math.cos(yaw), -12.0 * math.sin(yaw), 1.0)
-    beside = Goal2D(12.0 * math.cos(yaw + math.pi / 2), 12.0 * math.sin(yaw + math.pi / 2), 1.0)
+    goals = [
+        Goal2D(8.0 * math.cos(yaw + turn), 8.0 * math.sin(yaw + turn), 1.0)
+        for turn in (math.pi, math.pi / 2, -math.pi / 2)
+    ]
     with autopilot(port, arena=arena) as ap:
-        for goal in (behind, beside):
+        for goal in goals:
             run = ServiceThread(dataclasses.replace(config, goal=goal), duration_s=30.0).start()
             try:
-                run.event("outcome_reached", timeout_s=25.0)
+                run.event("outcome_reached", timeout_s=20.0)
             finally:
                 run.stop()
             status = ap.wait_for("the rover to stop", lambda s: s["speed_mps"] == 0.0, 5.0)
@@ -422,7 +473,9 @@ def test_start_up_waits_for_initialisation_and_an_ekf_origin(
     port = free_udp_port()
     config = rover_config(port)
     caplog.set_level(logging.WARNING, logger="nfdrive.drivers.mavlink.driver")
-    with autopilot(port, "--init", "1.5", "--origin-delay", "2.5") as ap:
+    # The EKF has its origin (and the rover a position) before the initialisation ends: mode
+    # and arming are refused until it does.
+    with autopilot(port, "--init", "2.5", "--origin-delay", "1.0") as ap:
         run = ServiceThread(config, duration_s=30.0).start()
         status = wait_for_motion(ap, run, 5.0, timeout_s=20.0)
         run.stop()
@@ -545,20 +598,25 @@ def test_the_configured_ekf_origin_is_checked_at_start() -> None:
             driver.configure()
 
 
-def test_px4_refuses_offboard_when_armed_without_the_signal() -> None:
-    """UserModeIntention::change: armed, OFFBOARD needs the offboard signal."""
+def test_px4_emulator_takes_any_mode_disarmed_but_offboard_armed_only_with_the_signal() -> None:
+    """UserModeIntention::change: disarmed, every mode change is taken; armed, OFFBOARD needs
+    the offboard signal (else TEMPORARILY_REJECTED, Commander.cpp)."""
     port = free_udp_port()
-    with autopilot(port, "--identity", "px4", "--armed") as ap:
+    with autopilot(port, "--identity", "px4") as ap:
         peer = RawCompanion(port)
         try:
             peer.wait("HEARTBEAT")
-            offboard = (1.0, 6.0)
+            offboard, manual = (1.0, 6.0), (1.0, 1.0)
+            disarmed = peer.command(MavCmd.DO_SET_MODE, *offboard)
+            assert peer.command(MavCmd.DO_SET_MODE, *manual) == MavResult.ACCEPTED
+            assert peer.command(MavCmd.COMPONENT_ARM_DISARM, 1.0) == MavResult.ACCEPTED
             refused = peer.command(MavCmd.DO_SET_MODE, *offboard)
             peer.stream(0.5, MavFrame.BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0)
             accepted = peer.command(MavCmd.DO_SET_MODE, *offboard)
             status = ap.status()
         finally:
             peer.close()
+    assert disarmed == MavResult.ACCEPTED
     assert refused == MavResult.TEMPORARILY_REJECTED
     assert accepted == MavResult.ACCEPTED
     assert status["mode"] == "OFFBOARD"

@@ -437,7 +437,8 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
     RECV_TIMEOUT_S: ClassVar[float] = 0.05
     #: A boot time this much below the last one seen is a reboot (UDP reorders little).
     REBOOT_BACKSTEP_MS: ClassVar[int] = 1000
-    #: Start-up progress lines at most this often.
+    #: Start-up progress: the first line after a wait this long, then one at most this often.
+    PROGRESS_FIRST_S: ClassVar[float] = 1.0
     PROGRESS_PERIOD_S: ClassVar[float] = 2.0
     #: The GPS_GLOBAL_ORIGIN rate asked for.
     ORIGIN_RATE_HZ: ClassVar[float] = 1.0
@@ -687,11 +688,11 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
         return missing
 
     def _wait_ready(self, missing: Callable[[], list[str]], timeout_s: float, what: str) -> None:
-        """Wait until ``missing()`` is empty, a progress line every PROGRESS_PERIOD_S; a timeout
-        names what is still missing."""
+        """Wait until ``missing()`` is empty, with progress lines (PROGRESS_FIRST_S, then every
+        PROGRESS_PERIOD_S); a timeout names what is still missing."""
         start_ns = time.monotonic_ns()
         deadline_ns = start_ns + round(timeout_s * 1e9)
-        next_progress_ns = start_ns + round(self.PROGRESS_PERIOD_S * 1e9)
+        next_progress_ns = start_ns + round(self.PROGRESS_FIRST_S * 1e9)
         with self._data_lock:
             while True:
                 self.check()
