@@ -576,6 +576,16 @@ def test_a_vehicle_that_does_not_obey_faults() -> None:
         wait_for_motion(ap, run, 10.0)
         ap.control(cmd="stall", on=True)  # the wheels spin in the mud
         fault = run.event("fault", timeout_s=6.0)
+        ap.control(cmd="stall", on=False)
+        # cmd/reset runs the driver's start-up again (same link settings, same EKF origin)...
+        mark = len(run.events)
+        run.command("cmd/reset")
+        run.event("driver_restarted", timeout_s=15.0, after=mark)
+        x_before = ap.status()["x_m"]
+        # ... and only cmd/resume moves the rover.
+        assert still(ap, 0.5) < 0.05
+        run.command("cmd/resume")
+        ap.wait_for("motion after resume", lambda s: s["x_m"] > x_before + 3.0)
         run.stop()
     assert "does not obey" in fault.detail, fault.detail
 

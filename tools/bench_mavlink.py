@@ -1,12 +1,15 @@
 """Benchmark of the MAVLink driver against the emulated autopilot on loopback.
 
-At 50 Hz, with OBSTACLE_DISTANCE and pose streaming in and one set-point out per tick:
+At 50 Hz, with pose and ranges streaming in at 50 Hz and one set-point out per tick:
 
 * loop-side cost: time in ``driver.read`` + ``driver.write`` per tick (median, p99);
 * CPU per tick of this whole process (the driver's receive and heartbeat threads included);
 * latency from the pose message the tick used (its receive stamp) to the set-point answering it.
 
-    python tools/bench_mavlink.py [--seconds 10]
+The ranges are what each autopilot really streams: DISTANCE_SENSOR (8 proximity sectors, 8
+messages per burst) from ArduPilot, OBSTACLE_DISTANCE (one message of 72 sectors) from PX4.
+
+    python tools/bench_mavlink.py [--seconds 10] [--identity ardupilot|px4]
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nfdrive.drivers.mavlink import MavlinkDriver
+from nfdrive.drivers.mavlink import AutopilotKind, MavlinkDriver, RangeMessages
 from nfdrive.interfaces import VelocityCommand
 from nfdrive.runtime.config import load_config, with_driver_options
 
@@ -41,6 +44,7 @@ def main() -> None:
     """Run the emulator, drive at 50 Hz, print the numbers."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--identity", choices=("ardupilot", "px4"), default="ardupilot")
     args = parser.parse_args()
     port = free_udp_port()
     arena = REPO / "configs" / "arenas" / "paper_fig2.toml"
@@ -55,6 +59,8 @@ def main() -> None:
             str(free_udp_port()),
             "--arena",
             str(arena),
+            "--identity",
+            args.identity,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
@@ -66,8 +72,14 @@ def main() -> None:
         ready, _, _ = select.select([emulator.stdout], [], [], 20.0)
         if not ready or emulator.stdout.readline().strip() != "ready":
             raise SystemExit("the emulated autopilot did not start")
-        config = load_config(REPO / "configs" / "mavlink_rover.toml")
-        config = with_driver_options(config, connection=f"udpin:127.0.0.1:{port}")
+        config = load_config(REPO / "configs" / "mavlink_proximity.toml")
+        px4 = args.identity == "px4"
+        config = with_driver_options(
+            config,
+            connection=f"udpin:127.0.0.1:{port}",
+            autopilot=AutopilotKind.PX4 if px4 else AutopilotKind.ARDUPILOT,
+            ranges=RangeMessages.OBSTACLE_DISTANCE if px4 else RangeMessages.DISTANCE_SENSOR,
+        )
         driver = MavlinkDriver(config.driver_options, config.robot)
         driver.configure()
         driver.activate()
@@ -99,7 +111,7 @@ def main() -> None:
             emulator.stdout.close()
     loop = np.array(loop_us)
     lat = np.array(latency_ms)
-    print(f"{ticks} ticks at 50 Hz")
+    print(f"{ticks} ticks at 50 Hz against the emulated {args.identity}")
     print(
         f"loop side (read + write): median {np.median(loop):.1f} us, "
         f"p99 {np.percentile(loop, 99):.1f} us"

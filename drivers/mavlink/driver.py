@@ -429,8 +429,8 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
 
     #: Heartbeat period (MAVLink's convention for every component).
     HEARTBEAT_PERIOD_S: ClassVar[float] = 1.0
-    #: How often the watchdog thread checks the autopilot's heartbeat.
-    WATCHDOG_PERIOD_S: ClassVar[float] = 0.02
+    #: How often the watchdog thread checks the autopilot's heartbeat (and streams zeros).
+    WATCHDOG_PERIOD_S: ClassVar[float] = 0.05
     #: Zero set-points sent when the link or authority is lost or the driver deactivates.
     STOP_SETPOINTS: ClassVar[int] = 3
     #: The receive thread's poll timeout, which bounds how fast close() returns.
@@ -472,6 +472,8 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
         self._last_setpoint_ns: int | None = None
         self._max_setpoint_gap_ns = 0
         self._obey: collections.deque[tuple[int, float, float]] = collections.deque()
+        #: Running sums of the commanded and measured speeds in ``_obey``.
+        self._obey_sums = [0.0, 0.0]
         self._last_linear = 0.0
         self._start_ns = time.monotonic_ns()
 
@@ -548,6 +550,7 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
             self._link = _Link()
             self._withdrawn = self._unreported_loss = None
             self._obey.clear()
+            self._obey_sums = [0.0, 0.0]
         self._configure()
 
     def _activate(self) -> None:
@@ -817,18 +820,24 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
         window = self._obey
         if commanded_mps < cfg.obey_min_speed_mps:
             window.clear()
+            self._obey_sums = [0.0, 0.0]
             return
+        sums = self._obey_sums
         window.append((mono_ns, commanded_mps, measured_mps))
+        sums[0] += commanded_mps
+        sums[1] += measured_mps
         window_ns = round(cfg.obey_window_s * 1e9)
         while mono_ns - window[0][0] > window_ns:
-            window.popleft()
+            _, c, m = window.popleft()
+            sums[0] -= c
+            sums[1] -= m
         if len(window) < 2 or mono_ns - window[0][0] < 0.95 * window_ns:
             return
-        commanded = float(np.mean([c for _, c, _ in window]))
-        measured = float(np.mean([m for _, _, m in window]))
+        commanded, measured = sums[0] / len(window), sums[1] / len(window)
         if measured >= cfg.obey_ratio * commanded:
             return
         window.clear()
+        self._obey_sums = [0.0, 0.0]
         self._stop_commanding()
         direction = "backwards" if measured < 0.0 else "forward"
         raise DriverOperationError(
