@@ -81,6 +81,31 @@ class SimConfig:
         )
 
 
+def range_sensor(config: SimConfig) -> RangeSensor:
+    """The simulated range sensor of ``config``."""
+    return RangeSensor(
+        beams=config.beams,
+        fov_rad=math.radians(config.fov_deg),
+        range_max_m=config.range_max_m,
+        range_min_m=config.range_min_m,
+        noise_std_m=config.noise_std_m,
+        seed=config.seed,
+    )
+
+
+def arena_geometry(arena: Arena) -> WorldGeometry:
+    """An arena's obstacles, start and goal, as the logs and figures take them."""
+    world = arena.world
+    return WorldGeometry(
+        name=arena.name,
+        circles=world.circles,
+        polygons=world.polygons,
+        segments=world.segments,
+        start=arena.start,
+        goal=arena.goal,
+    )
+
+
 class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
     """A simulated differential-drive base with a range sensor, in an arena.
 
@@ -103,14 +128,7 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
         self.robot = robot
         self._arena = arena
         self._pose = arena.start if arena is not None else None
-        self._sensor = RangeSensor(
-            beams=config.beams,
-            fov_rad=math.radians(config.fov_deg),
-            range_max_m=config.range_max_m,
-            range_min_m=config.range_min_m,
-            noise_std_m=config.noise_std_m,
-            seed=config.seed,
-        )
+        self._sensor = range_sensor(config)
         self._command = VelocityCommand.zero()
         self._last_ns: int | None = None
         self._collided = False
@@ -127,16 +145,7 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
 
     def world_geometry(self) -> WorldGeometry | None:
         """The arena's obstacles, start and goal."""
-        arena = self.arena
-        world = arena.world
-        return WorldGeometry(
-            name=arena.name,
-            circles=world.circles,
-            polygons=world.polygons,
-            segments=world.segments,
-            start=arena.start,
-            goal=arena.goal,
-        )
+        return arena_geometry(self.arena)
 
     @property
     def arena(self) -> Arena:

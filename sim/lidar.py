@@ -11,69 +11,31 @@ arena), so pose and ranges come from two devices over two paths, as on a real ro
     [driver.sim_lidar]
     arena = "arenas/paper_fig2.toml"
     beams = 360
+
+Its options are the simulated base's (:class:`~nfdrive.sim.driver.SimConfig`: the arena, the
+sensor, the noise and its seed; ``physics_dt_s`` has no use here).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, ClassVar
 
 from nfdrive.drivers.ranges import RangeSource
-from nfdrive.interfaces import Pose2D, RangeScan, RobotSpec, WorldGeometry, require
+from nfdrive.interfaces import Pose2D, RangeScan, RobotSpec, WorldGeometry
 from nfdrive.sim.arena import Arena, load_arena
-from nfdrive.sim.sensor import RangeSensor
-
-
-@dataclass(frozen=True, slots=True)
-class SimLidarConfig:
-    """Options of ``[driver.sim_lidar]``: the arena the lidar sees, and the sensor."""
-
-    arena: Path
-    arena_index: int | None = None
-    beams: int = 360
-    fov_deg: float = 360.0
-    range_max_m: float = 50.0
-    range_min_m: float = 0.0
-    noise_std_m: float = 0.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        require(self.beams >= 1, "beams", "an integer >= 1", self.beams)
-        require(0.0 < self.fov_deg <= 360.0, "fov_deg", "a number in (0, 360]", self.fov_deg)
-        require(
-            0.0 < self.range_max_m < math.inf,
-            "range_max_m",
-            "a positive finite number",
-            self.range_max_m,
-        )
-        require(
-            0.0 <= self.range_min_m < self.range_max_m,
-            "range_min_m",
-            "a number >= 0 and below range_max_m",
-            self.range_min_m,
-        )
-        require(self.noise_std_m >= 0.0, "noise_std_m", "a number >= 0", self.noise_std_m)
+from nfdrive.sim.driver import SimConfig, arena_geometry, range_sensor
 
 
 class SimLidar(RangeSource):
     """Ray casting in an arena from the base's pose, stamped when cast (real time)."""
 
     name = "sim_lidar"
-    Config: ClassVar[type[Any] | None] = SimLidarConfig
+    Config: ClassVar[type[Any] | None] = SimConfig
 
-    def __init__(self, config: SimLidarConfig, robot: RobotSpec) -> None:
+    def __init__(self, config: SimConfig, robot: RobotSpec) -> None:
         super().__init__(config, robot)
         self._arena: Arena | None = None
-        self._sensor = RangeSensor(
-            beams=config.beams,
-            fov_rad=math.radians(config.fov_deg),
-            range_max_m=config.range_max_m,
-            range_min_m=config.range_min_m,
-            noise_std_m=config.noise_std_m,
-            seed=config.seed,
-        )
+        self._sensor = range_sensor(config)
         self.scans = 0
 
     @classmethod
@@ -97,10 +59,4 @@ class SimLidar(RangeSource):
 
     def world_geometry(self) -> WorldGeometry | None:
         """The arena's obstacles, start and goal (for the log's scene)."""
-        arena = self._arena
-        if arena is None:
-            return None
-        world = arena.world
-        return WorldGeometry(
-            arena.name, world.circles, world.polygons, world.segments, arena.start, arena.goal
-        )
+        return None if self._arena is None else arena_geometry(self._arena)
