@@ -21,6 +21,7 @@ from typing import TypeVar
 
 from nfdrive import __version__
 from nfdrive.drivers import load_driver
+from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError, LogError
 from nfdrive.io.records import EventRecord
 from nfdrive.runtime.arm_service import ArmService
@@ -331,6 +332,8 @@ def _sim_config(args: argparse.Namespace, config: Config) -> Config:
 def _cmd_check(args: argparse.Namespace) -> int:
     config = load_any_config(args.config)
     load_driver(config.driver).check_config(config.driver_options)
+    if isinstance(config, Config) and config.ranges is not None:
+        load_range_source(config.ranges).check_config(config.ranges_options)
     print(
         f"{config.source}: ok (driver {config.driver}, {config.controller.neurons} neurons, "
         f"{config.service.rate_hz:g} Hz)"

@@ -384,11 +384,21 @@ def test_px4_offboard_loss_is_named_as_such_not_as_a_pilot() -> None:
         ap.control(cmd="drop_setpoints", seconds=1.6)  # a lossy link: PX4 hears nothing
         fault = run.event("fault", timeout_s=5.0)
         moved = still(ap, 1.0)
+        # The link back, PX4 returns to OFFBOARD by itself (the pilot's mode), held at zero...
+        back = ap.wait_for("OFFBOARD again", lambda s: s["mode"] == "OFFBOARD", 5.0)
+        held = still(ap, 0.5)
+        # ... and the rover moves again only after cmd/reset and cmd/resume.
+        run.command("cmd/reset")
+        x_before = ap.status()["x_m"]
+        run.command("cmd/resume")
+        ap.wait_for("motion after resume", lambda s: s["x_m"] > x_before + 3.0)
         run.stop()
     assert "offboard-loss failsafe" in fault.detail, fault.detail
     assert "HOLD" in fault.detail
     assert "pilot" not in fault.detail
     assert moved < 0.1
+    assert held < 0.1
+    assert back["failsafes"] == 1
 
 
 # -- defect 4: a loss of authority means zero, and motion only after cmd/resume ------------------
@@ -630,3 +640,17 @@ def test_px4_emulator_takes_any_mode_disarmed_but_offboard_armed_only_with_the_s
     assert refused == MavResult.TEMPORARILY_REJECTED
     assert accepted == MavResult.ACCEPTED
     assert status["mode"] == "OFFBOARD"
+
+
+def test_check_finds_a_missing_arena_of_the_range_source(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from nfdrive.cli import main
+
+    text = ROVER_CONFIG.read_text().replace(
+        'arena = "arenas/paper_fig2.toml"', 'arena = "arenas/nowhere.toml"'
+    )
+    path = tmp_path / "lidar.toml"
+    path.write_text(text.replace('"arenas/', f'"{REPO / "configs" / "arenas"}/'))
+    assert main(["check", str(path)]) == 2
+    assert "nowhere.toml" in capsys.readouterr().err

@@ -45,9 +45,10 @@ Lifecycle, on top of :class:`~nfdrive.drivers.base.Driver`:
 Authority: while it commands, the driver watches every heartbeat. A mode other than GUIDED /
 OFFBOARD, a disarm or a failsafe (the autopilot's own, e.g. PX4's offboard loss) is a loss of
 authority: a few zero set-points go out at once (ArduPilot keeps its last GUIDED target through a
-disarm, so a quick re-arm would drive on it), then nothing, and :meth:`authority_lost` tells the
-service, which stops and faults; motion needs ``cmd/reset`` and ``cmd/resume``. nfdrive never
-changes the mode back by itself.
+disarm, so a quick re-arm would drive on it), then nothing (PX4: zero set-points, so that its
+offboard-loss failsafe can clear), and :meth:`authority_lost` tells the service, which stops and
+faults; motion needs ``cmd/reset`` and ``cmd/resume``. nfdrive never changes the mode back by
+itself.
 
 Faults (the set-points stop, the driver moves to FAULT with the reason, the loop's next call
 raises it): no heartbeat for ``heartbeat_timeout_s``; pose or ranges older than
@@ -1004,6 +1005,10 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
             reason = self._loss_reason(now_ns)
             self._withdrawn = self._unreported_loss = reason
             self._stats.authority_losses += 1
+            # PX4 holds in its offboard-loss failsafe until set-points come again, then returns
+            # to the mode the pilot chose (failsafe.cpp: the user's intended mode is kept): zero
+            # set-points let it, and are ignored in any other mode. ArduPilot gets nothing.
+            self._zero_fill = autopilot is MavAutopilot.PX4
             return True
         return False
 
