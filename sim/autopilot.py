@@ -605,9 +605,6 @@ class EmulatedAutopilot:
         opts = self.options
         if not self.px4 and self.custom_mode == RoverMode.INITIALISING and not self.initialising:
             self.custom_mode = self.after_init_mode
-        if self.pulse_restore is not None and now_ns >= self.pulse_restore[1]:
-            self._set_mode(self.pulse_restore[0])
-            self.pulse_restore = None
         if self.px4:
             # failsafe.cpp checkModeFallback, only when armed (framework.cpp): OFFBOARD without
             # the signal holds; the signal back, OFFBOARD (the user's intended mode) again.
@@ -696,6 +693,11 @@ class EmulatedAutopilot:
             due = self.next_send_ns[msg_id] + step
             self.next_send_ns[msg_id] = due if due > now_ns else now_ns + step
             self._send_stream(msg_id)
+        # The end of a mode pulse comes after any heartbeat that fell due during it, even if
+        # this process was held up (a loaded machine): the pulse shows where a heartbeat was due.
+        if self.pulse_restore is not None and now_ns >= self.pulse_restore[1]:
+            self._set_mode(self.pulse_restore[0])
+            self.pulse_restore = None
 
     def _send_stream(self, msg_id: int) -> None:
         mav = self.conn.mav
