@@ -145,11 +145,25 @@ def faster(config: Config) -> Config:
 
 
 def rover_config(
-    port: int, *, fast: bool = True, path: Path = ROVER_CONFIG, **driver_options: Any
+    port: int,
+    *,
+    fast: bool = True,
+    path: Path = ROVER_CONFIG,
+    observation_age_s: float = 0.5,
+    **driver_options: Any,
 ) -> Config:
-    """A shipped MAVLink config on ``port``; ``fast`` triples the speed (15 units/s)."""
+    """A shipped MAVLink config on ``port``; ``fast`` triples the speed (15 units/s).
+
+    The loop's stale-data limit is 0.5 s here (shipped: 0.25 s): on a loaded 2-core machine
+    the emulator's process is now and then held up for longer than 0.25 s, and a stale-pose
+    fault is not what these tests are about (the test of the stale-data layers keeps 0.25 s).
+    """
     config = load_config(path)
     config = with_driver_options(config, connection=f"udpin:127.0.0.1:{port}", **driver_options)
+    config = dataclasses.replace(
+        config,
+        service=dataclasses.replace(config.service, max_observation_age_s=observation_age_s),
+    )
     return faster(config) if fast else config
 
 

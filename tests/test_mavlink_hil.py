@@ -75,7 +75,7 @@ def test_daemon_drives_the_emulated_rover_across_the_paper_arena() -> None:
 
 def test_silent_autopilot_stops_the_setpoints_and_faults_then_a_restart_recovers() -> None:
     port = free_udp_port()
-    config = rover_config(port, heartbeat_timeout_s=1.5)
+    config = rover_config(port, observation_age_s=0.25, heartbeat_timeout_s=1.5)
     with autopilot(port, "--guided-timeout", "1.0") as ap:
         run = ServiceThread(config, duration_s=30.0).start()
         wait_for_motion(ap, run, 3.0)
