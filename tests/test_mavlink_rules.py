@@ -462,13 +462,16 @@ def test_a_reboot_that_moves_the_ekf_origin_faults_and_reset_refuses_it() -> Non
         rebooted = str(run.driver.fault)
         run.event("fault", timeout_s=3.0)
         mark = len(run.events)
-        run.command("cmd/reset")
+        # cmd/reset is answered with the restart's result: here a refusal, with the reason.
+        ok, reply = run.service.desk.handle("cmd/reset", None)
         refused = run.event("reset_failed", timeout_s=20.0, after=mark)
         moved = still(ap, 1.0)
         state = run.service.state.value
         run.stop()
     assert "rebooted" in rebooted
     assert "EKF origin moved by 2.24 m" in refused.detail, refused.detail
+    assert not ok, reply
+    assert "EKF origin moved by 2.24 m" in reply["error"], reply
     assert state == "fault"
     assert "driver_restarted" not in run.kinds()
     assert moved < 0.05
