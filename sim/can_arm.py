@@ -3,12 +3,13 @@
 moving the joints of an arm model among static obstacles.
 
 Each joint drive runs cyclic synchronous position with the joint's velocity limit from the arm
-model: a target further than the drive can go before the next step is approached at that limit
-(never jumped to). Physics runs on its own thread every ``physics_period_s`` and also at every
-SYNC, just before the drives sample their actual values for the TPDOs, so the positions a TPDO
-carries are those at its SYNC. The emulator knows the truth the driver cannot: the joint angles,
-the links' clearance to the obstacles and whether a link touched one (it keeps moving: a real
-arm would not stop by itself either; the flag is for tests).
+model as its max profile velocity (0x607F): a target further than the drive can go before the
+next step is approached at that limit (never jumped to), statusword bit 11 set meanwhile.
+Physics runs on its own thread every ``physics_period_s`` and also at every SYNC, just before
+the drives sample their actual values for the TPDOs, so the positions a TPDO carries are those
+at its SYNC. The emulator knows the truth the driver cannot: the joint angles, the links'
+clearance to the obstacles and whether a link touched one (it keeps moving: a real arm would
+not stop by itself either; the flag is for tests).
 
 The drives' node ids and units come from the same ``[driver.can_arm]`` table the driver reads,
 so both sides match by construction; the start configuration is the emulator's (the driver reads
@@ -46,6 +47,7 @@ from nfdrive.sim.can_devices import (
     EmulatedDrive,
     add_bus_arguments,
     bus_overrides,
+    commission,
     run_until_signal,
 )
 
@@ -65,11 +67,15 @@ class EmulatedArm(EmulatedBus):
     """Seven emulated joint drives on one bus and the arm they move (see the module docstring).
 
     ``bus`` and ``physics_period_s`` (the joints move at constant speed in between) as for
-    :class:`EmulatedBus`. ``start_rad``: the joints' angles at power-up.
+    :class:`EmulatedBus`. ``start_rad``: the joints' angles at power-up. ``eds``: the drives'
+    object dictionary, if not the config's. Each drive is commissioned with the joint's
+    encoder resolution (0x608F) and velocity limit (0x607F, max profile velocity).
     """
 
     #: Time between two clearance checks of the links, s (on the physics thread).
     CLEARANCE_PERIOD_S = 0.01
+    #: How fast a joint slows down by itself with its power stage off (friction), rad/s^2.
+    COAST_DECEL_RADPS2 = 1.0
 
     def __init__(
         self,
@@ -78,6 +84,7 @@ class EmulatedArm(EmulatedBus):
         *,
         bus: can.BusABC | None = None,
         physics_period_s: float = EmulatedBus.PHYSICS_PERIOD_S,
+        eds: Path | None = None,
     ) -> None:
         start = np.asarray(start_rad, dtype=np.float64)
         if start.shape != (JOINTS,) or not bool(np.all(np.isfinite(start))):
@@ -88,14 +95,18 @@ class EmulatedArm(EmulatedBus):
         super().__init__(config.interface, config.channel, config.bitrate, bus, physics_period_s)
         self._units = [joint.units() for joint in config.joints]
         self.joints: list[EmulatedDrive] = []
+        od = eds if eds is not None else config.eds_path
         for joint, units, q, v_max in zip(
             config.joints, self._units, start, self.model.velocity_limits, strict=True
         ):
-            drive = EmulatedDrive(self.network, joint.node_id, config.eds_path, self.lock)
+            drive = EmulatedDrive(self.network, joint.node_id, od, self.lock)
             counts = units.position_counts(float(q))
             drive.position_counts = float(counts)
             drive.target_position = counts
-            drive.max_velocity_counts = float(v_max) / abs(units.rad_per_count)
+            commission(drive, units, self.COAST_DECEL_RADPS2)
+            if drive.param(0x607F) is not None:
+                # the joint's velocity limit as the drive's max profile velocity
+                drive.set_param(0x607F, 0, math.floor(float(v_max) / abs(units.rad_per_count)))
             self.joints.append(drive)
         self._rad_per_count = np.array([u.rad_per_count for u in self._units])
         self._offsets = np.array([u.offset_counts for u in self._units], dtype=np.float64)

@@ -7,12 +7,20 @@ differential base made of both, moving in a 2-D world.
 an SDO server, PDO maps as the master writes them (checked like a drive would: no remapping of
 an enabled PDO, only mappable objects, at most 64 bits; reloaded when the master starts the
 node or enables a PDO), RPDOs latched and applied at the next SYNC, SYNC-driven TPDOs, the
-CiA 402 state machine, a motion model per mode (CSV: velocity follows the target within the
-maximum acceleration 0x60C5; CSP: position follows the target, at no more than the drive's
-speed limit when it has one; any state other than OPERATION ENABLED ramps down at the quick
-stop deceleration 0x6085), RPDO deadline monitoring (RPDO1's
-event timer 0x1400:05: no RPDO this long while enabled is EMCY 0x8250 and a quick stop), EMCY,
-and faults on demand (:meth:`EmulatedDrive.inject_fault` and the switches below).
+CiA 402 state machine with the stop reactions of its option codes, a motion model per mode,
+EMCY, and faults on demand (:meth:`EmulatedDrive.inject_fault` and the switches below). It
+follows the standard, not our driver; each rule names its source where it is implemented:
+
+* heartbeat consumer 0x1016 watching the master, reacting by 0x6007 (abort connection) and
+  0x1029 (error behaviour);
+* quick stop (0x605A), shutdown (0x605B) and disable operation (0x605C): a reaction that
+  disables the drive function lets the load coast; a ramp option brakes first;
+* velocity limits 0x607F (max profile velocity) and 0x6080 (max motor speed, rpm through the
+  encoder resolution 0x608F): a target beyond them is limited and statusword bit 11 (internal
+  limit active) set;
+* the RPDO event timer 0x1400:05 is stored; acting on it as a receive deadline is optional in
+  CiA 301 and off by default (:attr:`EmulatedDrive.rpdo_deadline_monitoring`), as on the many
+  drives that do not, so that nothing may rely on it alone.
 
 :class:`EmulatedRangeRing` -- casts the simulator's beams from the base's true pose and sends
 one sweep of multiplexed DBC frames at its own rate.
@@ -32,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import enum
 import math
 import signal
 import sys
@@ -50,6 +59,7 @@ import cantools
 from canopen import SdoAbortedError
 
 from nfdrive.drivers.can.bus import open_bus
+from nfdrive.drivers.can.cia402 import DriveUnits
 from nfdrive.drivers.can.diffdrive import CanBaseConfig, packaged_config_file
 from nfdrive.drivers.can.ring import ring_layout
 from nfdrive.errors import ConfigError, DriverInitializationError
@@ -72,17 +82,53 @@ STATUSWORD = {
 }
 #: Statusword bit 12 in CSP/CSV: the drive follows the command value.
 SW_FOLLOWING = 0x1000
+#: Statusword bit 11: internal limit active (CiA 402).
+SW_INTERNAL_LIMIT = 0x0800
 EMCY_RPDO_TIMEOUT = 0x8250
 EMCY_PDO_LENGTH = 0x8210
+#: CiA 301 EMCY code of a heartbeat-consumer (or life guard) event, as CANopenNode's
+#: CO_EMC_HEARTBEAT; error register bits 0 (generic) and 4 (communication).
+EMCY_HEARTBEAT = 0x8130
+ERROR_REGISTER_COMMUNICATION = 0x11
 ABORT_PARAMETER_INCOMPATIBLE = 0x0604_0043
 ABORT_NOT_MAPPABLE = 0x0604_0041
 ABORT_PDO_LENGTH = 0x0604_0042
 ABORT_VALUE_RANGE = 0x0609_0030
 NMT_OPERATIONAL = 5
+#: The states in which the power stage drives the motor; in every other one the load coasts.
+POWERED = frozenset({"OPERATION ENABLED", "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE"})
+#: Values an option code may take (CiA 402; negative values are manufacturer-specific and not
+#: emulated): 0x605A quick stop 0-8, 0x605B shutdown 0-1, 0x605C disable operation 0-1,
+#: 0x6007 abort connection 0-3.
+OPTION_RANGES = {0x605A: range(9), 0x605B: range(2), 0x605C: range(2), 0x6007: range(4)}
 
 
 def _int32(value: float) -> int:
     return (round(value) + 2**31) % 2**32 - 2**31
+
+
+def _toward_zero(velocity: float, step: float) -> float:
+    """``velocity`` moved by at most ``step`` towards zero."""
+    return max(0.0, velocity - step) if velocity > 0.0 else min(0.0, velocity + step)
+
+
+class _Monitor(enum.Enum):
+    """A heartbeat-consumer entry (CANopenNode ``CO_HBconsumer_state_t``)."""
+
+    UNCONFIGURED = "unconfigured"
+    UNKNOWN = "unknown"
+    ACTIVE = "active"
+    TIMEOUT = "timeout"
+
+
+@dataclass(slots=True)
+class _Consumer:
+    """One sub-index of 0x1016."""
+
+    node_id: int = 0
+    time_ms: int = 0
+    state: _Monitor = _Monitor.UNCONFIGURED
+    last_ns: int = 0
 
 
 class EmulatedDrive:
@@ -90,6 +136,9 @@ class EmulatedDrive:
 
     Thread-safe through ``lock``, shared with the owner that runs SYNC and physics.
     """
+
+    #: Longest SYNC period the CSP interpolation assumes (after a pause in the SYNCs).
+    MAX_SYNC_PERIOD_S = 0.1
 
     def __init__(
         self, network: canopen.Network, node_id: int, eds: Path, lock: threading.RLock
@@ -118,14 +167,46 @@ class EmulatedDrive:
         self._fault_cause: int | None = None
         self._delayed: list[tuple[int, int, bytes]] = []
         self._sync_count = 0
-        #: CSP: the motor's speed limit, increments/s. With one, the drive interpolates: at each
-        #: SYNC it moves towards the new target at the speed that reaches it by the next SYNC
-        #: (the SYNC period as measured), at most this one; without, any target is reached at
-        #: the next physics step.
-        self.max_velocity_counts: float | None = None
+        #: The parameters the drive acts on, as last written (the object dictionary's values).
+        self._params: dict[tuple[int, int], int] = {}
+        for index, sub in (
+            (0x6007, 0),
+            (0x605A, 0),
+            (0x605B, 0),
+            (0x605C, 0),
+            (0x607F, 0),
+            (0x6080, 0),
+            (0x6084, 0),
+            (0x6085, 0),
+            (0x608F, 1),
+            (0x608F, 2),
+            (0x60C5, 0),
+            (0x1029, 1),
+        ):
+            var = self.node.object_dictionary.get_variable(index, sub)
+            if var is not None:
+                self._params[(index, sub)] = int(var.default)
+        self._consumers: dict[int, _Consumer] = {}
+        consumer_od = self.node.object_dictionary.get(0x1016)
+        if consumer_od is not None:
+            self._consumers = {sub: _Consumer() for sub in range(1, len(consumer_od))}
+        self._watched: set[int] = set()
+        #: Braking that ends in a state (CiA 402 transitions with a ramp option): the state to
+        #: enter at standstill (None: stay, holding) and the deceleration, increments/s^2.
+        self._brake: tuple[str | None, float] | None = None
+        self._limit_active = False
         self._csp_speed: float | None = None
         self._last_sync_ns = 0
         self._sync_period_s: float | None = None
+        #: Acting on the RPDO event timer 0x1400:05 as a deadline (EMCY 0x8250 and the 0x6007
+        #: reaction, as CANopenNode's CO_PDO.c reports CO_EM_RPDO_TIME_OUT): optional in
+        #: CiA 301 (a compile option there), off by default.
+        self.rpdo_deadline_monitoring = False
+        #: How fast the load slows down by itself with the power stage off (friction),
+        #: increments/s^2; set by the owner, which knows the mechanics.
+        self.coast_decel_counts = 0.0
+        #: Every time the power stage went off: ``(state entered, |velocity| then, incr./s)``.
+        self.power_off: list[tuple[str, float]] = []
         #: Fault switches: TPDOs not sent, or sent this much later.
         self.tpdo_muted = False
         self.tpdo_delay_s = 0.0
@@ -147,15 +228,22 @@ class EmulatedDrive:
         """Stop the heartbeat task."""
         self.node.nmt.stop_heartbeat()
 
+    def param(self, index: int, sub: int = 0) -> int | None:
+        """The value of a parameter the drive acts on, None if the drive lacks the object."""
+        with self.lock:
+            return self._params.get((index, sub))
+
+    def set_param(self, index: int, sub: int, value: int) -> None:
+        """Write an object as the drive's own commissioning would (checked like an SDO)."""
+        var = self.node.object_dictionary.get_variable(index, sub)
+        self.node.set_data(index, sub, var.encode_raw(value), check_writable=False)
+
     # -- fault switches --------------------------------------------------------------------------
     def inject_fault(self, code: int = 0x2310, register: int = 0x03) -> None:
         """A drive fault (default: overcurrent): FAULT REACTION ACTIVE, then FAULT; EMCY sent."""
         with self.lock:
             self._fault_cause = code
-            self.error_code = code
-            self.error_register = register
-            if self.state != "FAULT":
-                self.state = "FAULT REACTION ACTIVE"
+            self._enter_fault(code, register)
         self.node.emcy.send(code, register)
 
     def clear_fault(self) -> None:
@@ -201,6 +289,8 @@ class EmulatedDrive:
                     self._reload_maps()
                 else:
                     self._maps_dirty = True
+            elif index == 0x1016 and subindex >= 1:
+                self._configure_consumer(subindex, value)
             elif index == 0x6040:
                 self._controlword(value)
             elif index == 0x6060:
@@ -211,6 +301,10 @@ class EmulatedDrive:
                 self.target_velocity = value
             elif index == 0x607A:
                 self.target_position = value
+            if index in OPTION_RANGES and value not in OPTION_RANGES[index]:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+            if (index, subindex) in self._params:
+                self._params[(index, subindex)] = int(value)
 
     def _check_pdo_write(self, index: int, subindex: int, value: int) -> None:
         """Refuse what a drive refuses: remapping an enabled PDO, unmappable or long maps."""
@@ -245,6 +339,90 @@ class EmulatedDrive:
         self._rpdo_deadline_ms = self.node.sdo[0x1400][5].raw
         self._maps_dirty = False
 
+    # -- heartbeat consumer (CiA 301 0x1016) ----------------------------------------------------
+    def _configure_consumer(self, sub: int, value: int) -> None:
+        """A write of 0x1016:sub, as CANopenNode's ``CO_HBconsumer_initEntry`` (301/
+        CO_HBconsumer.c): node id in bits 16-23, time in ms in bits 0-15; an entry is used only
+        when both are non-zero; two used entries for one node are refused (ODR_PAR_INCOMPAT,
+        SDO abort 0x06040043); a (re)configured entry waits for the producer's first heartbeat
+        before it watches (state UNKNOWN)."""
+        node_id, time_ms = (value >> 16) & 0xFF, value & 0xFFFF
+        used = node_id != 0 and time_ms != 0
+        for other, entry in self._consumers.items():
+            if used and other != sub and entry.time_ms and entry.node_id == node_id:
+                raise SdoAbortedError(ABORT_PARAMETER_INCOMPATIBLE)
+        entry = self._consumers.setdefault(sub, _Consumer())
+        entry.node_id, entry.time_ms = node_id, time_ms
+        entry.state = _Monitor.UNKNOWN if used else _Monitor.UNCONFIGURED
+        if used and node_id not in self._watched:
+            self._watched.add(node_id)
+            self._network.subscribe(0x700 + node_id, self._on_producer_heartbeat)
+
+    def _on_producer_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """A heartbeat (or boot-up) of a node we may watch (CO_HBconsumer_process): a heartbeat
+        starts or restarts the watch; a boot-up from a watched producer is a remote reset
+        (CO_EM_HB_CONSUMER_REMOTE_RESET, EMCY 0x8130) and waits for its next heartbeat."""
+        if len(data) != 1:
+            return
+        node_id = can_id - 0x700
+        now = time.monotonic_ns()
+        remote_reset = False
+        with self.lock:
+            for entry in self._consumers.values():
+                if entry.state is _Monitor.UNCONFIGURED or entry.node_id != node_id:
+                    continue
+                if data[0] == 0x00:
+                    remote_reset = remote_reset or entry.state is _Monitor.ACTIVE
+                    entry.state = _Monitor.UNKNOWN
+                else:
+                    entry.state = _Monitor.ACTIVE
+                    entry.last_ns = now
+            if remote_reset:
+                self.error_register |= ERROR_REGISTER_COMMUNICATION
+        if remote_reset:
+            self.node.emcy.send(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION)
+
+    def _check_consumers(self, now_ns: int) -> None:
+        """Time out an active entry whose producer is silent for its time (lock held). Only in
+        NMT PRE-OPERATIONAL or OPERATIONAL, as CO_HBconsumer_process. The reaction: EMCY 0x8130
+        (CO_EMC_HEARTBEAT), then the CiA 402 abort connection reaction (0x6007) and the NMT
+        reaction of 0x1029:01 (communication error)."""
+        if self.node.nmt.state not in ("PRE-OPERATIONAL", "OPERATIONAL"):
+            return
+        for entry in self._consumers.values():
+            if entry.state is not _Monitor.ACTIVE:
+                continue
+            if now_ns - entry.last_ns < entry.time_ms * 1_000_000:
+                continue
+            entry.state = _Monitor.TIMEOUT
+            self.error_register |= ERROR_REGISTER_COMMUNICATION
+            self.node.emcy.send(EMCY_HEARTBEAT, self.error_register)
+            self._abort_connection(EMCY_HEARTBEAT)
+            self._communication_error()
+
+    def _communication_error(self) -> None:
+        """CiA 301 0x1029:01 (error behaviour, communication error): 0 to PRE-OPERATIONAL (only
+        from OPERATIONAL), 1 no change, 2 to STOPPED (as the Nanotec PD4-E manual's 1029h, and
+        CANopenNode's CO_NMT_process with CO_NMT_ERR_ON_BUSOFF_HB / CO_NMT_ERR_TO_STOPPED)."""
+        behaviour = self._params.get((0x1029, 1), 0)
+        if behaviour == 0 and self.node.nmt.state == "OPERATIONAL":
+            self.node.nmt.send_command(0x80)
+        elif behaviour == 2:
+            self.node.nmt.send_command(0x02)
+
+    def _abort_connection(self, code: int) -> None:
+        """CiA 402 0x6007 (abort connection option code) while enabled: 0 no action, 1 fault,
+        2 disable voltage, 3 quick stop (lock held). A drive without 0x6007 does nothing."""
+        if self.state != "OPERATION ENABLED":
+            return
+        option = self._params.get((0x6007, 0), 0)
+        if option == 1:
+            self._enter_fault(code, ERROR_REGISTER_COMMUNICATION)
+        elif option == 2:
+            self._power_off("SWITCH ON DISABLED")
+        elif option == 3:
+            self._quick_stop()
+
     # -- CiA 402 ---------------------------------------------------------------------------------
     @property
     def statusword(self) -> int:
@@ -252,9 +430,68 @@ class EmulatedDrive:
         word = STATUSWORD[self.state]
         if self.state == "OPERATION ENABLED" and self.mode in (8, 9):
             word |= SW_FOLLOWING
+            if self._limit_active:
+                word |= SW_INTERNAL_LIMIT
         return word
 
+    def _decel(self, index: int) -> float:
+        return float(self._params.get((index, 0), 0))
+
+    def _power_off(self, state: str) -> None:
+        """The power stage goes off (the drive function disabled): from now on the load
+        coasts. Recorded with the speed it had."""
+        if self.state in POWERED:
+            self.power_off.append((state, abs(self.velocity_counts)))
+            del self.power_off[:-100]
+        self.state = state
+        self._brake = None
+
+    def _enter_fault(self, code: int, register: int) -> None:
+        """FAULT REACTION ACTIVE, braking on the quick stop ramp, then FAULT (the reaction of
+        0x605E = 2, which this drive has fixed)."""
+        self.error_code = code
+        self.error_register = register
+        if self.state != "FAULT":
+            if self.state in POWERED:
+                self.state = "FAULT REACTION ACTIVE"
+                self._brake = ("FAULT", self._decel(0x6085))
+            else:
+                self._power_off("FAULT")
+
+    def _quick_stop(self) -> None:
+        """Transition 11 by 0x605A (quick stop option code, CiA 402; the values as in Beckhoff's
+        AX8000 object 605A): 0 disable the drive function (coast) into SWITCH ON DISABLED;
+        1 slow down ramp 0x6084, 2 quick stop ramp 0x6085, 3/4 at the current or voltage limit
+        (here: the quick stop ramp), then SWITCH ON DISABLED; 5-8 the same, staying in QUICK
+        STOP ACTIVE. No 0x605A: as 2."""
+        option = self._params.get((0x605A, 0), 2)
+        if option == 0:
+            self.state = "QUICK STOP ACTIVE"
+            self._power_off("SWITCH ON DISABLED")
+            return
+        decel = self._decel(0x6084) if option in (1, 5) else self._decel(0x6085)
+        self.state = "QUICK STOP ACTIVE"
+        self._brake = ("SWITCH ON DISABLED" if option <= 4 else None, decel)
+
+    def _stop_then(self, state: str, option_index: int) -> None:
+        """Transition 8 (shutdown, by 0x605B) or 5 (disable operation, by 0x605C) from
+        OPERATION ENABLED: 0 disable the drive function at once, the motor free to turn (the
+        load coasts); 1 slow down on the slow down ramp 0x6084, then disable (Beckhoff's AX2000
+        STOPMODE reads the same: 0 the output stage off and the drive coasts, 1 run down to
+        standstill, then off). The statusword shows the state once the transition is done."""
+        option = self._params.get((option_index, 0), 0)
+        if option == 1:
+            self._brake = (state, self._decel(0x6084))
+        else:
+            self._power_off(state)
+
+    def _enable(self) -> None:
+        self.state = "OPERATION ENABLED"
+        self._brake = None
+        self._rpdo_seen_ns = None
+
     def _controlword(self, cw: int) -> None:
+        """The device control commands of CiA 402 (controlword bits 0-3 and 7)."""
         edge = bool(cw & 0x80) and not self._last_controlword & 0x80
         self._last_controlword = cw
         s = self.state
@@ -267,23 +504,34 @@ class EmulatedDrive:
             return
         if s == "FAULT REACTION ACTIVE" or cw & 0x80:
             return
-        if not cw & 0x02:  # disable voltage
+        stopping = s == "OPERATION ENABLED" and self._brake is not None
+        if not cw & 0x02:  # disable voltage: transitions 7, 9, 10, 12
             if s in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE"):
-                self.state = "SWITCH ON DISABLED"
-        elif cw & 0x06 == 0x02:  # quick stop
+                self._power_off("SWITCH ON DISABLED")
+        elif cw & 0x06 == 0x02:  # quick stop: 7, 10, 11
             if s == "OPERATION ENABLED":
-                self.state = "QUICK STOP ACTIVE"
+                self._quick_stop()
             elif s in ("READY TO SWITCH ON", "SWITCHED ON"):
                 self.state = "SWITCH ON DISABLED"
-        elif cw & 0x07 == 0x06:  # shutdown
-            if s in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
+        elif stopping:
+            if cw & 0x0F == 0x0F:  # enable operation again during a stop ramp: back to it
+                self._brake = None
+        elif cw & 0x07 == 0x06:  # shutdown: 2, 6, 8
+            if s in ("SWITCH ON DISABLED", "SWITCHED ON"):
                 self.state = "READY TO SWITCH ON"
-        elif cw & 0x0F == 0x07:  # switch on / disable operation
-            if s in ("READY TO SWITCH ON", "OPERATION ENABLED"):
+            elif s == "OPERATION ENABLED":
+                self._stop_then("READY TO SWITCH ON", 0x605B)
+        elif cw & 0x0F == 0x07:  # switch on: 3; disable operation: 5
+            if s == "READY TO SWITCH ON":
                 self.state = "SWITCHED ON"
-        elif cw & 0x0F == 0x0F and s in ("READY TO SWITCH ON", "SWITCHED ON", "QUICK STOP ACTIVE"):
-            self.state = "OPERATION ENABLED"
-            self._rpdo_seen_ns = None
+            elif s == "OPERATION ENABLED":
+                self._stop_then("SWITCHED ON", 0x605C)
+        elif cw & 0x0F == 0x0F:  # enable operation: 4 (3 + 4 from READY TO SWITCH ON), 16
+            if s in ("READY TO SWITCH ON", "SWITCHED ON"):
+                self._enable()
+            elif s == "QUICK STOP ACTIVE" and self._params.get((0x605A, 0), 2) >= 5:
+                # transition 16 exists only for quick stop option codes 5 to 8 (CiA 402)
+                self._enable()
 
     # -- cyclic ----------------------------------------------------------------------------------
     def _on_rpdo(self, pdo_map: Any) -> None:
@@ -326,14 +574,26 @@ class EmulatedDrive:
             else:
                 pdo_map.transmit()
 
-    #: Longest SYNC period the CSP interpolation assumes (after a pause in the SYNCs).
-    MAX_SYNC_PERIOD_S = 0.1
+    def velocity_limit_counts(self) -> float | None:
+        """The speed this drive limits any target to (increments/s): 0x607F max profile
+        velocity and 0x6080 max motor speed (rpm, through the encoder resolution 0x608F), the
+        lower of those it has. A target beyond it is limited and statusword bit 11 (internal
+        limit active) set, as the SOMANET manual's CSV mode (0x6080 limits 0x60FF)."""
+        limits = []
+        profile = self._params.get((0x607F, 0))
+        if profile is not None:
+            limits.append(float(profile))
+        motor_rpm = self._params.get((0x6080, 0))
+        increments, revolutions = self._params.get((0x608F, 1)), self._params.get((0x608F, 2))
+        if motor_rpm is not None and increments and revolutions:
+            limits.append(motor_rpm * increments / revolutions / 60.0)
+        return min(limits) if limits else None
 
     def _interpolate(self, now_ns: int) -> None:
         """CSP with a speed limit: the speed to the target over one SYNC period (a running
         average of the intervals, as a drive with a fixed interpolation period would use: one
-        early SYNC must not make it rush)."""
-        limit = self.max_velocity_counts
+        early SYNC must not make it rush), at most the velocity limit."""
+        limit = self.velocity_limit_counts()
         last, self._last_sync_ns = self._last_sync_ns, now_ns
         if last:
             interval_s = min((now_ns - last) / 1e9, self.MAX_SYNC_PERIOD_S)
@@ -347,8 +607,9 @@ class EmulatedDrive:
         if self._sync_period_s is None or self._sync_period_s <= 0.0:
             self._csp_speed = limit
             return
-        distance = abs(self.target_position - self.position_counts)
-        self._csp_speed = min(limit, distance / self._sync_period_s)
+        wanted = abs(self.target_position - self.position_counts) / self._sync_period_s
+        self._csp_speed = min(limit, wanted)
+        self._limit_active = wanted > limit
 
     def _apply(self, index: int, value: int) -> None:
         if index == 0x6040:
@@ -366,21 +627,33 @@ class EmulatedDrive:
         for _, cob_id, data in [d for d in self._delayed if d[0] <= now_ns]:
             self._network.send_message(cob_id, data)
         self._delayed = [d for d in self._delayed if d[0] > now_ns]
-        if self.state == "FAULT REACTION ACTIVE" and self.velocity_counts == 0.0:
-            self.state = "FAULT"
-        if self.state == "QUICK STOP ACTIVE" and self.velocity_counts == 0.0:
-            self.state = "SWITCH ON DISABLED"
+        self._check_consumers(now_ns)
         deadline_ms = self._rpdo_deadline_ms
         if (
-            self.state == "OPERATION ENABLED"
+            self.rpdo_deadline_monitoring
+            and self.state == "OPERATION ENABLED"
             and deadline_ms > 0
             and self._rpdo_seen_ns is not None
             and now_ns - self._rpdo_seen_ns > deadline_ms * 1_000_000
         ):
-            self.state = "QUICK STOP ACTIVE"
             self._rpdo_seen_ns = None
-            self.node.emcy.send(EMCY_RPDO_TIMEOUT, 0x10)
+            self.node.emcy.send(EMCY_RPDO_TIMEOUT, ERROR_REGISTER_COMMUNICATION)
+            self._abort_connection(EMCY_RPDO_TIMEOUT)
         start = self.position_counts
+        v0 = self.velocity_counts
+        if self.state == "FAULT REACTION ACTIVE" and self._brake is None:
+            self._brake = ("FAULT", self._decel(0x6085))  # entered from outside (a test)
+        brake = self._brake
+        if brake is not None or self.state == "QUICK STOP ACTIVE":
+            # Braking on a ramp; QUICK STOP ACTIVE without one holds still (option codes 5-8).
+            v1 = _toward_zero(v0, brake[1] * dt_s) if brake is not None else 0.0
+            self.velocity_counts = v1
+            self.position_counts = start + 0.5 * (v0 + v1) * dt_s
+            if brake is not None and v1 == 0.0:
+                self._brake = None
+                if brake[0] is not None:
+                    self._power_off(brake[0])
+            return self.position_counts - start
         if self.state == "OPERATION ENABLED" and self.mode == 8:
             step = self.target_position - start
             speed = self._csp_speed
@@ -390,10 +663,15 @@ class EmulatedDrive:
             self.position_counts = start + step
             return step
         if self.state == "OPERATION ENABLED" and self.mode == 9:
-            wanted, rate = float(self.target_velocity), float(self.node.sdo[0x60C5].raw)
+            wanted, rate = float(self.target_velocity), self._decel(0x60C5)
+            limit = self.velocity_limit_counts()
+            self._limit_active = limit is not None and abs(wanted) > limit
+            if limit is not None:
+                wanted = min(max(wanted, -limit), limit)
+        elif self.state == "OPERATION ENABLED":
+            wanted, rate = 0.0, self._decel(0x6085)  # no mode of operation: hold
         else:
-            wanted, rate = 0.0, float(self.node.sdo[0x6085].raw)
-        v0 = self.velocity_counts
+            wanted, rate = 0.0, self.coast_decel_counts  # power stage off: the load coasts
         step = rate * dt_s
         v1 = min(max(wanted, v0 - step), v0 + step)
         self.velocity_counts = v1
@@ -564,6 +842,15 @@ class EmulatedBus:
             self.thread_error = exc
 
 
+def commission(drive: EmulatedDrive, units: DriveUnits, coast_decel_radps2: float) -> None:
+    """Set up an emulated drive for its axis, as commissioning would: the encoder resolution
+    (0x608F) of the config's units, and how the load coasts with the power stage off."""
+    if drive.param(0x608F, 1) is not None:
+        drive.set_param(0x608F, 1, units.counts_per_rev)
+        drive.set_param(0x608F, 2, 1)
+    drive.coast_decel_counts = coast_decel_radps2 / abs(units.rad_per_count)
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """``--interface``, ``--channel``, ``--bitrate`` of an emulator's command line."""
     parser.add_argument("--interface", help="python-can interface (default: the config's)")
@@ -597,9 +884,14 @@ class EmulatedBase(EmulatedBus):
     """Two emulated drives and a ring on one bus, and the world they move in.
 
     ``config`` is the same ``[driver.can_base]`` table the driver reads (node ids, units,
-    wheel geometry, ring): the emulator matches the driver by construction. ``bus`` as for
-    :class:`EmulatedBus`.
+    wheel geometry, ring): the emulator matches the driver by construction, its drives
+    commissioned with the config's encoder resolution (0x608F). ``bus`` as for
+    :class:`EmulatedBus`; ``eds``: the drives' object dictionary, if not the config's (a drive
+    lacking some objects).
     """
+
+    #: How fast a free-rolling base slows down by itself (rolling resistance), m/s^2.
+    COAST_DECEL_MPS2 = 0.5
 
     def __init__(
         self,
@@ -611,14 +903,19 @@ class EmulatedBase(EmulatedBus):
         ring_rate_hz: float = 25.0,
         beams_seed: int = 0,
         physics_period_s: float = EmulatedBus.PHYSICS_PERIOD_S,
+        eds: Path | None = None,
     ) -> None:
         self.config = config
         self.arena = arena
         self.robot_radius_m = robot_radius_m
         super().__init__(config.interface, config.channel, config.bitrate, bus, physics_period_s)
-        self.left = EmulatedDrive(self.network, config.left.node_id, config.eds_path, self.lock)
-        self.right = EmulatedDrive(self.network, config.right.node_id, config.eds_path, self.lock)
+        od = eds if eds is not None else config.eds_path
+        self.left = EmulatedDrive(self.network, config.left.node_id, od, self.lock)
+        self.right = EmulatedDrive(self.network, config.right.node_id, od, self.lock)
         self.drives = [self.left, self.right]
+        coast_radps2 = self.COAST_DECEL_MPS2 / config.wheel_radius_m
+        for drive, wheel in ((self.left, config.left), (self.right, config.right)):
+            commission(drive, wheel.units(), coast_radps2)
         ring = config.ring
         sensor_count = ring_layout(
             cantools.database.load_file(str(ring.dbc_path)),  # type: ignore[arg-type]

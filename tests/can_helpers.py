@@ -15,16 +15,20 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
+import math
 import os
+import re
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import can
+import can.broadcastmanager
 import can.interfaces.virtual
 import pytest
 
@@ -126,12 +130,17 @@ def base_config(**changes: Any) -> Config:
 
 
 def fast(config: Config, speed_mps: float = 15.0) -> Config:
-    """The same robot three times as fast (the arena unchanged), to keep real-time tests short."""
+    """The same robot three times as fast (the arena unchanged), to keep real-time tests short:
+    it accelerates to full speed in a second and brakes from it as fast as the shipped one."""
+    factor = speed_mps / config.robot.max_linear_mps
     robot = dataclasses.replace(
         config.robot, max_linear_mps=speed_mps, max_linear_accel_mps2=speed_mps
     )
     controller = dataclasses.replace(config.controller, cruise_speed_mps=speed_mps)
-    return dataclasses.replace(config, robot=robot, controller=controller)
+    options: CanBaseConfig = config.driver_options
+    if options.stop_decel_mps2 is not None:
+        options = dataclasses.replace(options, stop_decel_mps2=options.stop_decel_mps2 * factor)
+    return dataclasses.replace(config, robot=robot, controller=controller, driver_options=options)
 
 
 @dataclass
@@ -142,6 +151,8 @@ class Rig:
     driver: CanBaseDriver
     config: Config
     driver_bus: can.BusABC | None
+    #: The base's true forward speed when a test broke something (see test_can_faults).
+    speed_at_break_mps: float = math.nan
 
     @property
     def options(self) -> CanBaseConfig:
@@ -158,8 +169,10 @@ def rig(
     arena: Arena | None = None,
     wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None,
     ring_rate_hz: float = 25.0,
+    emulator_eds: Path | None = None,
 ) -> Iterator[Rig]:
-    """Start the emulated base, then build (not configure) the driver; close both after."""
+    """Start the emulated base, then build (not configure) the driver; close both after.
+    ``emulator_eds``: the emulated drives' object dictionary, if not the driver's."""
     channel = fresh_channel(interface)
     options = dataclasses.replace(config.driver_options, interface=interface, channel=channel)
     options = dilated(options, interface)
@@ -175,6 +188,7 @@ def rig(
         bus=emulator_bus,
         ring_rate_hz=ring_rate_hz / scale,
         physics_period_s=EmulatedBase.PHYSICS_PERIOD_S * scale,
+        eds=emulator_eds,
     )
     driver_bus: can.BusABC | None = None
     try:
@@ -251,22 +265,56 @@ class Sniffer:
 
 
 class FlakyBus(can.BusABC):
-    """A bus that forwards to another and fails on demand: sends that time out, a bus state."""
+    """A bus that forwards to another and fails on demand: sends that time out, a bus state,
+    or death (:meth:`die`)."""
 
     def __init__(self, inner: can.BusABC) -> None:
         self.inner = inner
         self.fail_sends = False
         self.fail_ids: set[int] = set()  # frames with these identifiers time out
         self.reported_state = can.BusState.ACTIVE
+        self.dead = threading.Event()
         self.channel_info = f"flaky {inner.channel_info}"
         super().__init__(channel="flaky")
 
+    def die(self) -> None:
+        """The process owning this bus is killed (SIGKILL): from now on every frame of it stops
+        at once, periodic ones (its heartbeat) included, and it hears nothing; no code of it
+        runs on the bus again."""
+        self.dead.set()
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.dead.is_set():
+            return
         if self.fail_sends or msg.arbitration_id in self.fail_ids:
             raise can.CanOperationError("Transmit buffer full (send timed out)")
         self.inner.send(msg, timeout)
 
+    def _send_periodic_internal(
+        self,
+        msgs: can.Message | Sequence[can.Message],
+        period: float,
+        duration: float | None = None,
+        autostart: bool = True,
+        modifier_callback: Callable[[can.Message], None] | None = None,
+    ) -> can.broadcastmanager.CyclicSendTaskABC:
+        # Periodic frames (the master's heartbeat) fail like the others while the bus fails,
+        # and come back with it, as from a controller's own periodic buffer.
+        return can.broadcastmanager.ThreadBasedCyclicSendTask(
+            self,
+            threading.Lock(),
+            msgs,
+            period,
+            duration,
+            on_error=lambda exc: True,
+            autostart=autostart,
+            modifier_callback=modifier_callback,
+        )
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.dead.is_set():
+            threading.Event().wait(0.01 if timeout is None else timeout)  # nothing, in time
+            return None, False
         return self.inner.recv(timeout), False
 
     @property
@@ -285,3 +333,42 @@ class FlakyBus(can.BusABC):
 def robot_spec(config: Config) -> RobotSpec:
     """The config's robot."""
     return config.robot
+
+
+def eds_without(tmp_path: Path, *indices: int) -> Path:
+    """The shipped EDS without some objects: a drive that lacks them."""
+    text = (REPO / "configs" / "cia402_drive.eds").read_text(encoding="utf-8")
+    names = {f"{index:04X}" for index in indices}
+    kept = [
+        section
+        for section in re.split(r"(?m)^(?=\[)", text)
+        if section.split("]")[0].lstrip("[")[:4] not in names
+    ]
+    text = "".join(kept)
+    listing = text.split("[OptionalObjects]")[1].split("[")[0]
+    listed = re.findall(r"(?m)^\d+=0x([0-9A-F]{4})$", listing)
+    optional = [index for index in listed if index not in names]
+    entries = "".join(f"{n}=0x{index}\n" for n, index in enumerate(optional, 1))
+    block = f"[OptionalObjects]\nSupportedObjects={len(optional)}\n{entries}\n"
+    text = re.sub(r"(?ms)^\[OptionalObjects\].*?(?=^\[)", block, text)
+    path = tmp_path / "cia402_lacking.eds"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def toml_text(table: dict[str, Any], prefix: str = "") -> str:
+    """A TOML document of nested tables of scalars and lists of scalars (a config to start the
+    daemon with)."""
+    lines = [f"[{prefix}]"] if prefix else []
+    nested = []
+    for key, value in table.items():
+        if isinstance(value, dict):
+            nested.append((key, value))
+        elif isinstance(value, bool):
+            lines.append(f"{key} = {'true' if value else 'false'}")
+        else:
+            lines.append(f"{key} = {json.dumps(value)}")
+    text = "\n".join(lines) + "\n"
+    for key, value in nested:
+        text += "\n" + toml_text(value, f"{prefix}.{key}" if prefix else key)
+    return text

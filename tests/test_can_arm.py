@@ -11,11 +11,12 @@ too when ``NFDRIVE_TEST_CAN_CHANNEL=vcan0`` (time dilated in an emulated machine
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,7 @@ import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.drivers.can import CanArmConfig, CanArmDriver
+from nfdrive.drivers.can.master import Cia402Master
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import FloatArray
 from nfdrive.interfaces_arm import JointCommand
@@ -34,7 +36,7 @@ from nfdrive.kinematics import forward_kinematics
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import ArmConfig, load_any_config
-from nfdrive.runtime.service import Outcome
+from nfdrive.runtime.service import Outcome, RunResult
 from nfdrive.sim.arm import FIGURE8
 from nfdrive.sim.can_arm import EmulatedArm
 
@@ -42,6 +44,7 @@ from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,
     CAN_ARM_CONFIG,
     TIME_SCALE,
+    FlakyBus,
     Sniffer,
     dilated,
     fresh_channel,
@@ -67,7 +70,7 @@ class ArmRig:
     """An emulated arm and a driver for it on one channel; both closed by :func:`arm_rig`."""
 
     arm: EmulatedArm
-    driver: CanArmDriver
+    driver: RecordingArmDriver
     config: ArmConfig
 
     @property
@@ -77,6 +80,18 @@ class ArmRig:
         return options
 
 
+class RecordingArmDriver(CanArmDriver):
+    """The arm driver, keeping the targets (increments) of every write, in order."""
+
+    def __init__(self, config: CanArmConfig, *, bus: can.BusABC | None = None) -> None:
+        super().__init__(config, bus=bus)
+        self.sent: list[list[int]] = []
+
+    def _write(self, command: JointCommand) -> None:
+        super()._write(command)
+        self.sent.append([drive.current_target() for drive in self.drives])
+
+
 @contextmanager
 def arm_rig(
     config: ArmConfig,
@@ -84,8 +99,10 @@ def arm_rig(
     *,
     start_rad: FloatArray | None = None,
     driver_options: CanArmConfig | None = None,
+    wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None,
 ) -> Iterator[ArmRig]:
-    """Start the emulated arm (in the fig. 8 start), then build (not configure) the driver."""
+    """Start the emulated arm (in the fig. 8 start), then build (not configure) the driver,
+    which records what it sends; ``wrap_bus`` wraps the driver's bus."""
     channel = fresh_channel(interface)
     options = dataclasses.replace(config.driver_options, interface=interface, channel=channel)
     options = dilated(options, interface)
@@ -102,11 +119,18 @@ def arm_rig(
     try:
         arm.start()
         mine = options if driver_options is None else driver_options
-        driver = CanArmDriver(dataclasses.replace(mine, interface=interface, channel=channel))
+        driver_bus = None if wrap_bus is None else wrap_bus(can.Bus(interface=interface, channel=channel))
+        driver = RecordingArmDriver(
+            dataclasses.replace(mine, interface=interface, channel=channel), bus=driver_bus
+        )
         try:
             yield ArmRig(arm, driver, config)
         finally:
-            driver.close()
+            try:
+                driver.close()
+            finally:
+                if driver_bus is not None:
+                    driver_bus.shutdown()
     finally:
         arm.close()
     assert arm.thread_error is None, f"emulator thread failed: {arm.thread_error!r}"
@@ -243,10 +267,13 @@ def test_sdo_configuration_and_cyclic_frames_written_by_the_driver_for_csp(inter
         decel = round(r.options.quick_stop_decel_radps2 / abs(joint.units().rad_per_count))
         heartbeat_ms = round(r.options.heartbeat_period_s * 1000)  # 100; dilated on SocketCAN
         deadline_ms = round(r.options.rpdo_deadline_s * 1000)  # 100 too
+        consumer_ms = r.options.consumer_timeout_ms  # 3 master heartbeats: 150
         # Everything but the controlwords of the state machine walk, in order.
         writes = [w for w in sdo_downloads(frames, node) if w[0] != 0x6040]
         assert writes == [
             (0x1017, 0, heartbeat_ms),  # heartbeat producer
+            (0x1016, 1, (127 << 16) | consumer_ms),  # heartbeat consumer watching node 127
+            (0x1029, 1, 0),  # a communication error: NMT pre-operational
             # unused PDOs off first
             (0x1401, 1, 0x80000303),
             (0x1402, 1, 0x80000403),
@@ -276,7 +303,11 @@ def test_sdo_configuration_and_cyclic_frames_written_by_the_driver_for_csp(inter
             (0x1A01, 1, 0x606C0020),
             (0x1A01, 0, 1),
             (0x1801, 1, 0x00000283),
-            (0x6007, 0, 3),  # lost RPDOs: quick stop
+            (0x6007, 0, 3),  # lost master or RPDOs: quick stop
+            (0x605A, 0, 2),  # quick stop: brake on the quick stop ramp, then disable
+            (0x605B, 0, 1),  # shutdown: brake on the slow down ramp, then disable
+            (0x605C, 0, 1),  # disable operation: the same
+            (0x6084, 0, decel),  # the slow down ramp
             (0x6060, 0, 8),  # cyclic synchronous position
             (0x607A, 0, hold),  # the target where the joint stands
             (0x6085, 0, decel),  # quick stop deceleration in the joint's units
@@ -363,3 +394,171 @@ def test_can_arm_config_errors_name_the_key(tmp_path: Path) -> None:
     bad.write_text(text.replace("node_id = 7", "node_id = 6"))
     with pytest.raises(ConfigError, match=r"driver\.can_arm\.joints: expected distinct node ids"):
         load_any_config(bad)
+
+
+def run_arm(
+    r: ArmRig, at_start: Callable[[], None], after_s: float, duration_s: float
+) -> tuple[RunResult, list[tuple[EventRecord, int]]]:
+    """Run the arm service; ``at_start`` runs ``after_s`` after the loop starts (both dilated
+    on SocketCAN). Returns the result and the events with how many writes preceded each."""
+    scale = time_scale(r.options.interface)
+    events: list[tuple[EventRecord, int]] = []
+    timer = threading.Timer(after_s * scale, at_start)
+
+    def on_event(event: EventRecord) -> None:
+        events.append((event, len(r.driver.sent)))
+        if event.kind == "start":
+            timer.start()
+
+    service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+    try:
+        result = service.run(duration_s=duration_s * scale)
+    finally:
+        timer.cancel()
+        if timer.is_alive():
+            timer.join()
+    return result, events
+
+
+def standstill_counts(r: ArmRig) -> list[float]:
+    return [r.options.standstill_radps / abs(u.rad_per_count) for u in r.driver._units]
+
+
+def assert_held_then_disabled_at_standstill(r: ArmRig, held: list[int]) -> None:
+    """Every joint stands at ``held`` (what it was commanded last) and was disabled only
+    there."""
+    for drive, target, still in zip(r.arm.joints, held, standstill_counts(r), strict=True):
+        assert drive.applied[-1][1] == target
+        assert drive.position_counts == target
+        assert drive.power_off, "never disabled"
+        assert max(v for _, v in drive.power_off) <= still
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
+        service_stop: list[ArmService] = []
+
+        def stop() -> None:  # what SIGINT / SIGTERM do, while the arm moves
+            assert bool(np.any(r.arm.truth().velocities_radps != 0.0))
+            service_stop[0].request_stop()
+
+        scale = time_scale(interface)
+        timer = threading.Timer(1.0 * scale, stop)
+
+        def on_event(event: EventRecord) -> None:
+            if event.kind == "start":
+                timer.start()
+
+        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+        service_stop.append(service)
+        try:
+            result = service.run(duration_s=20.0 * scale)
+        finally:
+            timer.cancel()
+            if timer.is_alive():
+                timer.join()
+        assert result.outcome is Outcome.INTERRUPTED, result
+        sent = r.driver.sent
+        # The stop's hold is the last command, not a reading one or two SYNCs behind it.
+        assert sent[-1] == sent[-2]
+        assert sent[-2] != sent[-3]  # it was moving
+        wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
+        assert_held_then_disabled_at_standstill(r, sent[-1])
+        assert {joint.state for joint in r.arm.joints} == {"READY TO SWITCH ON"}
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_when_one_joint_goes_silent_every_joint_holds_its_last_commanded_target(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
+
+        def silence() -> None:
+            r.arm.joints[2].tpdo_muted = True  # joint 3's positions stop coming
+
+        result, events = run_arm(r, silence, after_s=1.0, duration_s=2.0)
+        faults = [(e, n) for e, n in events if e.kind == "fault"]
+        assert faults, [e.kind for e, _ in events]
+        assert "stale joint positions" in faults[0][0].detail
+        writes_before = faults[0][1]
+        sent = r.driver.sent
+        last = sent[writes_before - 1]
+        assert last != sent[writes_before - 2]  # moving until then
+        # From the fault on, every joint is held at its last command: no step back to a
+        # reading (0.1 s old for joint 3, a SYNC or two behind for the others).
+        assert all(targets == last for targets in sent[writes_before:])
+        wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
+        assert_held_then_disabled_at_standstill(r, last)
+    assert result.fault is not None
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_killed_daemon_leaves_every_joint_stopped(interface: str) -> None:
+    flaky: list[FlakyBus] = []
+
+    def wrap(bus: can.BusABC) -> can.BusABC:
+        flaky.append(FlakyBus(bus))
+        return flaky[0]
+
+    scale = time_scale(interface)
+    with arm_rig(arm_config(), interface, wrap_bus=wrap) as r:
+        driver = r.driver
+        driver.configure()
+        driver.activate()
+        obs = driver.read(time.monotonic_ns())
+        # joint 1 on its way at a fifth of its speed limit, one step a tick
+        step = 0.2 * float(driver.model.velocity_limits[0]) * 0.01
+        target = obs.positions_rad.copy()
+        deadline = time.monotonic() + 0.5 * scale
+        while time.monotonic() < deadline:
+            driver.read(time.monotonic_ns())
+            target[0] += step
+            driver.write(JointCommand(target.copy()))
+            threading.Event().wait(0.01 * scale)
+        assert r.arm.joints[0].velocity_counts != 0.0
+        flaky[0].die()  # every thread and frame of the master stops at once
+        killed = time.monotonic()
+
+        def stopped() -> bool:
+            return all(
+                j.state != "OPERATION ENABLED" and j.velocity_counts == 0.0 for j in r.arm.joints
+            )
+
+        wait_until("every joint stopped", stopped, 10.0)
+        elapsed_s = time.monotonic() - killed
+        # The last heartbeat up to a period before the kill, the consumer's timeout, the quick
+        # stop from a fifth of the joint limit at 0x6085, and a stalled thread.
+        decel_radps2 = r.options.quick_stop_decel_radps2
+        bound_s = (
+            r.options.consumer_timeout_ms / 1000
+            + r.options.master_heartbeat_period_s
+            + 0.2 * float(driver.model.velocity_limits[0]) / decel_radps2
+            + (EmulatedArm.PHYSICS_PERIOD_S + 0.25) * scale
+        )
+        assert elapsed_s <= bound_s
+        assert {j.state for j in r.arm.joints} <= {"QUICK STOP ACTIVE", "SWITCH ON DISABLED"}
+
+
+def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited() -> None:
+    with arm_rig(arm_config()) as r:
+        joint = r.arm.joints[0]
+        model_limit = joint.velocity_limit_counts()
+        assert model_limit is not None
+        limit = round(0.1 * model_limit)  # a tenth of the model's
+        joint.set_param(0x607F, 0, limit)
+        result, _ = run_arm(r, lambda: None, after_s=0.0, duration_s=1.5)
+        warnings = list(r.driver.warnings)
+        sent = r.driver.sent
+    assert result.fault is None, result.fault
+    assert any(
+        text.startswith(f"node 1 (joint 1): speed limit {limit} increments/s (0x607F / 0x6080)")
+        and text.endswith("steps are scaled to it")
+        for text in warnings
+    ), warnings
+    # It did move joint 1, each step within its drive's limit over a loop period as measured
+    # (at most PERIOD_RANGE_S[1]); the drive never limited it for long (no fault of bit 11).
+    steps = [abs(b[0] - a[0]) for a, b in itertools.pairwise(sent)]
+    assert 0 < max(steps) <= limit * Cia402Master.PERIOD_RANGE_S[1]

@@ -13,8 +13,10 @@ import math
 import pytest
 
 from nfdrive.drivers import DriverState
+from nfdrive.io.records import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Outcome, Service
+from nfdrive.sim.can_devices import BaseTruth
 
 from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,
@@ -33,16 +35,33 @@ from .can_helpers import (  # noqa: F401 - fixtures
 def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str) -> None:
     config = fast(base_config())
     with rig(config, interface) as r:
-        service = Service(r.config, MonotonicClock(), driver=r.driver)
+        # The truth when the goal is reached (the last tick's odometry is of that moment).
+        at_goal: list[tuple[BaseTruth, float]] = []
+
+        def on_event(event: EventRecord) -> None:
+            if event.kind == "outcome_reached":
+                left, right = r.base.wheel_speeds_counts()
+                ul, ur = r.options.left.units(), r.options.right.units()
+                wheel_m = 0.5 * r.options.wheel_radius_m
+                speed = (left * ul.rad_per_count + right * ur.rad_per_count) * wheel_m
+                at_goal.append((r.base.truth(), abs(speed)))
+
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
         result = service.run(duration_s=60.0, hold_at_goal=False)
-        truth = r.base.truth()
+        stopped = r.base.truth()
         # After the run the driver has stopped and disabled the drives: the wheels stand.
         wait_until("wheels at rest", lambda: r.base.wheel_speeds_counts() == (0.0, 0.0), 1.0)
         counters = r.driver.counters
         assert r.driver.state is DriverState.CLOSED
+        power_off = [v for drive in r.base.drives for _, v in drive.power_off]
+        standstill_counts = r.options.standstill_mps / (
+            abs(r.options.right.units().rad_per_count) * r.options.wheel_radius_m
+        )
     assert result.outcome is Outcome.REACHED, result
     assert result.fault is None
-    assert not truth.collided
+    assert at_goal, "no outcome event"
+    truth, speed_mps = at_goal[0]
+    assert not stopped.collided
     goal = config.goal
     assert goal is not None
     # The true pose is at the goal too: odometry from the wheel encoders did not drift away.
@@ -55,6 +74,18 @@ def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str
     )
     assert odometry_error_m < drift_m
     assert result.min_clearance_m > 0.0
+    # Then it braked at the deceleration limit: from speed v at a, v^2 / 2a, plus up to a tick
+    # at v before the first step. Not harder (a jump to zero stops it in a tick) and not coasting
+    # (the emulated base rolls v^2 / 2 * 0.5 m/s^2, 30 times as far): between half and twice
+    # that, as a loop stalled by a loaded machine only lengthens the ramp (no write brakes more
+    # than MAX_BRAKE_STEP_S' worth, so the limit holds whatever the stall).
+    decel = r.driver.stop_decel_mps2
+    braking_m = speed_mps**2 / (2 * decel) + speed_mps * r.config.service.period_ns / 1e9
+    ran_on_m = math.hypot(stopped.pose.x_m - truth.pose.x_m, stopped.pose.y_m - truth.pose.y_m)
+    assert 0.5 * braking_m <= ran_on_m <= 2 * braking_m, (ran_on_m, braking_m, speed_mps)
+    # ... and was disabled only at standstill.
+    assert power_off, "never disabled"
+    assert max(power_off) <= standstill_counts
     # One SYNC per tick, answered by both drives; no frame was malformed or unexpected.
     assert counters.syncs >= result.ticks
     assert counters.tpdo_left >= 0.95 * result.ticks

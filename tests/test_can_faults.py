@@ -47,8 +47,10 @@ BREAK_AFTER_S = 1.0
 def run_and_break(
     r: Rig, breaker: Callable[[Rig], None], duration_s: float = 2.5
 ) -> tuple[RunResult, list[tuple[int, EventRecord]], int]:
-    """Run the service for ``duration_s``; ``breaker`` runs after BREAK_AFTER_S on a timer
-    (both dilated on SocketCAN).
+    """Run the service for ``duration_s``; ``breaker`` runs BREAK_AFTER_S after the loop
+    starts (the start event: a slow start-up on a loaded machine must not eat into the motion
+    before the break), on a timer (both dilated on SocketCAN). The robot's true speed at the
+    break goes to ``r.speed_at_break_mps``.
 
     Returns the result, the events with their monotonic arrival time, and when it broke.
     """
@@ -58,23 +60,32 @@ def run_and_break(
 
     def fire() -> None:
         broke_ns.append(time.monotonic_ns())
+        r.speed_at_break_mps = true_speed_mps(r)
         breaker(r)
 
-    service = Service(
-        r.config,
-        MonotonicClock(),
-        driver=r.driver,
-        on_event=lambda e: events.append((time.monotonic_ns(), e)),
-    )
     timer = threading.Timer(BREAK_AFTER_S * scale, fire)
-    timer.start()
+
+    def on_event(event: EventRecord) -> None:
+        events.append((time.monotonic_ns(), event))
+        if event.kind == "start":
+            timer.start()
+
+    service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
     try:
         result = service.run(duration_s=duration_s * scale)
     finally:
         timer.cancel()
-        timer.join()
+        if timer.is_alive():
+            timer.join()
     assert broke_ns, "the fault was never injected"
     return result, events, broke_ns[0]
+
+
+def true_speed_mps(r: Rig) -> float:
+    """The emulated base's true forward speed, from its wheels."""
+    left, right = r.base.wheel_speeds_counts()
+    ul, ur = r.options.left.units(), r.options.right.units()
+    return 0.5 * (left * ul.rad_per_count + right * ur.rad_per_count) * r.options.wheel_radius_m
 
 
 def fault_event(events: list[tuple[int, EventRecord]]) -> tuple[int, str]:
@@ -84,8 +95,21 @@ def fault_event(events: list[tuple[int, EventRecord]]) -> tuple[int, str]:
 
 
 def assert_moving_then_stopped(r: Rig, result: RunResult) -> None:
-    """The robot made progress before the fault, and its wheels stand now."""
-    assert result.path_length_m > 3.0, result
+    """The robot was moving when it broke, and its wheels stand now.
+
+    Moving: at the break at least as fast as one tick at the acceleration limit makes it from
+    rest, a * period. The loop's first tick commands motion (the field settles on it) and every
+    tick since raised the speed by up to that, so a robot that ran at all passes, whatever the
+    load; one that never started (or had stopped) does not. (A guessed bound on the distance
+    depended on how many ticks a loaded machine ran before the break: 2.74 m against 3.0 once.)
+    """
+    period_s = r.config.service.period_ns / 1e9
+    one_tick_mps = r.config.robot.max_linear_accel_mps2 * period_s
+    assert r.speed_at_break_mps >= one_tick_mps, (r.speed_at_break_mps, result)
+    # and at least that fast from the first tick to the break (the drives keep the last
+    # speed between ticks however late they come)
+    before_break_s = BREAK_AFTER_S * time_scale(r.options.interface) - period_s
+    assert result.path_length_m >= one_tick_mps * before_break_s, result
     wait_until("wheels at rest", lambda: r.base.wheel_speeds_counts() == (0.0, 0.0), 1.0)
 
 
@@ -315,3 +339,56 @@ def test_a_quick_stop_that_cannot_reach_one_drive_still_reaches_the_other(interf
             )
         finally:
             flaky[0].fail_ids.clear()  # the bus recovers: the driver closes as usual
+
+
+def test_the_drives_speed_limit_is_read_at_start_up_and_commands_clamped_to_it(
+    interface: str,
+) -> None:
+    limit = 20_000  # increments/s: 1.53 m/s at the shipped 0.5 m wheel, far below 5 m/s
+    scale = time_scale(interface)
+    with rig(base_config(), interface) as r:
+        for drive in r.base.drives:
+            drive.set_param(0x607F, 0, limit)
+        service = Service(r.config, MonotonicClock(), driver=r.driver)
+        result = service.run(duration_s=3.0 * scale)
+        applied = [target for drive in r.base.drives for _, target in drive.applied]
+        warnings = list(r.driver.warnings)
+    assert result.fault is None
+    for node in ("node 1 (left wheel)", "node 2 (right wheel)"):
+        assert any(
+            re.fullmatch(
+                rf"{re.escape(node)}: speed limit 20000 increments/s \(0x607F / 0x6080\), "
+                r"1\.53 m/s at the wheel, below the 7\.25 m/s the robot's limits may ask: "
+                r"commands are clamped to it",
+                text,
+            )
+            for text in warnings
+        ), warnings
+    # It drove at the drives' limit and never asked for more (the drives never limited it).
+    assert max(abs(target) for target in applied) == limit
+    assert result.path_length_m > 1.0
+
+
+def test_a_drive_at_its_internal_limit_is_a_warning_then_a_fault(interface: str) -> None:
+    def lower_the_limit(r: Rig) -> None:
+        # Behind the driver's back: the drive limits, sets bit 11, and falls behind.
+        r.base.left.set_param(0x607F, 0, round(0.25 * abs(r.base.left.velocity_counts)))
+
+    with rig(fast(base_config()), interface) as r:
+        result, events, broke_ns = run_and_break(r, lower_the_limit)
+        assert_moving_then_stopped(r, result)
+        warnings = list(r.driver.warnings)
+    at_ns, detail = fault_event(events)
+    assert re.fullmatch(
+        r"driver can_base: node 1 \(left wheel\): internal limit active \(statusword 0x1A37, "
+        rf"bit 11\) for {r.options.limit_fault_s} s",
+        detail,
+    ), detail
+    assert any("node 1 (left wheel): internal limit active" in text for text in warnings)
+    # It waited for the limit to persist, and faulted once it had: the drive limits at its
+    # next step and reports it after the next SYNC, the driver sees it at the next tick (three
+    # ticks at most), plus a stalled thread's allowance.
+    period_s = r.config.service.period_ns / 1e9
+    limit_s = r.options.limit_fault_s
+    elapsed_s = (at_ns - broke_ns) / 1e9
+    assert limit_s <= elapsed_s <= limit_s + 3 * period_s + 0.25 * time_scale(interface)

@@ -9,15 +9,23 @@ One tick, on the loop's thread::
                 drive (controlword, target position 0x607A), then one SYNC: the drives take the
                 targets at that SYNC and answer with TPDO1/TPDO2, which the next read uses
 
-Start-up, SYNC, faults and recovery are those of the base (:mod:`nfdrive.drivers.can.diffdrive`,
-shared through :class:`~nfdrive.drivers.can.master.Cia402Master`): the driver configures every
-drive itself over SDO (heartbeat producer time, the PDO mapping with target position 0x607A in
-RPDO1, RPDO deadline, quick-stop on lost RPDOs, mode 8), walks it to OPERATION ENABLED holding
-its actual position, and faults with the cause (and quick-stops all seven joints at once) on a
-missing heartbeat, an EMCY, a drive leaving OPERATION ENABLED, error passive or bus off, a send
-that fails. The joint angles carry the time of the oldest SYNC among the seven samples, so a
-joint whose TPDOs are lost or late ages the reading and the service's stale-data rule holds the
-arm.
+Start-up, SYNC, faults, the fail-safe guards and recovery are those of the base
+(:mod:`nfdrive.drivers.can.diffdrive`, shared through
+:class:`~nfdrive.drivers.can.master.Cia402Master`): the driver configures every drive itself over
+SDO (heartbeat producer time, the consumer watching the master's heartbeat, the PDO mapping with
+target position 0x607A in RPDO1, RPDO deadline, quick-stop on a lost master, the stop options,
+mode 8), walks it to OPERATION ENABLED holding its actual position, and faults with the cause
+(and quick-stops all seven joints at once) on a missing heartbeat, an EMCY, a drive leaving
+OPERATION ENABLED or at its internal limit (bit 11) for ``limit_fault_s``, error passive or bus
+off, a send that fails. The joint angles carry the time of the oldest SYNC among the seven
+samples, so a joint whose TPDOs are lost or late ages the reading and the service's stale-data
+rule holds the arm.
+
+A stop (``deactivate``, ``close``) holds the last *commanded* targets (never a measurement, which
+lags them), waits for standstill (velocity actual below ``standstill_radps`` on every joint, at
+most ``standstill_timeout_s``) and only then disables the drives. A joint drive whose speed limit
+(0x607F / 0x6080) is below the arm model's joint limit is warned about at start-up, and every
+step of the targets is scaled so that no joint is asked to go faster than its drive.
 
 The arm's kinematics, joint limits and link radii come from ``model`` (a name in
 :data:`nfdrive.kinematics.ARM_MODELS`); the obstacles are a static model from config, as for the
@@ -31,7 +39,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, ClassVar
 
 import can
@@ -41,12 +48,11 @@ from nfdrive.drivers.base import Driver
 from nfdrive.drivers.can.bus import GateCounters
 from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode
 from nfdrive.drivers.can.master import (
+    CanLinkOptions,
     Cia402Master,
     DriveConfig,
-    LinkSettings,
+    DriveSpec,
     load_eds,
-    packaged_config_file,
-    validate_link_options,
 )
 from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
 from nfdrive.interfaces import FloatArray, require
@@ -68,15 +74,13 @@ def _default_joints() -> tuple[JointConfig, ...]:
 
 
 @dataclass(frozen=True, slots=True)
-class CanArmConfig:
-    """Options of ``[driver.can_arm]`` (see ``configs/can_arm.toml``)."""
+class CanArmConfig(CanLinkOptions):
+    """Options of ``[driver.can_arm]`` (see ``configs/can_arm.toml``); the bus, timing and guard
+    options are :class:`~nfdrive.drivers.can.master.CanLinkOptions`."""
 
-    #: python-can interface, channel and bitrate ("virtual" ignores the bitrate).
-    interface: str = "virtual"
     channel: str = "nfdrive-arm"
     bitrate: int = 1_000_000
-    #: Object dictionary of the drives; None (left out): the shipped ``configs/cia402_drive.eds``.
-    eds: Path | None = None
+    rpdo_deadline_s: float = 0.1
     #: The arm's kinematics, joint limits and link radii: a name in ``ARM_MODELS``.
     model: str = "iiwa14"
     #: The seven joint drives, base to flange (``[[driver.can_arm.joints]]``).
@@ -88,22 +92,14 @@ class CanArmConfig:
     #: A target for the flange the scene brings (3 numbers, m), or none (then ``[goal]``).
     goal_m: tuple[float, ...] = ()
     goal_tolerance_m: float = 0.01
-    #: Written to every drive's 0x6085 (in its increments): how hard a quick stop brakes a
-    #: joint, rad/s^2 at the joint.
+    #: Written to every drive's 0x6085 and 0x6084 (in its increments): how hard a quick stop,
+    #: or a disable without a stop first, brakes a joint, rad/s^2 at the joint.
     quick_stop_decel_radps2: float = 20.0
-    #: Producer heartbeat time written to the drives, and how many may be missed.
-    heartbeat_period_s: float = 0.1
-    heartbeat_misses: int = 3
-    #: RPDO deadline written to the drives (they quick-stop without RPDOs this long); 0: off.
-    rpdo_deadline_s: float = 0.1
-    sdo_timeout_s: float = 0.3
-    #: Longest wait for a state of the CiA 402 state machine at start-up.
-    state_timeout_s: float = 1.0
-    send_timeout_s: float = 0.01
-    #: Longest wait, on activation, for the first TPDOs.
-    first_data_timeout_s: float = 1.0
+    #: A joint slower than this is at standstill (the stop then disables), rad/s.
+    standstill_radps: float = 0.01
 
     def __post_init__(self) -> None:
+        CanLinkOptions.__post_init__(self)
         require(self.model in ARM_MODELS, "model", f"one of {sorted(ARM_MODELS)}", self.model)
         require(
             len(self.joints) == JOINTS,
@@ -113,28 +109,14 @@ class CanArmConfig:
         )
         ids = [joint.node_id for joint in self.joints]
         require(len(set(ids)) == len(ids), "joints", "distinct node ids", ids)
+        self.check_node_ids("joints", ids)
         require(
             len(self.goal_m) in (0, 3), "goal_m", "3 coordinates in metres, or none", self.goal_m
         )
-        require(
-            0.0 < self.goal_tolerance_m < math.inf,
-            "goal_tolerance_m",
-            "a positive number",
-            self.goal_tolerance_m,
-        )
-        require(
-            0.0 < self.quick_stop_decel_radps2 < math.inf,
-            "quick_stop_decel_radps2",
-            "a positive number",
-            self.quick_stop_decel_radps2,
-        )
+        for name in ("goal_tolerance_m", "quick_stop_decel_radps2", "standstill_radps"):
+            value = getattr(self, name)
+            require(0.0 < value < math.inf, name, "a positive number", value)
         Obstacles.from_flat(self.spheres, self.boxes, self.capsules)  # validates the groups
-        validate_link_options(self)
-
-    @property
-    def eds_path(self) -> Path:
-        """The EDS in use."""
-        return self.eds if self.eds is not None else packaged_config_file("cia402_drive.eds")
 
     @property
     def arm_model(self) -> ArmModel:
@@ -182,7 +164,10 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
         self._offset_counts = np.array([u.offset_counts for u in units], dtype=np.float64)
         self._units = tuple(units)
         self._limits = self.model.limits
-        self._master = Cia402Master(LinkSettings.of(config), self._report_fault, bus=bus)
+        self._master = Cia402Master(config, self._report_fault, bus=bus)
+        #: Per joint, the drive's speed limit in increments/s where it is below the model's
+        #: joint limit (then steps are scaled to it), else None.
+        self._step_limits: list[float | None] = [None] * JOINTS
 
     @classmethod
     def check_config(cls, config: Any) -> None:
@@ -214,6 +199,11 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
             tpdo = (0,) * JOINTS
         return ArmCounters(self._master.gate_counters, self._master.sync.generation, tpdo)
 
+    @property
+    def warnings(self) -> list[str]:
+        """What start-up and operation warned about (each also logged), oldest first."""
+        return self._master.warnings
+
     def measure_rx_cpu(self, on: bool = True) -> None:
         """Count the receive thread's CPU time per frame (for benchmarks)."""
         self._master.measure_rx_cpu(on)
@@ -233,13 +223,23 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
     # -- lifecycle hooks -------------------------------------------------------------------------
     def _configure(self) -> None:
         master = self._master
+        config = self.config
         master.open(
-            [(joint.node_id, f"joint {k}") for k, joint in enumerate(self.config.joints, 1)],
+            [
+                DriveSpec(
+                    joint.node_id,
+                    f"joint {k}",
+                    units,
+                    f"driver.can_arm.joints.[{k}].counts_per_rev",
+                    stop_decel_counts=config.quick_stop_decel_radps2 / abs(units.rad_per_count),
+                    standstill_counts=config.standstill_radps / abs(units.rad_per_count),
+                )
+                for k, (joint, units) in enumerate(zip(config.joints, self._units, strict=True), 1)
+            ],
             DriveMode.CYCLIC_SYNCHRONOUS_POSITION,
         )
         master.listen()
-        master.startup()
-        self._setup_joints()
+        master.startup(self._setup_joints)
 
     def _activate(self) -> None:
         self._master.enable()
@@ -254,15 +254,27 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
         """After a fault: the whole start-up again (fault reset included), drives left disabled
         until ``activate()``, which enables them holding their actual positions. Never moves the
         arm; raises :class:`DriverInitializationError` when a drive still cannot be brought up."""
-        self._master.restart()
-        self._setup_joints()
+        self._master.restart(self._setup_joints)
 
     def _setup_joints(self) -> None:
-        """After the drives' start-up: the quick stop deceleration in joint units, and a check
-        of the encoders: a reading beyond the joint limits refuses to start (over SDO)."""
+        """After the drives' start-up: the quick stop deceleration in joint units, the drives'
+        speed limits against the model's, and a check of the encoders: a reading beyond the
+        joint limits refuses to start (over SDO)."""
         decel = self.config.quick_stop_decel_radps2
         for k, drive in enumerate(self.drives):
-            drive.set_quick_stop_deceleration(round(decel / abs(self._units[k].rad_per_count)))
+            per_count = abs(self._units[k].rad_per_count)
+            drive.set_quick_stop_deceleration(round(decel / per_count))
+            limit = drive.velocity_limit_counts
+            model_radps = float(self.model.velocity_limits[k])
+            # one increment/s of slack: a drive stores its limit as an integer
+            slow = limit is not None and limit + 1.0 < model_radps / per_count
+            self._step_limits[k] = limit if slow else None
+            if slow and limit is not None:
+                self._master.warn(
+                    f"{drive.name}: speed limit {limit:.0f} increments/s (0x607F / 0x6080), "
+                    f"{math.degrees(limit * per_count):.1f} deg/s, below the {self.model.name} "
+                    f"joint limit of {math.degrees(model_radps):.1f} deg/s: steps are scaled to it"
+                )
             counts = drive.hold_target()
             angle = self._units[k].position_rad(counts)
             limit = float(self._limits[k])
@@ -279,7 +291,7 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
         master = self._master
         now_mono = time.monotonic_ns()  # the clock of the drives' SYNC and heartbeat stamps
         master.check_link(now_mono)
-        samples = master.samples()
+        samples = master.samples(now_mono)
         missing = [d.name for d, s in zip(self.drives, samples, strict=True) if not s.generation]
         if missing:
             raise DriverOperationError(f"{', '.join(missing)}: no position (TPDO1) yet")
@@ -310,7 +322,29 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
             raise DriverOperationError(
                 f"driver {self.name!r}: target beyond the joint limits refused: {what}"
             )
-        self._master.cycle(self.counts_of(target))
+        self._master.cycle(self._within_drive_limits(self.counts_of(target)))
+
+    #: The share of a drive's speed limit a scaled step may ask for: the rest lets a drive that
+    #: fell behind by a late SYNC catch up without reaching its limit.
+    DRIVE_SPEED_SHARE = 0.9
+
+    def _within_drive_limits(self, counts: list[int]) -> list[int]:
+        """The step from the last targets scaled (all joints alike, so the arm keeps its
+        path) so that no joint asks its drive for more than DRIVE_SPEED_SHARE of its limit over
+        one loop period."""
+        if all(limit is None for limit in self._step_limits):
+            return counts
+        period_s = self._master.period_s * self.DRIVE_SPEED_SHARE
+        last = [drive.current_target() for drive in self.drives]
+        scale = 1.0
+        for new, old, limit in zip(counts, last, self._step_limits, strict=True):
+            if limit is not None and abs(new - old) > limit * period_s:
+                scale = min(scale, limit * period_s / abs(new - old))
+        if scale == 1.0:
+            return counts
+        return [
+            old + math.trunc((new - old) * scale) for new, old in zip(counts, last, strict=True)
+        ]
 
 
 __all__ = ["ArmCounters", "CanArmConfig", "CanArmDriver", "JointConfig"]

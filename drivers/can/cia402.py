@@ -1,11 +1,16 @@
 """A CiA 402 drive seen from the master, on canopen's :class:`BaseNode402`.
 
 Start-up relies on nothing beyond CiA 301 and CiA 402: the driver itself writes, over SDO, the
-heartbeat producer time, the PDO mapping (every PDO disabled first, the ones it uses mapped
-and enabled in the order CiA 301 prescribes), the mode of operation and the RPDO deadline, then
-walks the state machine over SDO. In operation, targets and the controlword go out in RPDO1 and
-are applied by the drive at the next SYNC; statusword, actual position and actual velocity come
-back in TPDO1 and TPDO2 after every SYNC.
+heartbeat producer time, the heartbeat consumer watching the master (0x1016) and the error
+behaviour (0x1029), the PDO mapping (every PDO disabled first, the ones it uses mapped and
+enabled in the order CiA 301 prescribes), the RPDO deadline, the reactions to a lost master and
+to a stop (0x6007, 0x605A-C, 0x6084), the mode of operation; it reads the encoder resolution
+(0x608F, refusing units that disagree with the config) and the speed limits (0x607F, 0x6080),
+then walks the state machine over SDO. Objects a drive may lack (CiA 301 and 402 call them
+optional) degrade with a warning naming the node and the object; only the device type is
+required. In operation, targets and the controlword go out in RPDO1 and are applied by the
+drive at the next SYNC; statusword, actual position and actual velocity come back in TPDO1 and
+TPDO2 after every SYNC.
 
 Why the walk is ours and not ``BaseNode402.state = ...``: that setter waits for periodic TPDOs,
 which only come with SYNC, and falls back to SDO with a logged warning per read; an explicit
@@ -48,17 +53,48 @@ CW_FAULT_RESET = 0x0080
 CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED
 CW_QUICK_STOP = State402.CW_QUICK_STOP
 CW_SHUTDOWN = State402.CW_SHUTDOWN
+CW_DISABLE_VOLTAGE = State402.CW_DISABLE_VOLTAGE
+#: Statusword bit 11: internal limit active (CiA 402).
+SW_INTERNAL_LIMIT = 0x0800
+
+#: SDO abort codes of an object or sub-index the drive does not have.
+ABORT_ABSENT = frozenset({0x0602_0000, 0x0609_0011})
+#: SDO abort codes of a value the drive refuses (out of range, too high or low, read only,
+#: cannot be stored).
+ABORT_REFUSED = frozenset({0x0609_0030, 0x0609_0031, 0x0609_0032, 0x0601_0002, 0x0800_0020})
+
+#: What start-up writes for a stop (CiA 402): quick stop option 2 (brake on the quick stop
+#: ramp, then SWITCH ON DISABLED), shutdown and disable operation option 1 (brake on the slow
+#: down ramp 0x6084, then disable): a disable that comes without the driver's ramp still brakes.
+QUICK_STOP_OPTION = 2
+SHUTDOWN_OPTION = 1
+DISABLE_OPERATION_OPTION = 1
+#: 0x6007 abort connection option: quick stop, when the master's heartbeat or the RPDOs stop.
+ABORT_CONNECTION_QUICK_STOP = 3
+#: 0x1029:01 communication error: to NMT PRE-OPERATIONAL (CiA 301; 2, STOPPED, may switch the
+#: power stage off on some drives and let the load coast).
+COMMUNICATION_ERROR_PRE_OPERATIONAL = 0
 
 OBJECT_NAMES = {
     0x1000: "device type",
+    0x1016: "consumer heartbeat time",
     0x1017: "producer heartbeat time",
+    0x1029: "error behaviour",
     0x6007: "abort connection option code",
     0x6040: "controlword",
     0x6041: "statusword",
     0x6060: "modes of operation",
     0x6061: "modes of operation display",
+    0x605A: "quick stop option code",
+    0x605B: "shutdown option code",
+    0x605C: "disable operation option code",
     0x6064: "position actual value",
+    0x607F: "max profile velocity",
+    0x6080: "max motor speed",
+    0x6084: "profile deceleration",
     0x6085: "quick stop deceleration",
+    0x608F: "position encoder resolution",
+    0x6093: "position factor",
     0x606C: "velocity actual value",
     0x607A: "target position",
     0x60FF: "target velocity",
@@ -131,14 +167,15 @@ class DriveUnits:
 
     def velocity_counts(self, radps: float) -> int:
         """The velocity value for an output speed, saturated to INTEGER32."""
-        return _int32(round(radps / self.rad_per_count))
+        return saturate_int32(round(radps / self.rad_per_count))
 
     def position_counts(self, rad: float) -> int:
         """The position value for an output angle, saturated to INTEGER32."""
-        return _int32(round(rad / self.rad_per_count) + self.offset_counts)
+        return saturate_int32(round(rad / self.rad_per_count) + self.offset_counts)
 
 
-def _int32(value: int) -> int:
+def saturate_int32(value: int) -> int:
+    """``value`` saturated to INTEGER32."""
     return max(-(2**31), min(2**31 - 1, value))
 
 
@@ -158,6 +195,8 @@ class DriveSample:
     generation: int
     #: Monotonic time of that SYNC.
     sync_ns: int
+    #: Number of the SYNC after which TPDO2 (the velocity) arrived (0: none yet).
+    velocity_generation: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,6 +208,9 @@ class StartupSettings:
     rpdo_deadline_ms: int
     sdo_timeout_s: float
     state_timeout_s: float
+    #: The master's node id and the heartbeat consumer time written to 0x1016, ms.
+    master_node_id: int = 0x7F
+    consumer_timeout_ms: int = 0
 
 
 class SyncClock:
@@ -198,11 +240,23 @@ class Cia402Drive:
         object_dictionary: Any,
         mode: DriveMode,
         sync: SyncClock,
+        units: DriveUnits | None = None,
+        units_key: str = "counts_per_rev",
     ) -> None:
         self.node_id = node_id
         self.label = label
         self.mode = mode
         self._sync = sync
+        #: The config's units of this axis, and the config key of its counts per revolution
+        #: (how a refusal names it).
+        self.units = units if units is not None else DriveUnits()
+        self.units_key = units_key
+        #: What start-up found missing or refused (each a sentence naming node and object).
+        self.warnings: list[str] = []
+        #: The speed the drive limits a target to (0x607F / 0x6080), increments/s; None: none.
+        self.velocity_limit_counts: float | None = None
+        #: Whether the drive watches the master's heartbeat (0x1016 configured).
+        self.watches_master = False
         # Any: canopen's BaseNode402 is not annotated.
         self.node: Any = cast(Any, BaseNode402)(node_id, object_dictionary)
         network.add_node(self.node)
@@ -282,7 +336,12 @@ class Cia402Drive:
         """The newest TPDO values."""
         with self._lock:
             return DriveSample(
-                self._statusword, self._position, self._velocity, self._generation, self._sync_ns
+                self._statusword,
+                self._position,
+                self._velocity,
+                self._generation,
+                self._sync_ns,
+                self._velocity_generation,
             )
 
     def wait_for_tpdo(self, generation: int, timeout_s: float) -> bool:
@@ -297,29 +356,43 @@ class Cia402Drive:
         return True
 
     # -- start-up over SDO -----------------------------------------------------------------------
-    def startup(self, settings: StartupSettings) -> None:
+    def startup(self, settings: StartupSettings, stop_decel_counts: float) -> None:
         """Configure the drive and bring it to SWITCHED ON, NMT OPERATIONAL, target zero.
 
-        Every SDO failure is a :class:`DriverInitializationError` naming the node and object.
+        ``stop_decel_counts``: the slow down ramp (0x6084, increments/s^2) a disable brakes
+        on. Every SDO failure is a :class:`DriverInitializationError` naming the node and
+        object; an object the drive lacks where that only weakens a guard is a warning
+        (:attr:`warnings`).
         """
         self.node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout_s
         self.heartbeat_state = -1
+        self.warnings = []
         self.node.nmt.state = "PRE-OPERATIONAL"
         device_type = self._read(0x1000)
         if device_type & 0xFFFF != 402:
             raise DriverInitializationError(
                 f"{self.name}: not a CiA 402 device (0x1000 device type = 0x{device_type:08X})"
             )
-        supported = self._read(0x6502)
-        if not supported & self.mode.supported_bit:
+        supported = self._read_if_present(0x6502)
+        if supported is None:
+            self._warn("no 0x6502 supported drive modes: the mode is checked by 0x6061 only")
+        elif not supported & self.mode.supported_bit:
             raise DriverInitializationError(
                 f"{self.name}: does not support {self.mode.name.replace('_', ' ').lower()} "
                 f"(0x6502 supported drive modes = 0x{supported:08X})"
             )
         self._write(0x1017, 0, settings.heartbeat_ms)
+        self.watches_master = self._watch_master(settings)
+        self._write_optional(0x1029, 1, COMMUNICATION_ERROR_PRE_OPERATIONAL)
+        self._check_units()
+        self.velocity_limit_counts = self._read_velocity_limit()
         self.configure_pdos(settings.rpdo_deadline_ms)
-        if settings.rpdo_deadline_ms > 0:
-            self._write(0x6007, 0, 3)  # lost RPDOs: quick stop
+        if not self._write_optional(0x6007, 0, ABORT_CONNECTION_QUICK_STOP, ABORT_REFUSED):
+            self._warn(
+                "no 0x6007 abort connection option code (quick stop): what it does when the "
+                "master's heartbeat or the RPDOs stop is up to its manufacturer"
+            )
+        self._configure_stop(stop_decel_counts)
         self._write(0x6060, 0, int(self.mode))
         self._wait_for(
             lambda: self._read(0x6061) == int(self.mode),
@@ -333,6 +406,99 @@ class Cia402Drive:
         self.walk_to("SWITCHED ON", settings.state_timeout_s)
         self._cw_var.raw = State402.CW_SWITCH_ON  # what the drive holds now
         self._target_var.raw = self.hold_target()
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(f"{self.name}: {text}")
+
+    def _watch_master(self, settings: StartupSettings) -> bool:
+        """Make the drive's heartbeat consumer (0x1016) watch the master: the entry that already
+        watches it, else a free one (node id or time zero), never one watching another node.
+        Returns whether it does; if not, a warning (the RPDO deadline is then the only guard)."""
+        if settings.consumer_timeout_ms <= 0:
+            return False
+        fallback = (
+            "the RPDO deadline (0x1400:05) is its only guard against a lost master, "
+            "if it acts on it"
+        )
+        entries = self._read_if_present(0x1016, 0)
+        if not entries:
+            self._warn(f"no 0x1016 consumer heartbeat time: {fallback}")
+            return False
+        master = settings.master_node_id
+        free = None
+        for sub in range(1, entries + 1):
+            value = self._read_if_present(0x1016, sub)
+            if value is None:
+                continue
+            node_id, time_ms = (value >> 16) & 0xFF, value & 0xFFFF
+            if node_id == master:
+                free = sub
+                break
+            if free is None and (node_id == 0 or time_ms == 0):
+                free = sub
+        if free is None:
+            self._warn(f"no free entry in 0x1016 consumer heartbeat time: {fallback}")
+            return False
+        value = (master << 16) | min(settings.consumer_timeout_ms, 0xFFFF)
+        if not self._write_optional(0x1016, free, value, ABORT_REFUSED | {0x0604_0043}):
+            self._warn(f"0x1016:{free:02X} consumer heartbeat time refused: {fallback}")
+            return False
+        return True
+
+    def _check_units(self) -> None:
+        """Refuse a config whose counts per revolution disagree with the drive: 0x608F position
+        encoder resolution (increments per motor revolutions), and where the drive has one the
+        position factor 0x6093 (position units x numerator / feed constant = increments, as the
+        TR-Electronic MP-200 and Kollmorgen S300 manuals put it), give the drive's position
+        units per motor revolution."""
+        increments = self._read_if_present(0x608F, 1)
+        revolutions = self._read_if_present(0x608F, 2)
+        if increments is None or not revolutions:
+            return
+        per_rev = increments / revolutions
+        what = f"0x608F position encoder resolution {increments} increments / {revolutions} rev"
+        numerator = self._read_if_present(0x6093, 1)
+        feed = self._read_if_present(0x6093, 2)
+        if numerator and feed:
+            per_rev *= feed / numerator
+            what += f", 0x6093 position factor {numerator}/{feed}"
+        expected = self.units.counts_per_rev
+        if abs(per_rev - expected) > 1e-9 * expected:
+            raise DriverInitializationError(
+                f"{self.name}: {what}: {per_rev:g} position units per motor revolution, but "
+                f"{self.units_key} is {expected}"
+            )
+
+    def _read_velocity_limit(self) -> float | None:
+        """The lower of 0x607F max profile velocity (position units/s) and 0x6080 max motor
+        speed (rpm, CiA 402; in increments/s through the units' counts per revolution)."""
+        limits = []
+        profile = self._read_if_present(0x607F)
+        if profile:
+            limits.append(float(profile))
+        motor_rpm = self._read_if_present(0x6080)
+        if motor_rpm:
+            limits.append(motor_rpm * self.units.counts_per_rev / 60.0)
+        return min(limits) if limits else None
+
+    def _configure_stop(self, stop_decel_counts: float) -> None:
+        """The stop reactions (see QUICK_STOP_OPTION) and the slow down ramp; a drive lacking
+        or refusing them is a warning: the driver ramps to standstill itself before it
+        disables, so only a disable without the driver (a crash between two frames) may
+        coast."""
+        missing = [
+            index
+            for index, value in (
+                (0x605A, QUICK_STOP_OPTION),
+                (0x605B, SHUTDOWN_OPTION),
+                (0x605C, DISABLE_OPERATION_OPTION),
+                (0x6084, max(1, min(round(stop_decel_counts), 2**32 - 1))),
+            )
+            if not self._write_optional(index, 0, value, ABORT_REFUSED)
+        ]
+        if missing:
+            names = ", ".join(f"0x{index:04X} {object_name(index)}" for index in missing)
+            self._warn(f"no {names}: a disable without the driver's ramp may let it coast")
 
     def configure_pdos(self, rpdo_deadline_ms: int) -> None:
         """Write the PDO layout of the module docstring (CiA 301 order: disable, map, enable)."""
@@ -349,8 +515,8 @@ class Cia402Drive:
         for com, mapping, cob_id, entries in layout:
             self._write(com, 1, PDO_INVALID | cob_id)
             self._write(com, 2, TRANSMISSION_SYNC)
-            if com == 0x1400:
-                self._write(com, 5, rpdo_deadline_ms)
+            if com == 0x1400 and not self._write_optional(com, 5, rpdo_deadline_ms):
+                self._warn("no 0x1400:05 RPDO event timer: no RPDO deadline")
             self._write(mapping, 0, 0)
             for sub, entry in enumerate(entries, start=1):
                 self._write(mapping, sub, entry)
@@ -366,15 +532,16 @@ class Cia402Drive:
         return 0
 
     def halt_target(self) -> int:
-        """The same without SDO, for any thread: zero speed in CSV; in CSP the position of the
-        newest TPDO1 (the target in place before any)."""
+        """The same without SDO, for any thread: zero speed in CSV; in CSP the last commanded
+        target (never a measurement, which lags the command by a SYNC or two)."""
         if self.mode is DriveMode.CYCLIC_SYNCHRONOUS_POSITION:
-            with self._lock:
-                if self._generation:
-                    return self._position
-            target: int = self._target_var.raw
-            return target
+            return self.current_target()
         return 0
+
+    def current_target(self) -> int:
+        """The target of the next RPDO1: the last one commanded."""
+        target: int = self._target_var.raw
+        return target
 
     def set_quick_stop_deceleration(self, counts_per_s2: int) -> None:
         """Write 0x6085 (quick stop deceleration, increments/s^2) over SDO."""
@@ -423,6 +590,12 @@ class Cia402Drive:
         self._cw_var.raw = CW_SHUTDOWN
         self._target_var.raw = self.hold_target()
 
+    def disable_voltage(self) -> None:
+        """Any state -> SWITCH ON DISABLED (disable voltage) over SDO: for a drive that is not
+        moving (after a failed start-up or enable)."""
+        self._write(0x6040, 0, CW_DISABLE_VOLTAGE)
+        self._cw_var.raw = CW_DISABLE_VOLTAGE
+
     # -- cyclic ----------------------------------------------------------------------------------
     def set_rpdo(self, controlword: int, target: int) -> None:
         """Put the next RPDO1's values in place (sent by :meth:`transmit`)."""
@@ -462,10 +635,28 @@ class Cia402Drive:
         except DriverInitializationError:
             return 0
 
+    def _read_if_present(self, index: int, sub: int = 0) -> int | None:
+        """SDO upload of an object the drive may lack: None when it aborts with "no such
+        object / sub-index"; any other failure is an error."""
+        try:
+            data = self.node.sdo.upload(index, sub)
+        except canopen.SdoAbortedError as exc:
+            if exc.code in ABORT_ABSENT:
+                return None
+            raise DriverInitializationError(f"{self._where(index, sub)} read: {exc}") from None
+        except canopen.SdoCommunicationError as exc:
+            raise DriverInitializationError(f"{self._where(index, sub)} read: {exc}") from None
+        var = self.node.object_dictionary.get_variable(index, sub)
+        if var is None:
+            return int.from_bytes(data, "little")
+        value = var.decode_raw(data)
+        assert isinstance(value, int)
+        return value
+
     def _write(
         self, index: int, sub: int, value: int, absent_ok: frozenset[int] = frozenset()
-    ) -> None:
-        """SDO download; an abort whose code is in ``absent_ok`` is no error."""
+    ) -> bool:
+        """SDO download; an abort whose code is in ``absent_ok`` is no error (returns False)."""
         var = self.node.object_dictionary.get_variable(index, sub)
         if var is None:
             raise DriverInitializationError(
@@ -475,17 +666,20 @@ class Cia402Drive:
             self.node.sdo.download(index, sub, var.encode_raw(value))
         except canopen.SdoAbortedError as exc:
             if exc.code in absent_ok:
-                return
+                return False
             raise DriverInitializationError(f"{self._where(index, sub)} write: {exc}") from None
         except canopen.SdoCommunicationError as exc:
             raise DriverInitializationError(f"{self._where(index, sub)} write: {exc}") from None
+        return True
 
-    def _write_optional(self, index: int, sub: int, value: int) -> None:
-        """Write an object the drive may lack (a PDO it does not have is already off)."""
+    def _write_optional(
+        self, index: int, sub: int, value: int, tolerated: frozenset[int] = frozenset()
+    ) -> bool:
+        """Write an object the drive may lack (a PDO it does not have is already off); False
+        when it lacks it (or, for codes in ``tolerated``, refuses the value)."""
         if self.node.object_dictionary.get_variable(index, sub) is None:
-            return
-        # aborts 0x06020000 (no such object) and 0x06090011 (no such sub-index)
-        self._write(index, sub, value, absent_ok=frozenset({0x06020000, 0x06090011}))
+            return False
+        return self._write(index, sub, value, absent_ok=ABORT_ABSENT | tolerated)
 
     def _wait_for(
         self,

@@ -16,18 +16,29 @@ TPDOs and a silent ring age the data and the service's stale-data rule stops the
 Faults (each moves the driver to FAULT with its cause, and quick-stops the drives at once from
 whichever thread saw it): a heartbeat missing for ``heartbeat_misses`` periods or reporting a
 state other than OPERATIONAL, an EMCY (code and error register), a drive leaving OPERATION
-ENABLED, error passive or bus off (error frames or ``bus.state``), a send that fails or times
-out, a ring reporting fault flags. Start-up failures (an SDO timeout or abort, a device that is
-not CiA 402, a missing mode) are :class:`DriverInitializationError` naming node and object.
+ENABLED, a drive at its internal limit (statusword bit 11) or not following its speed command
+for ``limit_fault_s``, error passive or bus off (error frames or ``bus.state``), a send that
+fails or times out, a ring reporting fault flags. Start-up failures (an SDO timeout or abort, a
+device that is not CiA 402, a missing mode, an encoder resolution other than the config's) are
+:class:`DriverInitializationError` naming node and object, and leave every drive disabled.
 Frames with unknown identifiers or a wrong length are counted (:attr:`CanBaseDriver.counters`)
-and ignored. Besides, every drive is told to quick-stop by itself when RPDOs stop coming for
-``rpdo_deadline_s`` (CiA 301 RPDO deadline, 0x6007 abort connection option): a hung or dead
-daemon, or a broken bus, stops the robot even when nothing can be sent any more.
+and ignored.
+
+Fail-safe without this process: every drive's heartbeat consumer watches the master's heartbeat
+and quick-stops when it ends (a killed daemon, a dead bus); the RPDO deadline
+(``rpdo_deadline_s``) backs it up on drives that act on it.
+
+Limits: the wheels never brake harder than the robot's deceleration limit (``stop_decel_mps2``,
+by default the robot's acceleration limit), whatever is commanded (a zero command ramps down);
+commands are clamped to the drives' speed limits (0x607F, 0x6080, read at start-up), both wheels
+scaled alike so the arc is kept. A stop (``deactivate``, ``close``) ramps to zero within that
+deceleration, waits for standstill (velocity actual below ``standstill_mps``, at most
+``standstill_timeout_s``), and only then disables the drives, whose shutdown option brakes too.
 
 Recovery is explicit: :meth:`CanBaseDriver.reset` (for the service's ``cmd/reset``) runs the
 start-up again, fault reset included, and leaves the drives enabled with zero targets.
 
-The drive handling (bus, start-up, SYNC, quick stop, heartbeat and EMCY) is
+The drive handling (bus, start-up, SYNC, quick stop, heartbeats and EMCY) is
 :class:`~nfdrive.drivers.can.master.Cia402Master`, shared with the arm (``can_arm``).
 """
 
@@ -36,6 +47,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -44,14 +56,14 @@ import can
 
 from nfdrive.drivers.base import Driver
 from nfdrive.drivers.can.bus import GateCounters
-from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode, wrap_delta_int32
+from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode, saturate_int32, wrap_delta_int32
 from nfdrive.drivers.can.master import (
+    CanLinkOptions,
     Cia402Master,
     DriveConfig,
-    LinkSettings,
+    DriveSpec,
     load_eds,
     packaged_config_file,
-    validate_link_options,
 )
 from nfdrive.drivers.can.ring import RangeRingDecoder, load_ring_layout, ring_angles
 from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
@@ -99,52 +111,44 @@ class RingConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class CanBaseConfig:
-    """Options of ``[driver.can_base]`` (see ``configs/can_base.toml``)."""
+class CanBaseConfig(CanLinkOptions):
+    """Options of ``[driver.can_base]`` (see ``configs/can_base.toml``); the bus, timing and
+    guard options are :class:`~nfdrive.drivers.can.master.CanLinkOptions`."""
 
-    #: python-can interface, channel and bitrate ("virtual" ignores the bitrate).
-    interface: str = "virtual"
-    channel: str = "nfdrive"
-    bitrate: int = 500_000
-    #: Object dictionary of the drives; None (left out): the shipped ``configs/cia402_drive.eds``.
-    eds: Path | None = None
     wheel_radius_m: float = 0.1
     track_m: float = 0.5
     left: WheelConfig = field(default_factory=lambda: WheelConfig(1, direction=-1))
     right: WheelConfig = field(default_factory=lambda: WheelConfig(2))
     ring: RingConfig = field(default_factory=RingConfig)
-    #: Producer heartbeat time written to the drives, and how many may be missed.
-    heartbeat_period_s: float = 0.1
-    heartbeat_misses: int = 3
-    #: RPDO deadline written to the drives (they quick-stop without RPDOs this long); 0: off.
-    rpdo_deadline_s: float = 0.2
-    sdo_timeout_s: float = 0.3
-    #: Longest wait for a state of the CiA 402 state machine at start-up.
-    state_timeout_s: float = 1.0
-    send_timeout_s: float = 0.01
-    #: Longest wait, on activation, for the first TPDOs and the first complete sweep.
-    first_data_timeout_s: float = 1.0
+    #: The robot's deceleration limit, m/s^2 at the wheels: no command brakes harder (a stop
+    #: ramps down at it). None (left out): the robot's ``max_linear_accel_mps2``.
+    stop_decel_mps2: float | None = None
+    #: A wheel slower than this is at standstill (the stop then disables), m/s.
+    standstill_mps: float = 0.02
     #: Where odometry starts, in the world frame.
     start_x_m: float = 0.0
     start_y_m: float = 0.0
     start_yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("wheel_radius_m", "track_m"):
+        CanLinkOptions.__post_init__(self)
+        for name in ("wheel_radius_m", "track_m", "standstill_mps"):
             value = getattr(self, name)
             require(0.0 < value < math.inf, name, "a positive number", value)
-        validate_link_options(self)
+        if self.stop_decel_mps2 is not None:
+            require(
+                0.0 < self.stop_decel_mps2 < math.inf,
+                "stop_decel_mps2",
+                "a positive number",
+                self.stop_decel_mps2,
+            )
         require(
             self.left.node_id != self.right.node_id,
             "right.node_id",
             f"a node id other than the left wheel's ({self.left.node_id})",
             self.right.node_id,
         )
-
-    @property
-    def eds_path(self) -> Path:
-        """The EDS in use."""
-        return self.eds if self.eds is not None else packaged_config_file("cia402_drive.eds")
+        self.check_node_ids("left/right.node_id", [self.left.node_id, self.right.node_id])
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,9 +194,22 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         super().__init__()
         self.config = config
         self.robot = robot
-        self._master = Cia402Master(LinkSettings.of(config), self._report_fault, bus=bus)
+        self._master = Cia402Master(config, self._report_fault, bus=bus)
         self._ring: RangeRingDecoder | None = None
         self._units = (config.left.units(), config.right.units())
+        #: The braking limits: linear (m/s^2) and angular (rad/s^2, the robot's, scaled alike).
+        self.stop_decel_mps2 = (
+            config.stop_decel_mps2
+            if config.stop_decel_mps2 is not None
+            else robot.max_linear_accel_mps2
+        )
+        self._brake_radps2 = (
+            robot.max_angular_accel_radps2 * self.stop_decel_mps2 / robot.max_linear_accel_mps2
+        )
+        #: The speeds last sent (after every limit) and when; the wheels' speed limits.
+        self._sent = (0.0, 0.0)
+        self._sent_ns = 0
+        self._wheel_limits: tuple[float | None, float | None] = (None, None)
         self._pose = Pose2D(config.start_x_m, config.start_y_m, config.start_yaw_rad)
         self._odo_positions: tuple[int, int] | None = None
         self._odo_generation = 0
@@ -246,6 +263,11 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
             incomplete_sweeps=0 if ring is None else ring.incomplete,
         )
 
+    @property
+    def warnings(self) -> list[str]:
+        """What start-up and operation warned about (each also logged), oldest first."""
+        return self._master.warnings
+
     def measure_rx_cpu(self, on: bool = True) -> None:
         """Count the receive thread's CPU time per frame (for benchmarks)."""
         self._master.measure_rx_cpu(on)
@@ -259,8 +281,22 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
     def _configure(self) -> None:
         config = self.config
         master = self._master
+        r = config.wheel_radius_m
         gate = master.open(
-            ((config.left.node_id, "left wheel"), (config.right.node_id, "right wheel")),
+            [
+                DriveSpec(
+                    wheel.node_id,
+                    f"{side} wheel",
+                    units,
+                    f"driver.can_base.{side}.counts_per_rev",
+                    stop_decel_counts=self.stop_decel_mps2 / r / abs(units.rad_per_count),
+                    standstill_counts=config.standstill_mps / r / abs(units.rad_per_count),
+                )
+                for side, wheel, units in (
+                    ("left", config.left, self._units[0]),
+                    ("right", config.right, self._units[1]),
+                )
+            ],
             DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY,
         )
         ring = RangeRingDecoder(
@@ -276,10 +312,32 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         if layout.status_id is not None:
             gate.expect(layout.status_id, layout.status_length, ring.on_status)
         master.listen()
-        master.startup()
+        master.startup(self._read_limits)
+
+    def _read_limits(self) -> None:
+        """The wheels' speed limits from the drives; a warning where one is below what the
+        robot's limits ask of that wheel (commands are clamped to it)."""
+        self._wheel_limits = (
+            self.drives[0].velocity_limit_counts,
+            self.drives[1].velocity_limit_counts,
+        )
+        r, half_track = self.config.wheel_radius_m, 0.5 * self.config.track_m
+        robot = self.robot
+        need_radps = (robot.max_linear_mps + robot.max_angular_radps * half_track) / r
+        for drive, units, limit in zip(self.drives, self._units, self._wheel_limits, strict=True):
+            if limit is None:
+                continue
+            limit_mps = limit * abs(units.rad_per_count) * r
+            if limit_mps < need_radps * r * (1.0 - 1e-9):
+                self._master.warn(
+                    f"{drive.name}: speed limit {limit:.0f} increments/s (0x607F / 0x6080), "
+                    f"{limit_mps:.2f} m/s at the wheel, below the {need_radps * r:.2f} m/s the "
+                    f"robot's limits may ask: commands are clamped to it"
+                )
 
     def _activate(self) -> None:
         config = self.config
+        self._sent, self._sent_ns = (0.0, 0.0), time.monotonic_ns()
         self._master.enable()
         deadline = time.monotonic() + config.first_data_timeout_s
         while self._ring is not None and self._ring.latest() is None:
@@ -295,7 +353,16 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         self._odo_sync_ns = min(left.sync_ns, right.sync_ns)
 
     def _deactivate(self) -> None:
-        self._master.stop()
+        self._master.stop(self._stop_ramp())
+
+    def _stop_ramp(self) -> Iterator[tuple[int, int]]:
+        """The wheels' targets of a stop, one per loop period, down to zero within the braking
+        limits (bounded by twice the time that takes, and a second)."""
+        linear, angular = self._sent
+        ramp_s = max(abs(linear) / self.stop_decel_mps2, abs(angular) / self._brake_radps2)
+        give_up = time.monotonic() + 2.0 * ramp_s + 1.0
+        while self._sent != (0.0, 0.0) and time.monotonic() < give_up:
+            yield self._targets(0.0, 0.0)
 
     def _close(self) -> None:
         self._master.close()
@@ -310,7 +377,7 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
     def _read(self, now_ns: int) -> PlanarObservation:
         now_mono = time.monotonic_ns()
         self._master.check_link(now_mono)
-        left, right = self._master.samples()
+        left, right = self._master.samples(now_mono)
         if (
             self._odo_positions is not None
             and left.generation == right.generation
@@ -344,19 +411,57 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
             scan=scan,
         )
 
+    #: Longest time one write's braking may use up (after a stalled loop the speed falls on
+    #: from where it was, never in one jump), s.
+    MAX_BRAKE_STEP_S = 0.05
+
     def _write(self, command: VelocityCommand) -> None:
         linear, angular = command.linear_mps, command.angular_radps
         if not (math.isfinite(linear) and math.isfinite(angular)):
             raise DriverOperationError(f"driver {self.name!r}: non-finite command {command}")
+        self._master.cycle(self._targets(linear, angular))
+
+    def _targets(self, linear: float, angular: float) -> tuple[int, int]:
+        """The wheels' velocity targets for a command: within the robot's speed limits, braking
+        no harder than the deceleration limits since the last write, both wheels scaled alike
+        to the drives' speed limits. Records what is sent."""
         v_max, w_max = self.robot.max_linear_mps, self.robot.max_angular_radps
-        linear = min(max(linear, -v_max), v_max)
-        angular = min(max(angular, -w_max), w_max)
+        now = time.monotonic_ns()
+        dt_s = min(max(now - self._sent_ns, 0) / 1e9, self.MAX_BRAKE_STEP_S)
+        sent_linear, sent_angular = self._sent
+        linear = _braked(min(max(linear, -v_max), v_max), sent_linear, self.stop_decel_mps2, dt_s)
+        angular = _braked(min(max(angular, -w_max), w_max), sent_angular, self._brake_radps2, dt_s)
         half_track = 0.5 * self.config.track_m
         r = self.config.wheel_radius_m
-        left_radps = (linear - angular * half_track) / r
-        right_radps = (linear + angular * half_track) / r
         ul, ur = self._units
-        self._master.cycle((ul.velocity_counts(left_radps), ur.velocity_counts(right_radps)))
+        left = (linear - angular * half_track) / r / ul.rad_per_count
+        right = (linear + angular * half_track) / r / ur.rad_per_count
+        scale = 1.0
+        for wanted, limit in zip((left, right), self._wheel_limits, strict=True):
+            if limit is not None and abs(wanted) > limit:
+                scale = min(scale, limit / abs(wanted))
+        self._sent, self._sent_ns = (linear * scale, angular * scale), now
+        return _counts(left * scale, self._wheel_limits[0]), _counts(
+            right * scale, self._wheel_limits[1]
+        )
+
+
+def _braked(wanted: float, sent: float, rate: float, dt_s: float) -> float:
+    """``wanted``, except that a speed falls (towards zero, or through it) by at most
+    ``rate * dt_s`` from ``sent``; rising is the safety filter's business."""
+    if sent == 0.0 or (wanted * sent > 0.0 and abs(wanted) >= abs(sent)):
+        return wanted
+    step = rate * dt_s
+    return min(max(wanted, sent - step), sent + step)
+
+
+def _counts(value: float, limit: float | None) -> int:
+    """A velocity target in increments/s, within a drive's limit after rounding."""
+    counts = saturate_int32(round(value))
+    if limit is not None:
+        bound = math.floor(limit)
+        counts = min(max(counts, -bound), bound)
+    return counts
 
 
 __all__ = [

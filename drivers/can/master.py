@@ -1,11 +1,21 @@
 """The master's side of a set of CiA 402 drives on one CAN bus, shared by the CAN drivers.
 
 :class:`Cia402Master` owns what the differential base and the arm have in common: the bus
-(opened from config, or given), the gated canopen network and its notifier, one
-:class:`Cia402Drive` per node in one mode of operation, the SYNC counter, start-up over SDO,
-enabling, the cyclic "RPDO1 of every drive, then one SYNC", the quick stop from any thread,
-and the link checks (bus state, heartbeats) and EMCY reports. A driver adds only what is its
-own: the units of its axes, what it makes of the positions, extra frames (the range ring).
+(opened from config, or given), the gated canopen network and its notifier, the master's own
+NMT heartbeat, one :class:`Cia402Drive` per node in one mode of operation, the SYNC counter,
+start-up over SDO, enabling, the cyclic "RPDO1 of every drive, then one SYNC", the stop (hold
+or ramp, wait for standstill, then disable), the quick stop from any thread, and the link
+checks (bus state, heartbeats, the drives' limits) and EMCY reports. A driver adds only what is
+its own: the units of its axes, what it makes of the positions, extra frames (the range ring).
+
+Fail-safe by the drives' own guards, configured at start-up: the master produces a heartbeat
+(node ``master_node_id``, every ``master_heartbeat_period_s``; on SocketCAN from the kernel's
+broadcast manager, so it ends with the process) and every drive's heartbeat consumer (0x1016)
+watches it with ``heartbeat_misses`` periods of timeout, reacting by a quick stop (0x6007 = 3)
+and NMT PRE-OPERATIONAL (0x1029:01 = 0): a killed daemon, a dead bus or a cut cable stops the
+drives without any help from this process. The RPDO deadline (0x1400:05) is kept as a second
+guard for drives that act on it. Any failure of start-up, reset or enable disables every drive
+it touched (SWITCH ON DISABLED), so none is left energised.
 
 Threads: the notifier's thread runs the frame gate and every callback (TPDOs, heartbeats, EMCY);
 faults found there go to ``on_fault`` (the driver's ``_report_fault``), which must not block and
@@ -15,10 +25,12 @@ which the drivers answer by :meth:`Cia402Master.halt`. Everything else runs on t
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -26,6 +38,7 @@ from typing import Any
 
 import can
 import canopen
+from can.broadcastmanager import CyclicSendTaskABC
 from canopen.emcy import EmcyError
 
 from nfdrive.drivers.can.bus import FrameGate, GateCounters, GatedNetwork, open_bus
@@ -34,6 +47,7 @@ from nfdrive.drivers.can.cia402 import (
     CW_QUICK_STOP,
     NMT_OPERATIONAL,
     NMT_STATE_NAMES,
+    SW_INTERNAL_LIMIT,
     Cia402Drive,
     DriveMode,
     DriveSample,
@@ -43,12 +57,15 @@ from nfdrive.drivers.can.cia402 import (
 )
 from nfdrive.errors import (
     ConfigError,
+    DriverError,
     DriverInitializationError,
     DriverOperationError,
     DriverStateError,
     DriverTimeoutError,
 )
 from nfdrive.interfaces import require
+
+log = logging.getLogger("nfdrive.drivers.can")
 
 
 def packaged_config_file(name: str) -> Path:
@@ -83,70 +100,93 @@ class DriveConfig:
         return DriveUnits(self.counts_per_rev, self.gear_ratio, self.direction, self.offset_counts)
 
 
-def validate_link_options(config: Any) -> None:
-    """Check the bus and timing options every CAN driver config has (``__post_init__``)."""
-    for name in (
-        "heartbeat_period_s",
-        "sdo_timeout_s",
-        "state_timeout_s",
-        "send_timeout_s",
-        "first_data_timeout_s",
-    ):
-        value = getattr(config, name)
-        require(0.0 < value < math.inf, name, "a positive number", value)
-    require(
-        config.heartbeat_period_s <= 65.535,
-        "heartbeat_period_s",
-        "at most 65.535 s (UNSIGNED16 ms)",
-        config.heartbeat_period_s,
-    )
-    require(
-        config.heartbeat_misses >= 1,
-        "heartbeat_misses",
-        "an integer >= 1",
-        config.heartbeat_misses,
-    )
-    require(
-        0.0 <= config.rpdo_deadline_s <= 65.535,
-        "rpdo_deadline_s",
-        "a time in [0, 65.535] s",
-        config.rpdo_deadline_s,
-    )
-    require(config.bitrate > 0, "bitrate", "a positive integer", config.bitrate)
-
-
 @dataclass(frozen=True, slots=True)
-class LinkSettings:
-    """What the master takes from a driver's config (the fields of the same names)."""
+class CanLinkOptions:
+    """The bus, timing and guard options every CAN driver's config has (its base class)."""
 
-    interface: str
-    channel: str
-    bitrate: int
-    eds_path: Path
-    heartbeat_period_s: float
-    heartbeat_misses: int
-    rpdo_deadline_s: float
-    sdo_timeout_s: float
-    state_timeout_s: float
-    send_timeout_s: float
-    first_data_timeout_s: float
+    #: python-can interface, channel and bitrate ("virtual" ignores the bitrate).
+    interface: str = "virtual"
+    channel: str = "nfdrive"
+    bitrate: int = 500_000
+    #: Object dictionary of the drives; None (left out): the shipped ``configs/cia402_drive.eds``.
+    eds: Path | None = None
+    #: Producer heartbeat time written to the drives, and how many may be missed (by the
+    #: drives' heartbeats here, and by the master's at the drives).
+    heartbeat_period_s: float = 0.1
+    heartbeat_misses: int = 3
+    #: The master's own heartbeat: its node id (none of the drives') and period. Each drive's
+    #: consumer (0x1016) times out after ``heartbeat_misses`` of these periods and quick-stops.
+    master_node_id: int = 127
+    master_heartbeat_period_s: float = 0.05
+    #: RPDO deadline written to the drives (those that act on it quick-stop without RPDOs this
+    #: long); 0: off.
+    rpdo_deadline_s: float = 0.2
+    sdo_timeout_s: float = 0.3
+    #: Longest wait for a state of the CiA 402 state machine at start-up.
+    state_timeout_s: float = 1.0
+    send_timeout_s: float = 0.01
+    #: Longest wait, on activation, for the first TPDOs (and a first complete sweep).
+    first_data_timeout_s: float = 1.0
+    #: A drive at its internal limit (statusword bit 11) or not following its commands this
+    #: long is a fault (a warning after a quarter of it).
+    limit_fault_s: float = 0.5
+    #: Longest wait on a stop for standstill after the ramp; then a quick stop, then disable.
+    standstill_timeout_s: float = 1.0
 
-    @classmethod
-    def of(cls, config: Any) -> LinkSettings:
-        """The settings of a driver config (``CanBaseConfig``, ``CanArmConfig``)."""
-        return cls(
-            interface=config.interface,
-            channel=config.channel,
-            bitrate=config.bitrate,
-            eds_path=config.eds_path,
-            heartbeat_period_s=config.heartbeat_period_s,
-            heartbeat_misses=config.heartbeat_misses,
-            rpdo_deadline_s=config.rpdo_deadline_s,
-            sdo_timeout_s=config.sdo_timeout_s,
-            state_timeout_s=config.state_timeout_s,
-            send_timeout_s=config.send_timeout_s,
-            first_data_timeout_s=config.first_data_timeout_s,
+    def __post_init__(self) -> None:
+        for name in (
+            "heartbeat_period_s",
+            "master_heartbeat_period_s",
+            "sdo_timeout_s",
+            "state_timeout_s",
+            "send_timeout_s",
+            "first_data_timeout_s",
+            "limit_fault_s",
+            "standstill_timeout_s",
+        ):
+            value = getattr(self, name)
+            require(0.0 < value < math.inf, name, "a positive number", value)
+        require(
+            self.heartbeat_misses >= 1,
+            "heartbeat_misses",
+            "an integer >= 1",
+            self.heartbeat_misses,
         )
+        require(
+            self.heartbeat_period_s <= 65.535,
+            "heartbeat_period_s",
+            "at most 65.535 s (UNSIGNED16 ms)",
+            self.heartbeat_period_s,
+        )
+        require(
+            self.master_heartbeat_period_s * self.heartbeat_misses <= 65.535,
+            "master_heartbeat_period_s",
+            "at most 65.535 s (UNSIGNED16 ms) over heartbeat_misses",
+            self.master_heartbeat_period_s,
+        )
+        require(
+            1 <= self.master_node_id <= 127,
+            "master_node_id",
+            "a node id in 1..127",
+            self.master_node_id,
+        )
+        require(
+            0.0 <= self.rpdo_deadline_s <= 65.535,
+            "rpdo_deadline_s",
+            "a time in [0, 65.535] s",
+            self.rpdo_deadline_s,
+        )
+        require(self.bitrate > 0, "bitrate", "a positive integer", self.bitrate)
+
+    @property
+    def eds_path(self) -> Path:
+        """The EDS in use."""
+        return self.eds if self.eds is not None else packaged_config_file("cia402_drive.eds")
+
+    @property
+    def consumer_timeout_ms(self) -> int:
+        """The heartbeat consumer time written to the drives (0x1016), ms, rounded up."""
+        return math.ceil(self.master_heartbeat_period_s * self.heartbeat_misses * 1000 - 1e-9)
 
     @property
     def startup(self) -> StartupSettings:
@@ -156,7 +196,33 @@ class LinkSettings:
             rpdo_deadline_ms=round(self.rpdo_deadline_s * 1000),
             sdo_timeout_s=self.sdo_timeout_s,
             state_timeout_s=self.state_timeout_s,
+            master_node_id=self.master_node_id,
+            consumer_timeout_ms=self.consumer_timeout_ms,
         )
+
+    def check_node_ids(self, field: str, node_ids: Sequence[int]) -> None:
+        """The master's node id must be none of the drives' (``field`` names them)."""
+        require(
+            self.master_node_id not in node_ids,
+            "master_node_id",
+            f"a node id other than the drives' ({field}: {list(node_ids)})",
+            self.master_node_id,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class DriveSpec:
+    """One drive as a driver sets it up: node, label, units, per-drive stop parameters."""
+
+    node_id: int
+    label: str
+    units: DriveUnits
+    #: The config key of its counts per revolution (for a refusal that names it).
+    units_key: str
+    #: The slow down ramp a disable brakes on (0x6084), increments/s^2.
+    stop_decel_counts: float
+    #: Below this speed the drive is at standstill, increments/s.
+    standstill_counts: float
 
 
 class Cia402Master:
@@ -168,10 +234,17 @@ class Cia402Master:
 
     #: Poll interval while waiting for heartbeats at start-up.
     POLL_S = 0.002
+    #: The loop period assumed before it is measured, and the range a measurement may take: the
+    #: cadence of the SYNCs of a stop.
+    DEFAULT_PERIOD_S = 0.01
+    PERIOD_RANGE_S = (0.001, 0.1)
+    #: A drive follows when its velocity actual is within this share of its command (or its
+    #: standstill speed) of one of the last commands.
+    TRACKING_TOLERANCE = 0.1
 
     def __init__(
         self,
-        settings: LinkSettings,
+        settings: CanLinkOptions,
         on_fault: Callable[[BaseException], None],
         *,
         bus: can.BusABC | None = None,
@@ -183,13 +256,27 @@ class Cia402Master:
         self._network: GatedNetwork | None = None
         self._notifier: can.Notifier | None = None
         self._gate: FrameGate | None = None
+        self._heartbeat: CyclicSendTaskABC | None = None
         self._drives: tuple[Cia402Drive, ...] | None = None
+        self._specs: tuple[DriveSpec, ...] = ()
+        self.mode = DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY
         self.sync = SyncClock()
         self._tx_lock = threading.Lock()
         #: The drives are (being) enabled: cyclic frames go out, quick stops make sense.
         self.enabled = False
         #: A quick stop went out; no further targets until the next activation.
         self.halted = False
+        #: Drives brought to SWITCHED ON by a start-up and not enabled or disabled since.
+        self._energised = False
+        #: Every warning so far (each also logged), oldest first.
+        self.warnings: list[str] = []
+        self._period_ns = round(self.DEFAULT_PERIOD_S * 1e9)
+        self._last_cycle_ns = 0
+        #: The targets sent with each of the last SYNCs of ``cycle``: ``(generation, targets)``.
+        self._sent: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=3)
+        self._checked: dict[int, int] = {}
+        self._off_since_ns: dict[int, int] = {}
+        self._warned: set[int] = set()
 
     # -- what the drivers inspect ----------------------------------------------------------------
     @property
@@ -205,15 +292,25 @@ class Cia402Master:
         gate = self._gate
         return gate.counters() if gate is not None else GateCounters(0, 0, 0, 0, 0)
 
+    @property
+    def period_s(self) -> float:
+        """The loop's period as measured between cyclic SYNCs (the default before any)."""
+        return self._period_ns / 1e9
+
     def measure_rx_cpu(self, on: bool = True) -> None:
         """Count the receive thread's CPU time per frame (for benchmarks)."""
         if self._gate is not None:
             self._gate.measure_cpu = on
 
+    def warn(self, text: str) -> None:
+        """Record and log a warning."""
+        self.warnings.append(text)
+        log.warning("%s", text)
+
     # -- configure -------------------------------------------------------------------------------
-    def open(self, drives: Sequence[tuple[int, str]], mode: DriveMode) -> FrameGate:
-        """Open the bus and set up ``(node id, label)`` drives; returns the gate, on which the
-        caller may admit frames of its own before :meth:`listen`."""
+    def open(self, drives: Sequence[DriveSpec], mode: DriveMode) -> FrameGate:
+        """Open the bus and set up the drives; returns the gate, on which the caller may admit
+        frames of its own before :meth:`listen`."""
         settings = self.settings
         od = load_eds(settings.eds_path, error=DriverInitializationError)
         bus = self._given_bus
@@ -224,95 +321,186 @@ class Cia402Master:
         self._network = network
         gate = FrameGate(network, self._on_fault)
         self._gate = gate
+        self.mode = mode
+        self._specs = tuple(drives)
         made = tuple(
-            Cia402Drive(network, node_id, label, od, mode, self.sync) for node_id, label in drives
+            Cia402Drive(network, s.node_id, s.label, od, mode, self.sync, s.units, s.units_key)
+            for s in drives
         )
         self._drives = made
         for drive in made:
             for can_id, length in drive.expected_frames().items():
                 gate.expect(can_id, length)
             drive.node.emcy.add_callback(self._emcy_callback(drive))
+        # our own heartbeat, echoed by SocketCAN to our other sockets: expected, dropped
+        gate.expect(0x700 + settings.master_node_id, 1, lambda msg: None)
         return gate
 
     def listen(self) -> None:
-        """Start receiving (the notifier thread)."""
-        assert self._bus is not None
+        """Start receiving (the notifier thread) and producing the master's heartbeat: a
+        boot-up message, then OPERATIONAL (0x05) every ``master_heartbeat_period_s``."""
+        bus = self._bus
+        assert bus is not None
         assert self._gate is not None
-        self._notifier = can.Notifier(self._bus, [self._gate], timeout=0.1)
+        assert self._network is not None
+        self._notifier = can.Notifier(bus, [self._gate], timeout=0.1)
+        cob_id = 0x700 + self.settings.master_node_id
+        try:
+            self._network.send_message(cob_id, bytes([0x00]))
+            self._heartbeat = bus.send_periodic(
+                can.Message(arbitration_id=cob_id, data=[NMT_OPERATIONAL], is_extended_id=False),
+                self.settings.master_heartbeat_period_s,
+                store_task=False,
+            )
+        except can.CanError as exc:
+            raise DriverInitializationError(
+                f"CAN: cannot start the master's heartbeat (0x{cob_id:03X}): {exc}"
+            ) from None
 
-    def startup(self) -> None:
-        """Configure every drive over SDO (see :meth:`Cia402Drive.startup`) and wait for its
-        OPERATIONAL heartbeat; raises :class:`DriverInitializationError` naming node and
-        object."""
+    def startup(self, then: Callable[[], None] | None = None) -> None:
+        """Configure every drive over SDO (see :meth:`Cia402Drive.startup`), wait for its
+        OPERATIONAL heartbeat, then run the driver's own checks ``then``. Raises
+        :class:`DriverInitializationError` naming node and object, after disabling every
+        drive it touched."""
         settings = self.settings
         startup = settings.startup
+        touched: list[Cia402Drive] = []
         try:
+            try:
+                for drive, spec in zip(self.drives, self._specs, strict=True):
+                    touched.append(drive)
+                    drive.startup(startup, spec.stop_decel_counts)
+                    for text in drive.warnings:
+                        self.warn(text)
+            except can.CanError as exc:
+                raise DriverInitializationError(f"CAN send failed during start-up: {exc}") from None
+            limit_s = settings.heartbeat_period_s * settings.heartbeat_misses
             for drive in self.drives:
-                drive.startup(startup)
-        except can.CanError as exc:
-            raise DriverInitializationError(f"CAN send failed during start-up: {exc}") from None
-        limit_s = settings.heartbeat_period_s * settings.heartbeat_misses
-        for drive in self.drives:
-            deadline = time.monotonic() + limit_s
-            while drive.heartbeat_state != NMT_OPERATIONAL:
-                if time.monotonic() > deadline:
-                    raise DriverInitializationError(
-                        f"{drive.name}: no OPERATIONAL heartbeat within {limit_s:.3f} s after "
-                        f"setting 0x1017 producer heartbeat time"
-                    )
-                threading.Event().wait(self.POLL_S)
+                deadline = time.monotonic() + limit_s
+                while drive.heartbeat_state != NMT_OPERATIONAL:
+                    if time.monotonic() > deadline:
+                        raise DriverInitializationError(
+                            f"{drive.name}: no OPERATIONAL heartbeat within {limit_s:.3f} s "
+                            f"after setting 0x1017 producer heartbeat time"
+                        )
+                    threading.Event().wait(self.POLL_S)
+            if then is not None:
+                then()
+        except DriverError:
+            self._disable_quietly(touched)
+            raise
+        self._energised = True
 
-    def restart(self) -> None:
-        """After a fault: the whole start-up again, the drives left disabled."""
+    def restart(self, then: Callable[[], None] | None = None) -> None:
+        """After a fault: the whole start-up again, the drives left disabled (and, if it fails,
+        every drive it touched disabled)."""
         self.enabled = False
-        self.startup()
+        self.startup(then)
         self.halted = False
+
+    def _disable_quietly(self, drives: Iterable[Cia402Drive]) -> None:
+        """Disable voltage on each drive over SDO, whatever fails (it is already failing)."""
+        for drive in drives:
+            with contextlib.suppress(DriverError, can.CanError):
+                drive.disable_voltage()
+        self._energised = False
 
     # -- activate / deactivate -------------------------------------------------------------------
     def enable(self) -> None:
         """Walk every drive to OPERATION ENABLED, send the first RPDOs holding each drive where
-        it is (zero speed, or its actual position) and a SYNC, and wait for every TPDO1."""
+        it is (zero speed, or its actual position) and a SYNC, and wait for every TPDO1. On a
+        failure every drive is disabled (none has moved yet)."""
         settings = self.settings
         # Enabled from the first drive on: if a later one fails, halt() and stop() must still
-        # reach those already in OPERATION ENABLED (no RPDO yet, so no deadline stops them).
+        # reach those already in OPERATION ENABLED.
         self.enabled = True
+        self._energised = False
+        self._sent.clear()
+        self._checked.clear()
+        self._off_since_ns.clear()
+        self._warned.clear()
         try:
+            try:
+                for drive in self.drives:
+                    drive.walk_to("OPERATION ENABLED", settings.state_timeout_s)
+                holds = [drive.hold_target() for drive in self.drives]
+                with self._tx_lock:
+                    self.halted = False
+                    for drive, target in zip(self.drives, holds, strict=True):
+                        drive.set_rpdo(CW_ENABLE_OPERATION, target)
+                        drive.transmit()
+                    generation = self._send_sync()
+            except can.CanError as exc:
+                raise DriverInitializationError(f"CAN send failed on activation: {exc}") from None
             for drive in self.drives:
-                drive.walk_to("OPERATION ENABLED", settings.state_timeout_s)
-            holds = [drive.hold_target() for drive in self.drives]
-            with self._tx_lock:
-                self.halted = False
-                for drive, target in zip(self.drives, holds, strict=True):
-                    drive.set_rpdo(CW_ENABLE_OPERATION, target)
-                    drive.transmit()
-                generation = self._send_sync()
-        except can.CanError as exc:
-            raise DriverInitializationError(f"CAN send failed on activation: {exc}") from None
-        for drive in self.drives:
-            if not drive.wait_for_tpdo(generation, settings.first_data_timeout_s):
-                raise DriverInitializationError(
-                    f"{drive.name}: no TPDO1 (COB-ID 0x{0x180 + drive.node_id:03X}) within "
-                    f"{settings.first_data_timeout_s} s of a SYNC"
-                )
+                if not drive.wait_for_tpdo(generation, settings.first_data_timeout_s):
+                    raise DriverInitializationError(
+                        f"{drive.name}: no TPDO1 (COB-ID 0x{0x180 + drive.node_id:03X}) within "
+                        f"{settings.first_data_timeout_s} s of a SYNC"
+                    )
+        except DriverError:
+            self._disable_quietly(self.drives)
+            raise
 
-    def stop(self) -> None:
-        """Hold every drive (a last cyclic frame), then disable it over SDO."""
+    def stop(self, ramp: Iterable[Sequence[int]] = ()) -> None:
+        """Stop safely, then disable: send ``ramp`` (the targets of each step, one step per
+        loop period), then hold the last targets (zero speed, or the last commanded position)
+        until every drive reports standstill (velocity actual below its standstill speed) or
+        ``standstill_timeout_s`` passes (then a quick stop, a warning); only then disable each
+        drive over SDO (shutdown, which brakes on its own ramp too). After a halt the drives
+        stop by their quick stop: only the disable is left. Whatever fails is a warning: a drive
+        this cannot reach stops by its heartbeat consumer once the master's heartbeat ends
+        (:meth:`close`)."""
         if not self.enabled:
             return
+        if not self.halted:
+            try:
+                for targets in ramp:
+                    self.cycle(targets, measure=False)
+                    threading.Event().wait(self.period_s)
+                still = self._hold_until_standstill()
+            except DriverError as exc:
+                self.warn(f"CAN: the stop failed ({exc}): quick stop")
+                still = False
+            if not still:
+                self.warn(
+                    f"CAN drives not at standstill {self.settings.standstill_timeout_s} s "
+                    f"after the stop: quick stop before disabling"
+                )
+                self.halt()
         self.enabled = False
-        try:
-            with self._tx_lock:
-                for drive in self.drives:
-                    drive.set_rpdo(CW_ENABLE_OPERATION, drive.halt_target())
-                    drive.transmit()
-                self._send_sync()
-            for drive in self.drives:
+        for drive in self.drives:
+            try:
                 drive.disable()
-        except can.CanError as exc:
-            raise DriverOperationError(f"CAN send failed while stopping: {exc}") from None
+            except (DriverError, can.CanError) as exc:
+                self.warn(
+                    f"{drive.name}: not disabled ({exc}); it stops by its heartbeat consumer "
+                    f"once the master's heartbeat ends"
+                )
+
+    def _hold_until_standstill(self) -> bool:
+        """Cycle the current targets until every drive's velocity actual of a SYNC after the
+        first hold is below its standstill speed; False after ``standstill_timeout_s``."""
+        deadline = time.monotonic() + self.settings.standstill_timeout_s
+        first = self.sync.generation + 1
+        while True:
+            targets = [drive.current_target() for drive in self.drives]
+            generation = self.cycle(targets, measure=False)
+            for drive in self.drives:
+                drive.wait_for_tpdo(generation, self.period_s)
+            samples = [drive.sample() for drive in self.drives]
+            if all(
+                s.velocity_generation >= first
+                and abs(s.velocity_counts_per_s) <= spec.standstill_counts
+                for s, spec in zip(samples, self._specs, strict=True)
+            ):
+                return True
+            if time.monotonic() > deadline:
+                return False
+            threading.Event().wait(self.period_s)
 
     def halt(self) -> None:
-        """Quick-stop every drive now (any thread); the drives' RPDO deadline backs it up."""
+        """Quick-stop every drive now (any thread); the drives' own guards back it up."""
         if not self.enabled or self._drives is None:
             return
         with self._tx_lock:
@@ -321,7 +509,7 @@ class Cia402Master:
             self.halted = True
             # Each drive on its own, then the SYNC whatever failed: one frame that cannot go
             # out must not keep the quick stop from the others. Where none goes out (the bus
-            # is gone) the drives stop by their RPDO deadline.
+            # is gone) the drives stop by their heartbeat consumer.
             for drive in self._drives:
                 with contextlib.suppress(can.CanError):
                     drive.set_rpdo(CW_QUICK_STOP, drive.halt_target())
@@ -330,10 +518,16 @@ class Cia402Master:
                 self._send_sync()
 
     def close(self) -> None:
-        """Quick-stop, stop receiving, shut down a bus we opened. Idempotent."""
+        """Quick-stop (or disable drives started but never enabled), stop the heartbeat and
+        receiving, shut down a bus we opened. Idempotent."""
         try:
             self.halt()
+            if self._energised and not self.enabled:
+                self._disable_quietly(self.drives)
         finally:
+            heartbeat, self._heartbeat = self._heartbeat, None
+            if heartbeat is not None:
+                heartbeat.stop()
             notifier, self._notifier = self._notifier, None
             if notifier is not None:
                 notifier.stop()
@@ -342,23 +536,34 @@ class Cia402Master:
                 bus.shutdown()
 
     # -- cyclic ----------------------------------------------------------------------------------
-    def cycle(self, targets: Sequence[int]) -> None:
+    def cycle(self, targets: Sequence[int], *, measure: bool = True) -> int:
         """RPDO1 of every drive (enable operation, its target), then one SYNC: the drives apply
-        the targets at that SYNC and answer with their TPDOs. Nothing goes out after a halt."""
+        the targets at that SYNC and answer with their TPDOs. Nothing goes out after a halt.
+        Returns the SYNC's number; ``measure``: a SYNC of the loop (its interval is the
+        loop's period)."""
         try:
             with self._tx_lock:
                 if self.halted:
-                    return
+                    return self.sync.generation
                 for drive, target in zip(self.drives, targets, strict=True):
                     drive.set_rpdo(CW_ENABLE_OPERATION, target)
                     drive.transmit()
-                self._send_sync()
+                generation = self._send_sync()
+                self._sent.append((generation, tuple(targets)))
         except can.CanError as exc:
             settings = self.settings
             raise DriverTimeoutError(
                 f"CAN send failed on {settings.interface}:{settings.channel}: "
                 f"{type(exc).__name__}: {exc}"
             ) from None
+        now = self.sync.sync_ns
+        if measure:
+            if self._last_cycle_ns:
+                low, high = self.PERIOD_RANGE_S
+                interval = min(max(now - self._last_cycle_ns, low * 1e9), high * 1e9)
+                self._period_ns = round(0.9 * self._period_ns + 0.1 * interval)
+            self._last_cycle_ns = now
+        return generation
 
     def _send_sync(self) -> int:
         """Send one SYNC (the caller holds ``_tx_lock``); returns its number."""
@@ -367,15 +572,60 @@ class Cia402Master:
         self._network.sync.transmit()
         return self.sync.generation
 
-    def samples(self) -> list[DriveSample]:
-        """The newest TPDO values of every drive; raises if a drive left OPERATION ENABLED
-        while the drives are enabled."""
+    def samples(self, now_mono_ns: int | None = None) -> list[DriveSample]:
+        """The newest TPDO values of every drive; while the drives are enabled, raises if a
+        drive left OPERATION ENABLED, or has been at its internal limit or not following its
+        commands for ``limit_fault_s`` (a warning after a quarter of it)."""
         drives = self.drives
         samples = [drive.sample() for drive in drives]
         if self.enabled:
-            for drive, sample in zip(drives, samples, strict=True):
+            now = time.monotonic_ns() if now_mono_ns is None else now_mono_ns
+            for k, (drive, sample) in enumerate(zip(drives, samples, strict=True)):
                 drive.check_enabled(sample)
+                self._check_following(k, drive, sample, now)
         return samples
+
+    def _check_following(self, k: int, drive: Cia402Drive, sample: DriveSample, now: int) -> None:
+        """Statusword bit 11 (internal limit active), and in CSV a velocity actual away from
+        every one of the last commands: for a quarter of ``limit_fault_s`` a warning, for all
+        of it a fault. Each new sample is judged once."""
+        if not sample.generation or self._checked.get(k) == sample.generation:
+            return
+        self._checked[k] = sample.generation
+        problem = None
+        if sample.statusword & SW_INTERNAL_LIMIT:
+            problem = f"internal limit active (statusword 0x{sample.statusword:04X}, bit 11)"
+        elif self.mode is DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY:
+            problem = self._not_following(k, sample)
+        if problem is None:
+            self._off_since_ns.pop(k, None)
+            self._warned.discard(k)
+            return
+        since = self._off_since_ns.setdefault(k, now)
+        limit_s = self.settings.limit_fault_s
+        if now - since >= limit_s * 1e9:
+            raise DriverOperationError(f"{drive.name}: {problem} for {limit_s} s")
+        if now - since >= limit_s * 0.25e9 and k not in self._warned:
+            self._warned.add(k)
+            self.warn(f"{drive.name}: {problem}")
+
+    def _not_following(self, k: int, sample: DriveSample) -> str | None:
+        """Why the velocity actual of ``sample`` matches none of the commands in force around
+        its SYNC (the one applied there and the two before: a drive reports the speed it had,
+        which answers an earlier command), or None."""
+        if sample.velocity_generation != sample.generation:
+            return None
+        commands = [t[k] for g, t in self._sent if sample.generation - 2 <= g <= sample.generation]
+        if not commands:
+            return None
+        actual = sample.velocity_counts_per_s
+        tolerance = max(
+            self.TRACKING_TOLERANCE * max(abs(c) for c in commands),
+            self._specs[k].standstill_counts,
+        )
+        if min(commands) - tolerance <= actual <= max(commands) + tolerance:
+            return None
+        return f"velocity actual {actual} increments/s, commanded {commands[-1]}: not following"
 
     # -- link and faults -------------------------------------------------------------------------
     def check_link(self, now_mono_ns: int) -> None:
@@ -423,10 +673,10 @@ class Cia402Master:
 
 
 __all__ = [
+    "CanLinkOptions",
     "Cia402Master",
     "DriveConfig",
-    "LinkSettings",
+    "DriveSpec",
     "load_eds",
     "packaged_config_file",
-    "validate_link_options",
 ]

@@ -5,8 +5,9 @@ One tick: ``driver.read`` (joint positions, obstacles) -> stale-data check -> ``
 .update`` (sphere field, time-to-contact, IK step within the joint limits) -> ``driver.write``
 (joint position targets, CiA 402 cyclic synchronous position) -> recorder.
 
-For a position-controlled arm "zero command" means holding the measured position: that is what
-a fault, a stale reading, a collapse or a refused goal send. Outcomes as for the mobile base:
+For a position-controlled arm "zero command" means holding the last commanded position (the
+measured one before the first command; never a reading, which lags the command and may be
+stale): that is what a fault, a stale reading, a collision and the shutdown send. Outcomes as for the mobile base:
 reached, collision, timeout, stopped (the arm held still for ``stall_timeout_s`` or the goal was
 refused), fault, interrupted. With a log path every tick goes to MCAP (joints, flange, links and
 obstacles as a Foxglove scene, sphere and arm-angle fields), off the loop's thread. Zenoh is not
@@ -192,8 +193,9 @@ class ArmService(ServiceCore):
         except DriverError as exc:
             self._fault(now_ns, f"driver {self.config.driver}: {exc}")
             return
-        hold = JointCommand(observation.positions_rad.copy())
-        self._hold = hold
+        hold = self._hold
+        if hold is None:
+            hold = JointCommand(observation.positions_rad.copy())
         age_ns = now_ns - observation.positions_stamp_ns
         if age_ns > self._max_age_ns:
             self._fault(
@@ -211,6 +213,7 @@ class ArmService(ServiceCore):
         else:
             command, mode = out.command, out.mode.value
         self._write(command)
+        self._hold = JointCommand(np.array(command.positions_rad, dtype=np.float64))
         pose = self._account(now_ns, observation, out, mode)
         compute_ns = time.perf_counter_ns() - work_start
         self.stats.add(period_ns, compute_ns)
