@@ -27,7 +27,6 @@ import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.drivers.can import CanArmConfig, CanArmDriver
-from nfdrive.drivers.can.master import Cia402Master
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import FloatArray
 from nfdrive.interfaces_arm import JointCommand
@@ -86,10 +85,14 @@ class RecordingArmDriver(CanArmDriver):
     def __init__(self, config: CanArmConfig, *, bus: can.BusABC | None = None) -> None:
         super().__init__(config, bus=bus)
         self.sent: list[list[int]] = []
+        #: The loop period the master had measured at each write, s.
+        self.periods_s: list[float] = []
 
     def _write(self, command: JointCommand) -> None:
+        period_s = self._master.period_s
         super()._write(command)
         self.sent.append([drive.current_target() for drive in self.drives])
+        self.periods_s.append(period_s)
 
 
 @contextmanager
@@ -119,7 +122,9 @@ def arm_rig(
     try:
         arm.start()
         mine = options if driver_options is None else driver_options
-        driver_bus = None if wrap_bus is None else wrap_bus(can.Bus(interface=interface, channel=channel))
+        driver_bus = (
+            None if wrap_bus is None else wrap_bus(can.Bus(interface=interface, channel=channel))
+        )
         driver = RecordingArmDriver(
             dataclasses.replace(mine, interface=interface, channel=channel), bus=driver_bus
         )
@@ -550,15 +555,20 @@ def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited()
         limit = round(0.1 * model_limit)  # a tenth of the model's
         joint.set_param(0x607F, 0, limit)
         result, _ = run_arm(r, lambda: None, after_s=0.0, duration_s=1.5)
+        sent, periods_s = r.driver.sent, r.driver.periods_s
         warnings = list(r.driver.warnings)
-        sent = r.driver.sent
+    # Joint 1 moved, each step asking its drive for at most 90 % of its limit over the loop
+    # period (a count of rounding), so the drive never limited it for long: no bit-11 fault.
+    steps = [abs(b[0] - a[0]) for a, b in itertools.pairwise(sent)]
+    assert max(steps) > 0
+    share = CanArmDriver.DRIVE_SPEED_SHARE
+    assert all(
+        step <= share * limit * period + 1
+        for step, period in zip(steps, periods_s[1:], strict=True)
+    )
     assert result.fault is None, result.fault
     assert any(
         text.startswith(f"node 1 (joint 1): speed limit {limit} increments/s (0x607F / 0x6080)")
         and text.endswith("steps are scaled to it")
         for text in warnings
     ), warnings
-    # It did move joint 1, each step within its drive's limit over a loop period as measured
-    # (at most PERIOD_RANGE_S[1]); the drive never limited it for long (no fault of bit 11).
-    steps = [abs(b[0] - a[0]) for a, b in itertools.pairwise(sent)]
-    assert 0 < max(steps) <= limit * Cia402Master.PERIOD_RANGE_S[1]

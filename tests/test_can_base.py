@@ -74,18 +74,18 @@ def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str
     )
     assert odometry_error_m < drift_m
     assert result.min_clearance_m > 0.0
-    # Then it braked at the deceleration limit: from speed v at a, v^2 / 2a, plus up to a tick
-    # at v before the first step. Not harder (a jump to zero stops it in a tick) and not coasting
-    # (the emulated base rolls v^2 / 2 * 0.5 m/s^2, 30 times as far): between half and twice
-    # that, as a loop stalled by a loaded machine only lengthens the ramp (no write brakes more
-    # than MAX_BRAKE_STEP_S' worth, so the limit holds whatever the stall).
+    # Disabled only at standstill, never while it rolled...
+    assert power_off, "never disabled"
+    assert max(power_off) <= standstill_counts
+    # ... after braking at the deceleration limit: from speed v at a, v^2 / 2a, plus up to a
+    # tick at v before the first step. Not harder (a jump to zero stops it in a tick) and not
+    # coasting (the emulated base rolls v^2 / 2 * 0.5 m/s^2, 30 times as far): between half and
+    # twice that, as a loop stalled by a loaded machine only lengthens the ramp (no write brakes
+    # more than MAX_BRAKE_STEP_S' worth, so the limit holds whatever the stall).
     decel = r.driver.stop_decel_mps2
     braking_m = speed_mps**2 / (2 * decel) + speed_mps * r.config.service.period_ns / 1e9
     ran_on_m = math.hypot(stopped.pose.x_m - truth.pose.x_m, stopped.pose.y_m - truth.pose.y_m)
     assert 0.5 * braking_m <= ran_on_m <= 2 * braking_m, (ran_on_m, braking_m, speed_mps)
-    # ... and was disabled only at standstill.
-    assert power_off, "never disabled"
-    assert max(power_off) <= standstill_counts
     # One SYNC per tick, answered by both drives; no frame was malformed or unexpected.
     assert counters.syncs >= result.ticks
     assert counters.tpdo_left >= 0.95 * result.ticks

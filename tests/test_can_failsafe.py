@@ -189,7 +189,6 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
         stopper.join()
         assert result.fault is None
         speed_mps, asked = moving
-        decel = r.driver.stop_decel_mps2
         # Disabled only at standstill: never while the wheels turned.
         standstill = r.options.standstill_mps / wheel_m
         for drive in drives:
@@ -198,7 +197,7 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
             assert drive.state == "READY TO SWITCH ON"
         # The ramp took at least what the limit allows (no jump to zero), and the stop ended
         # within the ramp, the wait for standstill and a stalled thread.
-        ramp_s = speed_mps / decel
+        ramp_s = speed_mps / r.driver.stop_decel_mps2
         took_s = ended - asked
         assert took_s >= 0.5 * ramp_s
         assert took_s <= ramp_s + r.options.standstill_timeout_s + STALL_S * time_scale(interface)

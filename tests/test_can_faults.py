@@ -354,6 +354,9 @@ def test_the_drives_speed_limit_is_read_at_start_up_and_commands_clamped_to_it(
         applied = [target for drive in r.base.drives for _, target in drive.applied]
         warnings = list(r.driver.warnings)
     assert result.fault is None
+    # It drove at the drives' limit and never asked for more (the drives never limited it).
+    assert max(abs(target) for target in applied) == limit
+    assert result.path_length_m > 1.0
     for node in ("node 1 (left wheel)", "node 2 (right wheel)"):
         assert any(
             re.fullmatch(
@@ -364,9 +367,6 @@ def test_the_drives_speed_limit_is_read_at_start_up_and_commands_clamped_to_it(
             )
             for text in warnings
         ), warnings
-    # It drove at the drives' limit and never asked for more (the drives never limited it).
-    assert max(abs(target) for target in applied) == limit
-    assert result.path_length_m > 1.0
 
 
 def test_a_drive_at_its_internal_limit_is_a_warning_then_a_fault(interface: str) -> None:

@@ -2,8 +2,9 @@
 against the emulated devices (same process): the differential base at 100 Hz, the 7-joint arm
 at 500 Hz.
 
-    python3 tools/bench_can.py [--case base|arm|all] [--seconds S] [--arm-rate HZ]
-        [--base-rate HZ] [--interface virtual|socketcan] [--channel vcan0] [--json PATH]
+    python3 tools/bench_can.py [--case base|arm|failsafe|all] [--seconds S] [--arm-rate HZ]
+        [--base-rate HZ] [--runs N] [--interface virtual|socketcan] [--channel vcan0]
+        [--json PATH]
 
 On a kernel without CAN, ``tools/vcan-vm run -- python3 tools/bench_can.py --interface
 socketcan`` runs it on the guest's vcan0 (compare with ``--interface virtual`` in the same guest).
@@ -14,7 +15,9 @@ for the base the ring's sweeps), measured with ``time.thread_time_ns``. Latency:
 driver's SYNC send to the last emulated drive having applied its RPDO target (both in this
 process, perf_counter_ns), and from the SYNC send until every drive's TPDO1 is back at the
 driver. No controller runs: the base gets a fixed speed with a turn that flips every second, the
-arm a small sinusoid around the fig. 8 start on every joint.
+arm a small sinusoid around the fig. 8 start on every joint. ``failsafe``: the time a stop from
+cruise speed takes and the time from a dead master to every drive standing (see
+:func:`run_failsafe`).
 """
 
 from __future__ import annotations
@@ -161,9 +164,79 @@ def run_arm(seconds: float, rate_hz: float, interface: str, channel: str) -> dic
     return result
 
 
+def run_failsafe(runs: int, rate_hz: float, interface: str, channel: str) -> dict[str, float]:
+    """The shipped base at cruise speed (5 m/s): how long a stop takes (ramp at the braking
+    limit, standstill, disable: what SIGTERM waits for), and, with the master's heartbeat and
+    every frame of it stopped at once (the daemon killed), how long until every drive stands
+    in QUICK STOP ACTIVE or disabled; medians and worst over ``runs``."""
+    from nfdrive.drivers.can import CanBaseDriver
+    from nfdrive.interfaces import VelocityCommand
+    from nfdrive.runtime.config import load_config
+    from nfdrive.sim.arena import load_arena
+    from nfdrive.sim.can_devices import EmulatedBase
+
+    config = load_config(REPO / "configs" / "can_base.toml")
+    robot = config.robot
+    options = dataclasses.replace(
+        config.driver_options, interface=interface, channel=channel or "nfdrive-bench-failsafe"
+    )
+    period_s = 1.0 / rate_hz
+    stop_s: list[float] = []
+    kill_s: list[float] = []
+    for run in range(2 * runs):
+        base = EmulatedBase(
+            options,
+            load_arena(REPO / "configs" / "arenas" / "paper_fig2.toml"),
+            robot.radius_m,
+            bus=can.Bus(interface=interface, channel=options.channel),
+        ).start()
+        driver = CanBaseDriver(options, robot)
+        per_count = abs(options.right.units().rad_per_count) * options.wheel_radius_m
+        try:
+            driver.configure()
+            driver.activate()
+            speed = 0.0
+            while abs(base.right.velocity_counts) * per_count < 0.99 * robot.max_linear_mps:
+                speed = min(speed + robot.max_linear_accel_mps2 * period_s, robot.max_linear_mps)
+                driver.read(time.monotonic_ns())
+                driver.write(VelocityCommand(speed, 0.0))
+                threading.Event().wait(period_s)
+            started = time.perf_counter()
+            if run % 2 == 0:
+                driver.write(VelocityCommand(0.0, 0.0))  # the service's zero, then close
+                driver.deactivate()
+                stop_s.append(time.perf_counter() - started)
+            else:
+                # Killed: the master's heartbeat ends and nothing more is sent (the bench
+                # stops the heartbeat task itself; the tests use a bus that dies instead).
+                heartbeat = driver._master._heartbeat
+                assert heartbeat is not None
+                heartbeat.stop()
+                while not all(
+                    d.state != "OPERATION ENABLED" and d.velocity_counts == 0.0 for d in base.drives
+                ):
+                    threading.Event().wait(0.001)
+                kill_s.append(time.perf_counter() - started)
+        finally:
+            driver.close()
+            base.close()
+    timeout_s = options.consumer_timeout_ms / 1000
+    return {
+        "runs": float(runs),
+        "stop_median_ms": 1e3 * float(np.median(stop_s)),
+        "stop_max_ms": 1e3 * max(stop_s),
+        "stop_ramp_at_limit_ms": 1e3 * robot.max_linear_mps / driver.stop_decel_mps2,
+        "kill_median_ms": 1e3 * float(np.median(kill_s)),
+        "kill_max_ms": 1e3 * max(kill_s),
+        "kill_max_consumer_timeouts": max(kill_s) / timeout_s,
+        "kill_max_heartbeat_periods": max(kill_s) / options.master_heartbeat_period_s,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--case", choices=("base", "arm", "all"), default="all")
+    parser.add_argument("--case", choices=("base", "arm", "failsafe", "all"), default="all")
+    parser.add_argument("--runs", type=int, default=5, help="failsafe: runs of each case")
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--arm-rate", type=float, default=500.0, help="the arm's loop rate, Hz")
     parser.add_argument("--base-rate", type=float, default=100.0, help="the base's rate, Hz")
@@ -177,6 +250,8 @@ def main() -> int:
         results["base"] = run_base(args.seconds, args.base_rate, args.interface, channel)
     if args.case in ("arm", "all"):
         results["arm"] = run_arm(args.seconds, args.arm_rate, args.interface, channel)
+    if args.case in ("failsafe", "all"):
+        results["failsafe"] = run_failsafe(args.runs, args.base_rate, args.interface, channel)
     for case, result in results.items():
         print(case)
         for key, value in result.items():

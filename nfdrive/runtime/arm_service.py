@@ -7,10 +7,11 @@ One tick: ``driver.read`` (joint positions, obstacles) -> stale-data check -> ``
 
 For a position-controlled arm "zero command" means holding the last commanded position (the
 measured one before the first command; never a reading, which lags the command and may be
-stale): that is what a fault, a stale reading, a collision and the shutdown send. Outcomes as for the mobile base:
-reached, collision, timeout, stopped (the arm held still for ``stall_timeout_s`` or the goal was
-refused), fault, interrupted. With a log path every tick goes to MCAP (joints, flange, links and
-obstacles as a Foxglove scene, sphere and arm-angle fields), off the loop's thread. Zenoh is not
+stale): that is what a fault, a stale reading, a collision and the shutdown send (a collapse or
+a refused goal: the controller's hold). Outcomes as for the mobile base: reached, collision,
+timeout, stopped (the arm held still for ``stall_timeout_s`` or the goal was refused), fault,
+interrupted. With a log path every tick goes to MCAP (joints, flange, links and obstacles as a
+Foxglove scene, sphere and arm-angle fields), off the loop's thread. Zenoh is not
 wired to the arm yet.
 """
 
