@@ -3,8 +3,9 @@
 moving the joints of an arm model among static obstacles.
 
 Each joint drive runs cyclic synchronous position with the joint's velocity limit from the arm
-model as its max profile velocity (0x607F): a target further than the drive can go before the
-next step is approached at that limit (never jumped to), statusword bit 11 set meanwhile.
+model, plus 10 % headroom, as its max profile velocity (0x607F): a target further than the
+drive can go before the next step is approached at that limit (never jumped to), statusword
+bit 11 set meanwhile.
 Physics runs on its own thread every ``physics_period_s`` and also at every SYNC, just before
 the drives sample their actual values for the TPDOs, so the positions a TPDO carries are those
 at its SYNC. The emulator knows the truth the driver cannot: the joint angles, the links'
@@ -76,6 +77,10 @@ class EmulatedArm(EmulatedBus):
     CLEARANCE_PERIOD_S = 0.01
     #: How fast a joint slows down by itself with its power stage off (friction), rad/s^2.
     COAST_DECEL_RADPS2 = 1.0
+    #: The drives' speed limit over the model's joint limit: a drive commissioned at exactly
+    #: the speed it is planned to run at could never make up for a late SYNC (it would sit at
+    #: its limit, bit 11 set, for as long as the joint runs at full speed).
+    DRIVE_HEADROOM = 1.1
 
     def __init__(
         self,
@@ -105,8 +110,9 @@ class EmulatedArm(EmulatedBus):
             drive.target_position = counts
             commission(drive, units, self.COAST_DECEL_RADPS2)
             if drive.param(0x607F) is not None:
-                # the joint's velocity limit as the drive's max profile velocity
-                drive.set_param(0x607F, 0, math.floor(float(v_max) / abs(units.rad_per_count)))
+                # the joint's velocity limit, with headroom, as the drive's max profile velocity
+                limit = self.DRIVE_HEADROOM * float(v_max) / abs(units.rad_per_count)
+                drive.set_param(0x607F, 0, math.floor(limit))
             self.joints.append(drive)
         self._rad_per_count = np.array([u.rad_per_count for u in self._units])
         self._offsets = np.array([u.offset_counts for u in self._units], dtype=np.float64)

@@ -454,9 +454,17 @@ class EmulatedDrive:
         if self.state != "FAULT":
             if self.state in POWERED:
                 self.state = "FAULT REACTION ACTIVE"
-                self._brake = ("FAULT", self._decel(0x6085))
+                self._brake_to("FAULT", self._decel(0x6085))
             else:
                 self._power_off("FAULT")
+
+    def _brake_to(self, state: str | None, decel: float) -> None:
+        """Brake at ``decel``, then enter ``state`` (None: stay, holding); at once if the
+        load already stands."""
+        if self.velocity_counts != 0.0:
+            self._brake = (state, decel)
+        elif state is not None:
+            self._power_off(state)
 
     def _quick_stop(self) -> None:
         """Transition 11 by 0x605A (quick stop option code, CiA 402; the values as in Beckhoff's
@@ -471,7 +479,7 @@ class EmulatedDrive:
             return
         decel = self._decel(0x6084) if option in (1, 5) else self._decel(0x6085)
         self.state = "QUICK STOP ACTIVE"
-        self._brake = ("SWITCH ON DISABLED" if option <= 4 else None, decel)
+        self._brake_to("SWITCH ON DISABLED" if option <= 4 else None, decel)
 
     def _stop_then(self, state: str, option_index: int) -> None:
         """Transition 8 (shutdown, by 0x605B) or 5 (disable operation, by 0x605C) from
@@ -481,7 +489,7 @@ class EmulatedDrive:
         standstill, then off). The statusword shows the state once the transition is done."""
         option = self._params.get((option_index, 0), 0)
         if option == 1:
-            self._brake = (state, self._decel(0x6084))
+            self._brake_to(state, self._decel(0x6084))
         else:
             self._power_off(state)
 

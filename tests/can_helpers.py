@@ -34,6 +34,7 @@ import pytest
 
 from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
 from nfdrive.interfaces import RobotSpec
+from nfdrive.io.records import EventRecord
 from nfdrive.runtime.config import Config, load_config
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.can_devices import EmulatedBase
@@ -207,6 +208,29 @@ def rig(
         finally:
             base.close()
     assert base.thread_error is None, f"emulator thread failed: {base.thread_error!r}"
+
+
+@contextmanager
+def after_loop_start(
+    delay_s: float, action: Callable[[], None], also: Callable[[EventRecord], None] | None = None
+) -> Iterator[Callable[[EventRecord], None]]:
+    """An ``on_event`` for a service that runs ``action`` ``delay_s`` after its loop starts
+    (the start event: a slow start-up on a loaded machine does not eat into the time before
+    it), on a timer that is cancelled on exit; ``also`` sees every event first."""
+    timer = threading.Timer(delay_s, action)
+
+    def on_event(event: EventRecord) -> None:
+        if also is not None:
+            also(event)
+        if event.kind == "start":
+            timer.start()
+
+    try:
+        yield on_event
+    finally:
+        timer.cancel()
+        if timer.is_alive():
+            timer.join()
 
 
 def wait_until(what: str, ready: Callable[[], bool], timeout_s: float = 5.0) -> None:

@@ -45,6 +45,7 @@ from .can_helpers import (  # noqa: F401 - fixtures
     TIME_SCALE,
     FlakyBus,
     Sniffer,
+    after_loop_start,
     dilated,
     fresh_channel,
     no_leaked_buses,
@@ -272,7 +273,7 @@ def test_sdo_configuration_and_cyclic_frames_written_by_the_driver_for_csp(inter
         decel = round(r.options.quick_stop_decel_radps2 / abs(joint.units().rad_per_count))
         heartbeat_ms = round(r.options.heartbeat_period_s * 1000)  # 100; dilated on SocketCAN
         deadline_ms = round(r.options.rpdo_deadline_s * 1000)  # 100 too
-        consumer_ms = r.options.consumer_timeout_ms  # 3 master heartbeats: 150
+        consumer_ms = r.options.consumer_timeout_ms  # 3 master heartbeats: 300
         # Everything but the controlwords of the state machine walk, in order.
         writes = [w for w in sdo_downloads(frames, node) if w[0] != 0x6040]
         assert writes == [
@@ -404,24 +405,19 @@ def test_can_arm_config_errors_name_the_key(tmp_path: Path) -> None:
 def run_arm(
     r: ArmRig, at_start: Callable[[], None], after_s: float, duration_s: float
 ) -> tuple[RunResult, list[tuple[EventRecord, int]]]:
-    """Run the arm service; ``at_start`` runs ``after_s`` after the loop starts (both dilated
-    on SocketCAN). Returns the result and the events with how many writes preceded each."""
+    """Run the arm service; ``at_start`` runs ``after_s`` after the loop starts (not dilated:
+    the arm moves at its real speed whatever the loop's rate; the fig. 8 run takes about 4 s)
+    for ``duration_s`` (dilated on SocketCAN). Returns the result and the events with how many
+    writes preceded each."""
     scale = time_scale(r.options.interface)
     events: list[tuple[EventRecord, int]] = []
-    timer = threading.Timer(after_s * scale, at_start)
 
-    def on_event(event: EventRecord) -> None:
+    def note(event: EventRecord) -> None:
         events.append((event, len(r.driver.sent)))
-        if event.kind == "start":
-            timer.start()
 
-    service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
-    try:
+    with after_loop_start(after_s, at_start, note) as on_event:
+        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
         result = service.run(duration_s=duration_s * scale)
-    finally:
-        timer.cancel()
-        if timer.is_alive():
-            timer.join()
     return result, events
 
 
@@ -431,7 +427,11 @@ def standstill_counts(r: ArmRig) -> list[float]:
 
 def assert_held_then_disabled_at_standstill(r: ArmRig, held: list[int]) -> None:
     """Every joint stands at ``held`` (what it was commanded last) and was disabled only
-    there."""
+    there (its shutdown completes at its next step, once it stands)."""
+    wait_until(
+        "every joint disabled",
+        lambda: all(j.state in ("READY TO SWITCH ON", "SWITCH ON DISABLED") for j in r.arm.joints),
+    )
     for drive, target, still in zip(r.arm.joints, held, standstill_counts(r), strict=True):
         assert drive.applied[-1][1] == target
         assert drive.position_counts == target
@@ -444,27 +444,18 @@ def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
     interface: str,
 ) -> None:
     with arm_rig(arm_config(), interface) as r:
-        service_stop: list[ArmService] = []
+        stopping: list[ArmService] = []
 
         def stop() -> None:  # what SIGINT / SIGTERM do, while the arm moves
             assert bool(np.any(r.arm.truth().velocities_radps != 0.0))
-            service_stop[0].request_stop()
+            stopping[0].request_stop()
 
         scale = time_scale(interface)
-        timer = threading.Timer(1.0 * scale, stop)
-
-        def on_event(event: EventRecord) -> None:
-            if event.kind == "start":
-                timer.start()
-
-        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
-        service_stop.append(service)
-        try:
+        # a second after the start, not dilated: the arm moves at its real speed (about 4 s)
+        with after_loop_start(1.0, stop) as on_event:
+            service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+            stopping.append(service)
             result = service.run(duration_s=20.0 * scale)
-        finally:
-            timer.cancel()
-            if timer.is_alive():
-                timer.join()
         assert result.outcome is Outcome.INTERRUPTED, result
         sent = r.driver.sent
         # The stop's hold is the last command, not a reading one or two SYNCs behind it.
@@ -547,8 +538,11 @@ def test_a_killed_daemon_leaves_every_joint_stopped(interface: str) -> None:
         assert {j.state for j in r.arm.joints} <= {"QUICK STOP ACTIVE", "SWITCH ON DISABLED"}
 
 
-def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited() -> None:
-    with arm_rig(arm_config()) as r:
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
         joint = r.arm.joints[0]
         model_limit = joint.velocity_limit_counts()
         assert model_limit is not None

@@ -51,6 +51,11 @@ def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str
         stopped = r.base.truth()
         # After the run the driver has stopped and disabled the drives: the wheels stand.
         wait_until("wheels at rest", lambda: r.base.wheel_speeds_counts() == (0.0, 0.0), 1.0)
+        wait_until(  # a shutdown completes at the drive's next step, once it stands
+            "both drives disabled",
+            lambda: all(d.state == "READY TO SWITCH ON" for d in r.base.drives),
+            1.0,
+        )
         counters = r.driver.counters
         assert r.driver.state is DriverState.CLOSED
         power_off = [v for drive in r.base.drives for _, v in drive.power_off]

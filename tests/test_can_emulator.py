@@ -64,7 +64,7 @@ def run_at(node: Any, drive: EmulatedDrive, speed: int) -> None:
 
 def test_a_drive_whose_masters_heartbeat_stops_quick_stops(interface: str) -> None:
     scale = time_scale(interface)
-    period_s = 0.05 * scale
+    period_s = 0.1 * scale  # the shipped master heartbeat
     timeout_ms = round(3 * period_s * 1000)
     with rig(base_config(), interface) as r, bare_master(r) as (network, node):
         drive = r.base.left

@@ -189,6 +189,11 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
         stopper.join()
         assert result.fault is None
         speed_mps, asked = moving
+        wait_until(  # a shutdown completes at the drive's next step, once it stands
+            "both drives disabled",
+            lambda: all(d.state == "READY TO SWITCH ON" for d in drives),
+            1.0,
+        )
         # Disabled only at standstill: never while the wheels turned.
         standstill = r.options.standstill_mps / wheel_m
         for drive in drives:

@@ -31,6 +31,7 @@ from .can_helpers import (  # noqa: F401 - fixtures
     TIME_SCALE,
     FlakyBus,
     Rig,
+    after_loop_start,
     base_config,
     fast,
     no_leaked_buses,
@@ -63,20 +64,12 @@ def run_and_break(
         r.speed_at_break_mps = true_speed_mps(r)
         breaker(r)
 
-    timer = threading.Timer(BREAK_AFTER_S * scale, fire)
-
-    def on_event(event: EventRecord) -> None:
+    def note(event: EventRecord) -> None:
         events.append((time.monotonic_ns(), event))
-        if event.kind == "start":
-            timer.start()
 
-    service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
-    try:
+    with after_loop_start(BREAK_AFTER_S * scale, fire, note) as on_event:
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
         result = service.run(duration_s=duration_s * scale)
-    finally:
-        timer.cancel()
-        if timer.is_alive():
-            timer.join()
     assert broke_ns, "the fault was never injected"
     return result, events, broke_ns[0]
 

@@ -197,6 +197,9 @@ class DriveSample:
     sync_ns: int
     #: Number of the SYNC after which TPDO2 (the velocity) arrived (0: none yet).
     velocity_generation: int = 0
+    #: How long after that SYNC it arrived, ns: a TPDO later than a period may answer an
+    #: earlier SYNC.
+    velocity_lag_ns: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +271,7 @@ class Cia402Drive:
         self._generation = 0
         self._sync_ns = 0
         self._velocity_generation = 0
+        self._velocity_lag_ns = 0
         #: Monotonic time of the last heartbeat (0: none) and the NMT state it reported.
         self.heartbeat_ns = 0
         self.heartbeat_state = -1
@@ -331,6 +335,7 @@ class Cia402Drive:
         with self._lock:
             self._velocity = self.node.tpdo_values[0x606C]
             self._velocity_generation = self._sync.generation
+            self._velocity_lag_ns = time.monotonic_ns() - self._sync.sync_ns
 
     def sample(self) -> DriveSample:
         """The newest TPDO values."""
@@ -342,6 +347,7 @@ class Cia402Drive:
                 self._generation,
                 self._sync_ns,
                 self._velocity_generation,
+                self._velocity_lag_ns,
             )
 
     def wait_for_tpdo(self, generation: int, timeout_s: float) -> bool:
@@ -618,15 +624,8 @@ class Cia402Drive:
         return f"{self.name}: SDO 0x{index:04X}:{sub:02X} ({object_name(index)})"
 
     def _read(self, index: int, sub: int = 0) -> int:
-        try:
-            data = self.node.sdo.upload(index, sub)
-        except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-            raise DriverInitializationError(f"{self._where(index, sub)} read: {exc}") from None
-        var = self.node.object_dictionary.get_variable(index, sub)
-        if var is None:
-            return int.from_bytes(data, "little")
-        value = var.decode_raw(data)
-        assert isinstance(value, int)
+        value = self._upload(index, sub, absent_ok=False)
+        assert value is not None
         return value
 
     def _read_optional(self, index: int, sub: int = 0) -> int:
@@ -638,10 +637,14 @@ class Cia402Drive:
     def _read_if_present(self, index: int, sub: int = 0) -> int | None:
         """SDO upload of an object the drive may lack: None when it aborts with "no such
         object / sub-index"; any other failure is an error."""
+        return self._upload(index, sub, absent_ok=True)
+
+    def _upload(self, index: int, sub: int, *, absent_ok: bool) -> int | None:
+        """SDO upload, decoded by the EDS where it has the object (else little-endian)."""
         try:
             data = self.node.sdo.upload(index, sub)
         except canopen.SdoAbortedError as exc:
-            if exc.code in ABORT_ABSENT:
+            if absent_ok and exc.code in ABORT_ABSENT:
                 return None
             raise DriverInitializationError(f"{self._where(index, sub)} read: {exc}") from None
         except canopen.SdoCommunicationError as exc:

@@ -371,7 +371,7 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         """After a fault: the whole start-up again (fault reset included), drives left disabled
         until ``activate()``, which enables them with zero targets. Never moves the robot; raises
         :class:`DriverInitializationError` when a drive still cannot be brought up."""
-        self._master.restart()
+        self._master.restart(self._read_limits)
 
     # -- cyclic I/O --------------------------------------------------------------------------------
     def _read(self, now_ns: int) -> PlanarObservation:

@@ -25,6 +25,7 @@ which the drivers answer by :meth:`Cia402Master.halt`. Everything else runs on t
 from __future__ import annotations
 
 import contextlib
+import enum
 import logging
 import math
 import threading
@@ -66,6 +67,15 @@ from nfdrive.errors import (
 from nfdrive.interfaces import require
 
 log = logging.getLogger("nfdrive.drivers.can")
+
+
+class _Unjudged(enum.Enum):
+    """A sample that cannot be judged (see ``Cia402Master._not_following``)."""
+
+    UNKNOWN = enum.auto()
+
+
+UNKNOWN = _Unjudged.UNKNOWN
 
 
 def packaged_config_file(name: str) -> Path:
@@ -117,7 +127,7 @@ class CanLinkOptions:
     #: The master's own heartbeat: its node id (none of the drives') and period. Each drive's
     #: consumer (0x1016) times out after ``heartbeat_misses`` of these periods and quick-stops.
     master_node_id: int = 127
-    master_heartbeat_period_s: float = 0.05
+    master_heartbeat_period_s: float = 0.1
     #: RPDO deadline written to the drives (those that act on it quick-stop without RPDOs this
     #: long); 0: off.
     rpdo_deadline_s: float = 0.2
@@ -588,15 +598,19 @@ class Cia402Master:
     def _check_following(self, k: int, drive: Cia402Drive, sample: DriveSample, now: int) -> None:
         """Statusword bit 11 (internal limit active), and in CSV a velocity actual away from
         every one of the last commands: for a quarter of ``limit_fault_s`` a warning, for all
-        of it a fault. Each new sample is judged once."""
+        of it a fault. Each new sample is judged once; one that cannot be judged (a late TPDO2)
+        changes nothing."""
         if not sample.generation or self._checked.get(k) == sample.generation:
             return
         self._checked[k] = sample.generation
-        problem = None
+        problem: str | None = None
         if sample.statusword & SW_INTERNAL_LIMIT:
             problem = f"internal limit active (statusword 0x{sample.statusword:04X}, bit 11)"
         elif self.mode is DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY:
-            problem = self._not_following(k, sample)
+            verdict = self._not_following(k, sample)
+            if verdict is UNKNOWN:
+                return
+            problem = verdict
         if problem is None:
             self._off_since_ns.pop(k, None)
             self._warned.discard(k)
@@ -609,15 +623,19 @@ class Cia402Master:
             self._warned.add(k)
             self.warn(f"{drive.name}: {problem}")
 
-    def _not_following(self, k: int, sample: DriveSample) -> str | None:
+    def _not_following(self, k: int, sample: DriveSample) -> str | _Unjudged | None:
         """Why the velocity actual of ``sample`` matches none of the commands in force around
         its SYNC (the one applied there and the two before: a drive reports the speed it had,
-        which answers an earlier command), or None."""
-        if sample.velocity_generation != sample.generation:
-            return None
+        which answers an earlier command), None if it matches, UNKNOWN if the TPDO2 came too
+        late to tell which SYNC it answers (more than half a period after it)."""
+        if (
+            sample.velocity_generation != sample.generation
+            or sample.velocity_lag_ns > self._period_ns // 2
+        ):
+            return UNKNOWN
         commands = [t[k] for g, t in self._sent if sample.generation - 2 <= g <= sample.generation]
         if not commands:
-            return None
+            return UNKNOWN
         actual = sample.velocity_counts_per_s
         tolerance = max(
             self.TRACKING_TOLERANCE * max(abs(c) for c in commands),
