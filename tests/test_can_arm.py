@@ -183,6 +183,7 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
 @pytest.mark.parametrize("interface", BUSES)
 def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interface: str) -> None:
     events: list[tuple[int, EventRecord, FloatArray]] = []
+    speeds: list[FloatArray] = []
     broke_ns: list[int] = []
     scale = time_scale(interface)
     with arm_rig(arm_config(), interface) as r:
@@ -196,7 +197,9 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         timer = threading.Timer(1.0, stop_heartbeat)
 
         def on_event(event: EventRecord) -> None:
-            events.append((time.monotonic_ns(), event, r.arm.positions_rad()))
+            truth = r.arm.truth()
+            events.append((time.monotonic_ns(), event, truth.positions_rad))
+            speeds.append(truth.velocities_radps)
             if event.kind == "start":
                 timer.start()
 
@@ -217,9 +220,13 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         disabled = {"SWITCH ON DISABLED", "READY TO SWITCH ON"}
         assert {joint.state for joint in r.arm.joints} <= disabled
     assert broke_ns, "the fault was never injected"
-    faults = [(t, e.detail, q) for t, e, q in events if e.kind == "fault"]
+    faults = [
+        (t, e.detail, q, v)
+        for (t, e, q), v in zip(events, speeds, strict=True)
+        if e.kind == "fault"
+    ]
     assert faults, [e.kind for _, e, _ in events]
-    at_ns, detail, at_fault = faults[0]
+    at_ns, detail, at_fault, speed_at_fault = faults[0]
     assert "node 3 (joint 3): no heartbeat" in detail
     assert result.fault is not None
     assert "node 3 (joint 3): no heartbeat" in result.fault
@@ -227,11 +234,14 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
     assert result.path_length_m > 0.1
     period_s = r.options.heartbeat_period_s
     assert 2 * period_s <= (at_ns - broke_ns[0]) / 1e9 <= 3 * period_s + 0.25 * scale
-    # Braked at the quick stop deceleration: barely further than where the fault was seen. A
+    # Braked at the quick stop deceleration: barely further than where the fault was seen, at
+    # most 2 degrees beyond the braking distance of the speed each joint had then (v^2 / 2a: a
+    # CSP joint moves in bursts, up to its drive's limit, when a late SYNC left it behind). A
     # dilated emulator steps its physics less often: a joint may run on for one longer step.
     longer_step_s = (scale - 1.0) * EmulatedArm.PHYSICS_PERIOD_S
     run_on_rad = float(np.max(r.arm.model.velocity_limits)) * longer_step_s
-    assert float(np.max(np.abs(held - at_fault))) < math.radians(2.0) + run_on_rad
+    braking_rad = speed_at_fault**2 / (2 * r.options.quick_stop_decel_radps2)
+    assert bool(np.all(np.abs(held - at_fault) < math.radians(2.0) + run_on_rad + braking_rad))
 
 
 def sdo_downloads(frames: list[can.Message], node_id: int) -> list[tuple[int, int, int]]:

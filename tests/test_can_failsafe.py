@@ -226,7 +226,7 @@ def test_a_disable_that_comes_without_the_ramp_still_brakes(interface: str) -> N
             assert emulated.power_off[-1] == ("READY TO SWITCH ON", 0.0)  # braked first
 
 
-def test_a_failed_start_up_or_reset_leaves_no_drive_energised(interface: str) -> None:
+def test_a_failed_or_abandoned_start_up_or_reset_leaves_no_drive_energised(interface: str) -> None:
     with rig(base_config(sdo_timeout_s=0.05), interface) as r:
         r.base.right.mute_sdo()  # the left drive is configured first (to SWITCHED ON)
         with pytest.raises(DriverInitializationError, match=r"node 2 \(right wheel\)"):
@@ -243,6 +243,11 @@ def test_a_failed_start_up_or_reset_leaves_no_drive_energised(interface: str) ->
         assert r.base.left.state == "SWITCH ON DISABLED"
         driver.close()
         assert r.base.left.state == "SWITCH ON DISABLED"
+    with rig(base_config(), interface) as r:
+        r.driver.configure()  # both drives SWITCHED ON, then the service gives up (no goal...)
+        assert {d.state for d in r.base.drives} == {"SWITCHED ON"}
+        r.driver.close()
+        assert {d.state for d in r.base.drives} == {"SWITCH ON DISABLED"}
 
 
 def test_optional_objects_a_drive_lacks_are_warnings(interface: str, tmp_path: Path) -> None:
