@@ -11,11 +11,12 @@ too when ``NFDRIVE_TEST_CAN_CHANNEL=vcan0`` (time dilated in an emulated machine
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,7 @@ from nfdrive.kinematics import forward_kinematics
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import ArmConfig, load_any_config
-from nfdrive.runtime.service import Outcome
+from nfdrive.runtime.service import Outcome, RunResult
 from nfdrive.sim.arm import FIGURE8
 from nfdrive.sim.can_arm import EmulatedArm
 
@@ -42,7 +43,9 @@ from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,
     CAN_ARM_CONFIG,
     TIME_SCALE,
+    FlakyBus,
     Sniffer,
+    after_loop_start,
     dilated,
     fresh_channel,
     no_leaked_buses,
@@ -67,7 +70,7 @@ class ArmRig:
     """An emulated arm and a driver for it on one channel; both closed by :func:`arm_rig`."""
 
     arm: EmulatedArm
-    driver: CanArmDriver
+    driver: RecordingArmDriver
     config: ArmConfig
 
     @property
@@ -77,6 +80,22 @@ class ArmRig:
         return options
 
 
+class RecordingArmDriver(CanArmDriver):
+    """The arm driver, keeping the targets (increments) of every write, in order."""
+
+    def __init__(self, config: CanArmConfig, *, bus: can.BusABC | None = None) -> None:
+        super().__init__(config, bus=bus)
+        self.sent: list[list[int]] = []
+        #: The loop period the master had measured at each write, s.
+        self.periods_s: list[float] = []
+
+    def _write(self, command: JointCommand) -> None:
+        period_s = self._master.period_s
+        super()._write(command)
+        self.sent.append([drive.current_target() for drive in self.drives])
+        self.periods_s.append(period_s)
+
+
 @contextmanager
 def arm_rig(
     config: ArmConfig,
@@ -84,8 +103,10 @@ def arm_rig(
     *,
     start_rad: FloatArray | None = None,
     driver_options: CanArmConfig | None = None,
+    wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None,
 ) -> Iterator[ArmRig]:
-    """Start the emulated arm (in the fig. 8 start), then build (not configure) the driver."""
+    """Start the emulated arm (in the fig. 8 start), then build (not configure) the driver,
+    which records what it sends; ``wrap_bus`` wraps the driver's bus."""
     channel = fresh_channel(interface)
     options = dataclasses.replace(config.driver_options, interface=interface, channel=channel)
     options = dilated(options, interface)
@@ -102,11 +123,20 @@ def arm_rig(
     try:
         arm.start()
         mine = options if driver_options is None else driver_options
-        driver = CanArmDriver(dataclasses.replace(mine, interface=interface, channel=channel))
+        driver_bus = (
+            None if wrap_bus is None else wrap_bus(can.Bus(interface=interface, channel=channel))
+        )
+        driver = RecordingArmDriver(
+            dataclasses.replace(mine, interface=interface, channel=channel), bus=driver_bus
+        )
         try:
             yield ArmRig(arm, driver, config)
         finally:
-            driver.close()
+            try:
+                driver.close()
+            finally:
+                if driver_bus is not None:
+                    driver_bus.shutdown()
     finally:
         arm.close()
     assert arm.thread_error is None, f"emulator thread failed: {arm.thread_error!r}"
@@ -153,6 +183,7 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
 @pytest.mark.parametrize("interface", BUSES)
 def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interface: str) -> None:
     events: list[tuple[int, EventRecord, FloatArray]] = []
+    speeds: list[FloatArray] = []
     broke_ns: list[int] = []
     scale = time_scale(interface)
     with arm_rig(arm_config(), interface) as r:
@@ -166,7 +197,9 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         timer = threading.Timer(1.0, stop_heartbeat)
 
         def on_event(event: EventRecord) -> None:
-            events.append((time.monotonic_ns(), event, r.arm.positions_rad()))
+            truth = r.arm.truth()
+            events.append((time.monotonic_ns(), event, truth.positions_rad))
+            speeds.append(truth.velocities_radps)
             if event.kind == "start":
                 timer.start()
 
@@ -187,9 +220,13 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         disabled = {"SWITCH ON DISABLED", "READY TO SWITCH ON"}
         assert {joint.state for joint in r.arm.joints} <= disabled
     assert broke_ns, "the fault was never injected"
-    faults = [(t, e.detail, q) for t, e, q in events if e.kind == "fault"]
+    faults = [
+        (t, e.detail, q, v)
+        for (t, e, q), v in zip(events, speeds, strict=True)
+        if e.kind == "fault"
+    ]
     assert faults, [e.kind for _, e, _ in events]
-    at_ns, detail, at_fault = faults[0]
+    at_ns, detail, at_fault, speed_at_fault = faults[0]
     assert "node 3 (joint 3): no heartbeat" in detail
     assert result.fault is not None
     assert "node 3 (joint 3): no heartbeat" in result.fault
@@ -197,11 +234,14 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
     assert result.path_length_m > 0.1
     period_s = r.options.heartbeat_period_s
     assert 2 * period_s <= (at_ns - broke_ns[0]) / 1e9 <= 3 * period_s + 0.25 * scale
-    # Braked at the quick stop deceleration: barely further than where the fault was seen. A
+    # Braked at the quick stop deceleration: barely further than where the fault was seen, at
+    # most 2 degrees beyond the braking distance of the speed each joint had then (v^2 / 2a: a
+    # CSP joint moves in bursts, up to its drive's limit, when a late SYNC left it behind). A
     # dilated emulator steps its physics less often: a joint may run on for one longer step.
     longer_step_s = (scale - 1.0) * EmulatedArm.PHYSICS_PERIOD_S
     run_on_rad = float(np.max(r.arm.model.velocity_limits)) * longer_step_s
-    assert float(np.max(np.abs(held - at_fault))) < math.radians(2.0) + run_on_rad
+    braking_rad = speed_at_fault**2 / (2 * r.options.quick_stop_decel_radps2)
+    assert bool(np.all(np.abs(held - at_fault) < math.radians(2.0) + run_on_rad + braking_rad))
 
 
 def sdo_downloads(frames: list[can.Message], node_id: int) -> list[tuple[int, int, int]]:
@@ -243,10 +283,13 @@ def test_sdo_configuration_and_cyclic_frames_written_by_the_driver_for_csp(inter
         decel = round(r.options.quick_stop_decel_radps2 / abs(joint.units().rad_per_count))
         heartbeat_ms = round(r.options.heartbeat_period_s * 1000)  # 100; dilated on SocketCAN
         deadline_ms = round(r.options.rpdo_deadline_s * 1000)  # 100 too
+        consumer_ms = r.options.consumer_timeout_ms  # 3 master heartbeats: 300
         # Everything but the controlwords of the state machine walk, in order.
         writes = [w for w in sdo_downloads(frames, node) if w[0] != 0x6040]
         assert writes == [
             (0x1017, 0, heartbeat_ms),  # heartbeat producer
+            (0x1016, 1, (127 << 16) | consumer_ms),  # heartbeat consumer watching node 127
+            (0x1029, 1, 0),  # a communication error: NMT pre-operational
             # unused PDOs off first
             (0x1401, 1, 0x80000303),
             (0x1402, 1, 0x80000403),
@@ -276,7 +319,11 @@ def test_sdo_configuration_and_cyclic_frames_written_by_the_driver_for_csp(inter
             (0x1A01, 1, 0x606C0020),
             (0x1A01, 0, 1),
             (0x1801, 1, 0x00000283),
-            (0x6007, 0, 3),  # lost RPDOs: quick stop
+            (0x6007, 0, 3),  # lost master or RPDOs: quick stop
+            (0x605A, 0, 2),  # quick stop: brake on the quick stop ramp, then disable
+            (0x605B, 0, 1),  # shutdown: brake on the slow down ramp, then disable
+            (0x605C, 0, 1),  # disable operation: the same
+            (0x6084, 0, decel),  # the slow down ramp
             (0x6060, 0, 8),  # cyclic synchronous position
             (0x607A, 0, hold),  # the target where the joint stands
             (0x6085, 0, decel),  # quick stop deceleration in the joint's units
@@ -363,3 +410,175 @@ def test_can_arm_config_errors_name_the_key(tmp_path: Path) -> None:
     bad.write_text(text.replace("node_id = 7", "node_id = 6"))
     with pytest.raises(ConfigError, match=r"driver\.can_arm\.joints: expected distinct node ids"):
         load_any_config(bad)
+
+
+def run_arm(
+    r: ArmRig, at_start: Callable[[], None], after_s: float, duration_s: float
+) -> tuple[RunResult, list[tuple[EventRecord, int]]]:
+    """Run the arm service; ``at_start`` runs ``after_s`` after the loop starts (not dilated:
+    the arm moves at its real speed whatever the loop's rate; the fig. 8 run takes about 4 s)
+    for ``duration_s`` (dilated on SocketCAN). Returns the result and the events with how many
+    writes preceded each."""
+    scale = time_scale(r.options.interface)
+    events: list[tuple[EventRecord, int]] = []
+
+    def note(event: EventRecord) -> None:
+        events.append((event, len(r.driver.sent)))
+
+    with after_loop_start(after_s, at_start, note) as on_event:
+        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+        result = service.run(duration_s=duration_s * scale)
+    return result, events
+
+
+def moving_before(sent: list[list[int]], writes: int) -> bool:
+    """Whether the arm was on its way in the last few of the first ``writes`` writes (the
+    controller may hold for a tick or two near the ball, the more so at a dilated rate)."""
+    recent = sent[max(0, writes - 6) : writes]
+    return any(a != b for a, b in itertools.pairwise(recent))
+
+
+def standstill_counts(r: ArmRig) -> list[float]:
+    return [r.options.standstill_radps / abs(u.rad_per_count) for u in r.driver._units]
+
+
+def assert_held_then_disabled_at_standstill(r: ArmRig, held: list[int]) -> None:
+    """Every joint stands at ``held`` (what it was commanded last) and was disabled only
+    there (its shutdown completes at its next step, once it stands)."""
+    wait_until(
+        "every joint disabled",
+        lambda: all(j.state in ("READY TO SWITCH ON", "SWITCH ON DISABLED") for j in r.arm.joints),
+    )
+    for drive, target, still in zip(r.arm.joints, held, standstill_counts(r), strict=True):
+        assert drive.applied[-1][1] == target
+        assert drive.position_counts == target
+        assert drive.power_off, "never disabled"
+        assert max(v for _, v in drive.power_off) <= still
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
+        stopping: list[ArmService] = []
+
+        def stop() -> None:  # what SIGINT / SIGTERM do, while the arm moves
+            stopping[0].request_stop()
+
+        scale = time_scale(interface)
+        # a second after the start, not dilated: the arm moves at its real speed (about 4 s)
+        with after_loop_start(1.0, stop) as on_event:
+            service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+            stopping.append(service)
+            result = service.run(duration_s=20.0 * scale)
+        assert result.outcome is Outcome.INTERRUPTED, result
+        sent = r.driver.sent
+        # The stop's hold is the last command, not a reading one or two SYNCs behind it.
+        assert sent[-1] == sent[-2]
+        assert moving_before(sent, len(sent) - 1)
+        wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
+        assert_held_then_disabled_at_standstill(r, sent[-1])
+        assert {joint.state for joint in r.arm.joints} == {"READY TO SWITCH ON"}
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_when_one_joint_goes_silent_every_joint_holds_its_last_commanded_target(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
+
+        def silence() -> None:
+            r.arm.joints[2].tpdo_muted = True  # joint 3's positions stop coming
+
+        result, events = run_arm(r, silence, after_s=1.0, duration_s=2.0)
+        faults = [(e, n) for e, n in events if e.kind == "fault"]
+        assert faults, [e.kind for e, _ in events]
+        assert "stale joint positions" in faults[0][0].detail
+        writes_before = faults[0][1]
+        sent = r.driver.sent
+        last = sent[writes_before - 1]
+        assert moving_before(sent, writes_before)
+        # From the fault on, every joint is held at its last command: no step back to a
+        # reading (0.1 s old for joint 3, a SYNC or two behind for the others).
+        assert all(targets == last for targets in sent[writes_before:])
+        wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
+        assert_held_then_disabled_at_standstill(r, last)
+    assert result.fault is not None
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_killed_daemon_leaves_every_joint_stopped(interface: str) -> None:
+    flaky: list[FlakyBus] = []
+
+    def wrap(bus: can.BusABC) -> can.BusABC:
+        flaky.append(FlakyBus(bus))
+        return flaky[0]
+
+    scale = time_scale(interface)
+    with arm_rig(arm_config(), interface, wrap_bus=wrap) as r:
+        driver = r.driver
+        driver.configure()
+        driver.activate()
+        obs = driver.read(time.monotonic_ns())
+        # joint 1 on its way at a fifth of its speed limit, one step a tick
+        step = 0.2 * float(driver.model.velocity_limits[0]) * 0.01
+        target = obs.positions_rad.copy()
+        deadline = time.monotonic() + 0.5 * scale
+        while time.monotonic() < deadline:
+            driver.read(time.monotonic_ns())
+            target[0] += step
+            driver.write(JointCommand(target.copy()))
+            threading.Event().wait(0.01 * scale)
+        assert r.arm.joints[0].velocity_counts != 0.0
+        flaky[0].die()  # every thread and frame of the master stops at once
+        killed = time.monotonic()
+
+        def stopped() -> bool:
+            return all(
+                j.state != "OPERATION ENABLED" and j.velocity_counts == 0.0 for j in r.arm.joints
+            )
+
+        wait_until("every joint stopped", stopped, 10.0)
+        elapsed_s = time.monotonic() - killed
+        # The last heartbeat up to a period before the kill, the consumer's timeout, the quick
+        # stop from a fifth of the joint limit at 0x6085, and a stalled thread.
+        decel_radps2 = r.options.quick_stop_decel_radps2
+        bound_s = (
+            r.options.consumer_timeout_ms / 1000
+            + r.options.master_heartbeat_period_s
+            + 0.2 * float(driver.model.velocity_limits[0]) / decel_radps2
+            + (EmulatedArm.PHYSICS_PERIOD_S + 0.25) * scale
+        )
+        assert elapsed_s <= bound_s
+        assert {j.state for j in r.arm.joints} <= {"QUICK STOP ACTIVE", "SWITCH ON DISABLED"}
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited(
+    interface: str,
+) -> None:
+    with arm_rig(arm_config(), interface) as r:
+        joint = r.arm.joints[0]
+        model_limit = joint.velocity_limit_counts()
+        assert model_limit is not None
+        limit = round(0.1 * model_limit)  # a tenth of the model's
+        joint.set_param(0x607F, 0, limit)
+        result, _ = run_arm(r, lambda: None, after_s=0.0, duration_s=1.5)
+        sent, periods_s = r.driver.sent, r.driver.periods_s
+        warnings = list(r.driver.warnings)
+    # Joint 1 moved, each step asking its drive for at most 90 % of its limit over the loop
+    # period (a count of rounding), so the drive never limited it for long: no bit-11 fault.
+    steps = [abs(b[0] - a[0]) for a, b in itertools.pairwise(sent)]
+    assert max(steps) > 0
+    share = CanArmDriver.DRIVE_SPEED_SHARE
+    assert all(
+        step <= share * limit * period + 1
+        for step, period in zip(steps, periods_s[1:], strict=True)
+    )
+    assert result.fault is None, result.fault
+    assert any(
+        text.startswith(f"node 1 (joint 1): speed limit {limit} increments/s (0x607F / 0x6080)")
+        and text.endswith("steps are scaled to it")
+        for text in warnings
+    ), warnings
