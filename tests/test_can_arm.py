@@ -149,10 +149,16 @@ def at_rest(arm: EmulatedArm) -> bool:
 @pytest.mark.slow
 @pytest.mark.parametrize("interface", BUSES)
 def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> None:
-    config = arm_config()
+    # The controller steps the flange by speed x period each tick: in a dilated machine the
+    # speed is divided by the time scale too, so each tick moves the arm as far as at full rate
+    # (at 12.5 Hz and full speed one step is 3.2 cm, more than the 2 cm clearance kept: it
+    # collided once in four runs). The run ends at its outcome; the duration is a no-hang bound
+    # of four times the run at full rate (about 5 s), in the machine's own time.
+    scale = time_scale(interface)
+    config = arm_config(cruise_speed_mps=0.4 / scale)
     with arm_rig(config, interface) as r:
         service = ArmService(r.config, MonotonicClock(), driver=r.driver)
-        result = service.run(duration_s=20.0)
+        result = service.run(duration_s=20.0 * scale)
         wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
         truth = r.arm.truth()
         counters = r.driver.counters
