@@ -231,6 +231,7 @@ class ArmController:
         # Peak neighbourhoods for the population readout: within two kernel widths.
         cos_near = math.cos(2.0 * params.field.kernel.width_rad)
         self._near = (self.codebook @ self.codebook.T) >= cos_near
+        self._limits = model.limits - params.limit_margin_rad
         self._target = np.empty(n)
         self._stimulus = np.empty(n)
         self._pair_target = np.empty(2)
@@ -283,7 +284,7 @@ class ArmController:
         assert self._preferred is not None
         p0 = now.position_m
         to_goal = goal.position_m - p0
-        distance = float(np.linalg.norm(to_goal))
+        distance = _norm(to_goal)
         pairs0 = link_clearances(model, now.points_m, obstacles) - p.clearance_m
         clearance0 = float(pairs0.min()) + p.clearance_m if pairs0.size else math.inf
 
@@ -388,7 +389,7 @@ class ArmController:
             )
         # Last guard, cheap and conservative: a link's clearance drops by at most the motion
         # of its end points, so this step cannot touch anything while the bound stays > 0.
-        moved = np.linalg.norm(solution.points_m - now.points_m, axis=-1)
+        moved = _lengths(solution.points_m - now.points_m)
         link_moved = np.maximum(moved[:-1], moved[1:])
         if pairs0.size and float((pairs0 + p.clearance_m - link_moved[:, None]).min()) <= 0.0:
             return output(ArmMode.BLOCKED, "the next step could touch an obstacle", hold, none)
@@ -404,14 +405,18 @@ class ArmController:
         dt_s: float,
     ) -> FloatArray:
         """Eq. 14 per candidate: the earliest contact of any link-obstacle pair or joint limit."""
-        limits = self.model.limits - self.params.limit_margin_rad
+        limits = self._limits
         # A joint limit is an obstacle at angular distance limit -+ q: both sides per joint.
         room0 = np.concatenate([limits - q0, limits + q0])
-        room = np.concatenate([limits - joints, limits + joints], axis=-1)
-        times = time_to_contact(room0, room, dt_s)
-        # Linear extrapolation over a large angle says little: only near limits count.
-        times[:, room0 > self.params.limit_horizon_rad] = np.inf
-        contact: FloatArray = times.min(axis=-1)
+        # Linear extrapolation over a large angle says little: only near limits count (the
+        # others never give the earliest contact, so they are not computed at all).
+        near = room0 <= self.params.limit_horizon_rad
+        contact: FloatArray = np.full(joints.shape[0], np.inf)
+        if near.any():
+            room = np.concatenate([limits - joints, limits + joints], axis=-1)
+            np.minimum(
+                contact, time_to_contact(room0[near], room[:, near], dt_s).min(axis=-1), out=contact
+            )
         if pairs.shape[-1]:
             np.minimum(contact, time_to_contact(pairs0, pairs, dt_s).min(axis=-1), out=contact)
         return contact
@@ -433,14 +438,14 @@ class ArmController:
         within ``influence_m`` are kept too, for the arm angle's clearance gradient.
         """
         n = self.params.neurons
-        moved = np.linalg.norm(candidates.points_m - points0, axis=-1)  # (K, 5)
-        moved[~candidates.valid] = 0.0
+        moved = _lengths(candidates.points_m - points0)  # (K, 5)
+        moved *= candidates.valid[:, None]
         link_moved = np.maximum(moved[:, :-1], moved[:, 1:])  # (K, 4)
         reach = np.maximum(
             link_moved[:n].max(axis=0) * (t_target / dt_virtual),
             link_moved[n:].max(axis=0) * (t_target / dt_arm),
         )
-        keep: BoolArray = np.any(pairs0 < reach[:, None], axis=0)
+        keep: BoolArray = np.logical_or.reduce(pairs0 < reach[:, None], axis=0)
         keep |= pairs0.min(axis=0, initial=np.inf) < self.params.influence_m
         return keep
 
@@ -489,11 +494,11 @@ class ArmController:
         nearest = np.argpartition(-towards, 3)[:3]
         best = nearest[np.argmax(towards[nearest])]
         if u[best] >= 0.0 and self._near[index, best] and not bool(blocked[nearest].any()):
-            return to_goal / float(np.linalg.norm(to_goal))
+            return to_goal / _norm(to_goal)
         top = 0.5 * float(u[index])
         weights = np.where(self._near[index] & (u > top), u - top, 0.0)
         mean = weights @ self.codebook
-        norm = float(np.linalg.norm(mean))
+        norm = _norm(mean)
         # A degenerate peak (weights cancel) falls back to the winner itself.
         return mean / norm if norm > 1e-9 else winner
 
@@ -551,3 +556,14 @@ class ArmController:
                 f"goal inside an obstacle (clearance {clear:.3f} m)",
             )
         return None
+
+
+def _norm(vector: FloatArray) -> float:
+    """``np.linalg.norm`` of one vector (the same dot product and root), without its cost."""
+    return math.sqrt(float(vector.dot(vector)))
+
+
+def _lengths(vectors: FloatArray) -> FloatArray:
+    """``np.linalg.norm(vectors, axis=-1)`` (the same sum, in the same order)."""
+    out: FloatArray = np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
+    return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +74,8 @@ DEFAULT_FIELD = FieldParams(
 class NeuralField:
     """The activation ``u`` of a field of neurons and its Euler step.
 
-    The hot path allocates nothing but what the kernel's FFT needs: buffers are reused.
+    The hot path allocates nothing: the output, the rate and the kernel's transforms live in
+    buffers made once, and the output function is chosen once, not per step.
     """
 
     def __init__(self, params: FieldParams, interaction: Interaction, n: int) -> None:
@@ -83,6 +85,12 @@ class NeuralField:
         self.activation = np.full(n, -params.resting_level, dtype=np.float64)
         self._output = np.empty(n)
         self._rate = np.empty(n)
+        self._tau_s = params.tau_s
+        self._resting_level = params.resting_level
+        self._minus_beta = -params.output_beta
+        self._output_function: Callable[[], FloatArray] = (
+            self._step_output if params.output is OutputFunction.STEP else self._sigmoid
+        )
 
     def reset(self) -> None:
         """Return every neuron to the resting level (no peak)."""
@@ -90,27 +98,30 @@ class NeuralField:
 
     def output(self) -> FloatArray:
         """``f(u)``: eq. 2 step function or its sigmoid replacement, into a reused buffer."""
-        u = self.activation
-        if self.params.output is OutputFunction.STEP:
-            np.greater_equal(u, 0.0, out=self._output)
-        else:
-            # 1 / (1 + exp(-beta u)) without a temporary per operation.
-            np.multiply(u, -self.params.output_beta, out=self._output)
-            np.clip(self._output, -60.0, 60.0, out=self._output)
-            np.exp(self._output, out=self._output)
-            self._output += 1.0
-            np.reciprocal(self._output, out=self._output)
-        return self._output
+        return self._output_function()
+
+    def _step_output(self) -> FloatArray:
+        return np.greater_equal(self.activation, 0.0, out=self._output)
+
+    def _sigmoid(self) -> FloatArray:
+        # 1 / (1 + exp(-beta u)) in place, no temporaries. Only the upper clip of exp's argument
+        # (at 60) matters: below -60, 1 + exp(x) is 1.0 exactly with or without it.
+        out = self._output
+        np.multiply(self.activation, self._minus_beta, out=out)
+        np.minimum(out, 60.0, out=out)
+        np.exp(out, out=out)
+        out += 1.0
+        return np.reciprocal(out, out=out)
 
     def step(self, stimulus: FloatArray, dt_s: float) -> FloatArray:
         """Advance the field by ``dt_s`` under ``stimulus`` (eq. 3); returns the activation."""
-        ratio = dt_s / self.params.tau_s
+        ratio = dt_s / self._tau_s
         if not 0.0 < ratio <= 1.0 or not math.isfinite(ratio):
             raise ValueError(f"Euler step dt/tau must be in (0, 1], got {ratio}")
-        lateral = self.interaction.apply(self.output())
+        lateral = self.interaction.apply(self._output_function())
         rate = self._rate
         np.subtract(stimulus, self.activation, out=rate)
-        rate -= self.params.resting_level
+        rate -= self._resting_level
         rate += lateral
         rate *= ratio
         self.activation += rate

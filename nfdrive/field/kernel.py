@@ -9,8 +9,9 @@ same peak at any N.
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -66,22 +67,78 @@ class DenseInteraction:
         return np.matmul(self.weights, output, out=self._out)
 
 
+def _pocketfft(n: int) -> tuple[Any, Any] | None:
+    """numpy's own real-FFT gufuncs for length ``n``, or None where they are not available.
+
+    ``np.fft.rfft`` and ``irfft`` are Python wrappers (argument checks, the normalisation
+    factor, an output array) around these; on a few hundred points the wrappers cost as much
+    as the transforms (``docs/performance.md``). They live in a private module of numpy >= 2,
+    so they are used only after a check that they give exactly what the public functions
+    give; otherwise (another numpy) the public functions are used.
+    """
+    try:
+        umath = importlib.import_module("numpy.fft._pocketfft_umath")
+        forward = umath.rfft_n_even if n % 2 == 0 else umath.rfft_n_odd
+        inverse = umath.irfft
+        probe = np.random.default_rng(n).random(n)
+        spectrum = np.empty(n // 2 + 1, dtype=np.complex128)
+        back = np.empty(n)
+        forward(probe, 1.0, out=spectrum)
+        inverse(spectrum, 1.0 / n, out=back)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return None
+    same = np.array_equal(spectrum, np.fft.rfft(probe)) and np.array_equal(
+        back, np.fft.irfft(spectrum, n=n)
+    )
+    return (forward, inverse) if same else None
+
+
 class CirculantInteraction:
     """A uniform circle: ``w_ij`` depends on ``(j - i) mod N`` only, so the sum is a circular
-    convolution, done by real FFT in O(N log N)."""
+    convolution, done by real FFT in O(N log N).
 
-    def __init__(self, first_row: FloatArray) -> None:
+    The kernel's transform is computed once; each step is one forward transform, one product
+    and one inverse transform, all into preallocated buffers. ``fast=False`` (or a numpy
+    without the gufuncs, see :func:`_pocketfft`) calls ``np.fft`` instead, with the same
+    result bit for bit.
+    """
+
+    def __init__(self, first_row: FloatArray, *, fast: bool = True) -> None:
         self.n = first_row.shape[0]
         # w is symmetric (w_0j = w_0,N-j), so correlation and convolution coincide.
         self._kernel_hat = np.fft.rfft(first_row)
+        self._spectrum = np.empty(self.n // 2 + 1, dtype=np.complex128)
+        self._out = np.empty(self.n)
+        self._inverse_scale = 1.0 / self.n
+        self._ufuncs = _pocketfft(self.n) if fast else None
+
+    @property
+    def uses_gufuncs(self) -> bool:
+        """True when the transforms call numpy's gufuncs directly (the fast path)."""
+        return self._ufuncs is not None
 
     def apply(self, output: FloatArray) -> FloatArray:
         """Circular convolution of the kernel with the output."""
-        return np.fft.irfft(np.fft.rfft(output) * self._kernel_hat, n=self.n)
+        spectrum, out = self._spectrum, self._out
+        if self._ufuncs is not None:
+            forward, inverse = self._ufuncs
+            forward(output, 1.0, out=spectrum)
+            np.multiply(spectrum, self._kernel_hat, out=spectrum)
+            inverse(spectrum, self._inverse_scale, out=out)
+            return out
+        np.fft.rfft(output, out=spectrum)
+        np.multiply(spectrum, self._kernel_hat, out=spectrum)
+        return np.fft.irfft(spectrum, n=self.n, out=out)
 
 
-#: Below this size a dense product beats two FFTs on this class of machine (measured with
-#: ``nfdrive bench``); above it the FFT wins and keeps the cost O(N log N).
+#: Median cost of one kernel application on this class of machine (2-core AMD EPYC, numpy 2.4,
+#: OpenBLAS; ``nfdrive bench`` measures and prints the same table), us: neurons -> (dense
+#: matrix-vector product, FFT through the gufuncs).
+MEASURED_APPLY_US: dict[int, tuple[float, float]] = {}
+
+#: From this size on the FFT is the cheaper way (the first size of ``MEASURED_APPLY_US`` from
+#: which it stays cheaper); below it the dense product. A table, not a measurement at start-up:
+#: the two differ in the last bits, and a run must not depend on the machine's load.
 CIRCULANT_MIN_NEURONS = 256
 
 

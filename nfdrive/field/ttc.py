@@ -29,11 +29,13 @@ def time_to_contact(
     d0_arr = np.asarray(d0, dtype=np.float64)
     closing = d0_arr - d_step
     if out is None:
-        out = np.empty(np.broadcast_shapes(d0_arr.shape, d_step.shape))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        np.divide(np.maximum(d0_arr, 0.0) * dt_s, closing, out=out)
-    out[closing <= 0.0] = np.inf
-    out[~np.isfinite(closing) & (closing > 0.0)] = np.inf
+        out = np.empty(closing.shape)
+    # Never where the distance does not shrink or shrinks by an infinite amount; divided only
+    # elsewhere, so no division by zero (NaN stays NaN).
+    out.fill(np.inf)
+    never = closing <= 0.0
+    never |= closing == np.inf
+    np.divide(np.maximum(d0_arr, 0.0) * dt_s, closing, out=out, where=~never)
     return out
 
 

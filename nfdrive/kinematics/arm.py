@@ -24,7 +24,9 @@ inputs broadcast against each other.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +59,12 @@ class ArmModel:
     max_velocity_radps: tuple[float, ...]
     #: Capsule radii of the base column, upper arm, forearm and hand, m.
     link_radii_m: tuple[float, float, float, float] = (0.09, 0.075, 0.07, 0.06)
+    _limits: FloatArray = field(init=False, repr=False, compare=False)
+    _velocity_limits: FloatArray = field(init=False, repr=False, compare=False)
+    _shoulder: FloatArray = field(init=False, repr=False, compare=False)
+    #: Base and shoulder points, flattened.
+    _base_points: FloatArray = field(init=False, repr=False, compare=False)
+    _capsule_radii: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("d_bs_m", "d_se_m", "d_ew_m", "d_wf_m"):
@@ -76,21 +84,37 @@ class ArmModel:
             self.max_velocity_radps,
         )
         require(all(r >= 0 for r in self.link_radii_m), "link_radii_m", ">= 0", self.link_radii_m)
+        # The arrays the kinematics use on every call, built once, read-only.
+        for name, values in (
+            ("_limits", self.limits_rad),
+            ("_velocity_limits", self.max_velocity_radps),
+            ("_shoulder", (0.0, 0.0, self.d_bs_m)),
+            ("_base_points", (0.0, 0.0, 0.0, 0.0, 0.0, self.d_bs_m)),
+            ("_capsule_radii", self.link_radii_m),
+        ):
+            array = np.array(values, dtype=np.float64)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
 
     @property
     def limits(self) -> FloatArray:
-        """``(7,)`` position limits, rad."""
-        return np.asarray(self.limits_rad, dtype=np.float64)
+        """``(7,)`` position limits, rad (read-only)."""
+        return self._limits
 
     @property
     def velocity_limits(self) -> FloatArray:
-        """``(7,)`` velocity limits, rad/s."""
-        return np.asarray(self.max_velocity_radps, dtype=np.float64)
+        """``(7,)`` velocity limits, rad/s (read-only)."""
+        return self._velocity_limits
 
     @property
     def shoulder_m(self) -> FloatArray:
-        """The shoulder point in the base frame."""
-        return np.array([0.0, 0.0, self.d_bs_m])
+        """The shoulder point in the base frame (read-only)."""
+        return self._shoulder
+
+    @property
+    def capsule_radii_m(self) -> FloatArray:
+        """``(4,)`` the link capsules' radii, ``link_radii_m`` as an array (read-only)."""
+        return self._capsule_radii
 
     @property
     def reach_m(self) -> float:
@@ -136,26 +160,61 @@ def branch_of(joints: FloatArray) -> IntArray:
     return np.where(joints[..., [1, 3, 5]] < 0.0, -1, 1).astype(np.int64)
 
 
-def _rz(q: FloatArray) -> FloatArray:
-    c, s = np.cos(q), np.sin(q)
-    out = np.zeros((*q.shape, 3, 3))
-    out[..., 0, 0] = c
-    out[..., 0, 1] = -s
-    out[..., 1, 0] = s
-    out[..., 1, 1] = c
-    out[..., 2, 2] = 1.0
-    return out
+class _Elementwise(NamedTuple):
+    """The elementwise functions the closed forms below are written in.
+
+    The same closed form runs on Python floats for one configuration or pose (no numpy call
+    per operation, which is what small-array code spends its time on) and on numpy arrays for
+    many at once (one call per operation, whatever their number).
+    """
+
+    cos: Callable[[Any], Any]
+    sin: Callable[[Any], Any]
+    atan2: Callable[[Any, Any], Any]
+    sqrt: Callable[[Any], Any]
+    minimum: Callable[[Any, Any], Any]
+    maximum: Callable[[Any, Any], Any]
 
 
-def _ry(q: FloatArray) -> FloatArray:
-    c, s = np.cos(q), np.sin(q)
-    out = np.zeros((*q.shape, 3, 3))
-    out[..., 0, 0] = c
-    out[..., 0, 2] = s
-    out[..., 2, 0] = -s
-    out[..., 2, 2] = c
-    out[..., 1, 1] = 1.0
-    return out
+_FLOATS = _Elementwise(math.cos, math.sin, math.atan2, math.sqrt, min, max)
+_ARRAYS = _Elementwise(np.cos, np.sin, np.arctan2, np.sqrt, np.minimum, np.maximum)
+
+
+def _components(values: FloatArray, core: int) -> list[Any]:
+    """The entries of ``values``' last ``core`` axes: floats for a single one, else arrays."""
+    if values.ndim == core:
+        out: list[Any] = values.ravel().tolist()
+        return out
+    flat = values.reshape(*values.shape[: values.ndim - core], -1)
+    return list(np.moveaxis(flat, -1, 0))
+
+
+def _stack(components: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
+    """``(*lead, len(components))``: the inverse of :func:`_components`."""
+    if not lead:
+        return np.array(components, dtype=np.float64)
+    if all(isinstance(c, np.ndarray) and c.shape == lead for c in components):
+        return np.moveaxis(np.array(components), 0, -1)
+    stacked = np.stack(np.broadcast_arrays(*components), axis=-1)
+    return np.broadcast_to(stacked, (*lead, len(components)))
+
+
+def _link_points(model: ArmModel, points: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
+    """``(*lead, 5, 3)``: base and shoulder, then the other points' components in order."""
+    if not lead:
+        return np.array((*model._base_points.tolist(), *points)).reshape(5, 3)
+    flat = np.empty((*lead, 15))
+    flat[..., :6] = model._base_points
+    flat[..., 6:] = _stack(points, lead)
+    return flat.reshape(*lead, 5, 3)
+
+
+def _broadcast_shapes(*shapes: tuple[int, ...]) -> tuple[int, ...]:
+    """``np.broadcast_shapes``, without its cost when at most one shape is not ``()``."""
+    given = [s for s in shapes if s]
+    if len(given) <= 1:
+        return given[0] if given else ()
+    return np.broadcast_shapes(*given)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,83 +231,74 @@ class ArmPose:
     points_m: FloatArray = field(repr=False)
 
 
-def _reference_shoulder(
-    model: ArmModel, shoulder_wrist: FloatArray, elbow_sign: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The elbow angle and the reference shoulder frame ``Rz(q1r) Ry(q2r)`` (``q3 = 0``).
-
-    Returns ``(q4, cos q4 before clipping, M0)``; ``|cos q4| > 1`` means out of reach.
-    """
-    dse, dew = model.d_se_m, model.d_ew_m
-    x, y, z = shoulder_wrist[..., 0], shoulder_wrist[..., 1], shoulder_wrist[..., 2]
-    length2 = x * x + y * y + z * z
-    c4_raw = (length2 - dse * dse - dew * dew) / (2.0 * dse * dew)
-    c4 = np.clip(c4_raw, -1.0, 1.0)
-    s4 = elbow_sign * np.sqrt(1.0 - c4 * c4)
-    q4 = np.arctan2(s4, c4)
-    # With q3 = 0 the wrist is at S + Rz(q1) Ry(q2) v, v = (-d_ew s4, 0, d_se + d_ew c4).
-    q1r = np.arctan2(y, x)
-    q2r = np.arctan2(np.hypot(x, y), z) - np.arctan2(-dew * s4, dse + dew * c4)
-    m0: FloatArray = _rz(q1r) @ _ry(q2r)
-    return q4, c4_raw, m0
+def _zyz(c: Sequence[Any], s: Sequence[Any]) -> tuple[Any, ...]:
+    """``Rz(a) Ry(b) Rz(c)`` row by row, from the cosines and sines of ``a, b, c``."""
+    ca, cb, cc = c
+    sa, sb, sc = s
+    ca_cb, sa_cb = ca * cb, sa * cb
+    return (
+        *(ca_cb * cc - sa * sc, -ca_cb * sc - sa * cc, ca * sb),
+        *(sa_cb * cc + ca * sc, ca * cc - sa_cb * sc, sa * sb),
+        *(-sb * cc, sb * sc, cb),
+    )
 
 
-def _zyz(m: FloatArray, sign: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """ZYZ Euler angles of ``m = Rz(a) Ry(b) Rz(c)`` with ``sign(b) = sign``."""
-    b = np.arctan2(sign * np.hypot(m[..., 0, 2], m[..., 1, 2]), m[..., 2, 2])
-    a = np.arctan2(sign * m[..., 1, 2], sign * m[..., 0, 2])
-    c = np.arctan2(sign * m[..., 2, 1], -sign * m[..., 2, 0])
-    return a, b, c
-
-
-def _axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
-    """Rodrigues: rotation by ``angle`` about unit ``axis``."""
-    c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
-    ux, uy, uz = axis[..., 0], axis[..., 1], axis[..., 2]
-    cross = np.zeros((*axis.shape[:-1], 3, 3))
-    cross[..., 0, 1] = -uz
-    cross[..., 0, 2] = uy
-    cross[..., 1, 0] = uz
-    cross[..., 1, 2] = -ux
-    cross[..., 2, 0] = -uy
-    cross[..., 2, 1] = ux
-    outer = axis[..., :, None] * axis[..., None, :]
-    eye = np.eye(3)
-    out: FloatArray = c * eye + s * cross + (1.0 - c) * outer
-    return out
+def _forward(
+    f: _Elementwise, model: ArmModel, c: Sequence[Any], s: Sequence[Any]
+) -> tuple[tuple[Any, ...], tuple[Any, ...], Any]:
+    """The closed form of the chain: flange rotation (row by row), elbow, wrist and flange
+    points, and the arm angle, from the joints' cosines ``c`` and sines ``s``."""
+    dse, dew, dwf = model.d_se_m, model.d_ew_m, model.d_wf_m
+    s00, s01, s02, s10, s11, s12, s20, s21, s22 = _zyz(c[:3], s[:3])
+    # The forearm frame S Ry(-q4); its y axis is the shoulder frame's.
+    c4, s4 = c[3], s[3]
+    f00, f02 = s00 * c4 + s02 * s4, s02 * c4 - s00 * s4
+    f10, f12 = s10 * c4 + s12 * s4, s12 * c4 - s10 * s4
+    f20, f22 = s20 * c4 + s22 * s4, s22 * c4 - s20 * s4
+    w00, w01, w02, w10, w11, w12, w20, w21, w22 = _zyz(c[4:], s[4:])
+    rotation = (
+        *(f00 * w00 + s01 * w10 + f02 * w20, f00 * w01 + s01 * w11 + f02 * w21),
+        f00 * w02 + s01 * w12 + f02 * w22,
+        *(f10 * w00 + s11 * w10 + f12 * w20, f10 * w01 + s11 * w11 + f12 * w21),
+        f10 * w02 + s11 * w12 + f12 * w22,
+        *(f20 * w00 + s21 * w10 + f22 * w20, f20 * w01 + s21 * w11 + f22 * w21),
+        f20 * w02 + s21 * w12 + f22 * w22,
+    )
+    # Shoulder to wrist, and the points.
+    ex, ey, ez = dse * s02, dse * s12, dse * s22
+    x, y, z = ex + dew * f02, ey + dew * f12, ez + dew * f22
+    height = model.d_bs_m
+    points = (
+        *(ex, ey, height + ez),
+        *(x, y, height + z),
+        *(x + dwf * rotation[2], y + dwf * rotation[5], height + z + dwf * rotation[8]),
+    )
+    # The arm angle turns the reference elbow axis v = Rz(q1r) (0, 1, 0) (the shoulder frame
+    # with q3 = 0 has its y axis there, whatever q2) into the actual one, e = S (0, 1, 0),
+    # about the shoulder-wrist axis a: cos psi = v.e, sin psi = a.(v x e). Defined with a
+    # straight elbow too; q1r = atan2(y, x) as in the inverse kinematics, vertical axis included.
+    q1r = f.atan2(y, x)
+    cr, sr = f.cos(q1r), f.sin(q1r)
+    cos_psi = cr * s11 - sr * s01
+    length = f.sqrt(x * x + y * y + z * z)
+    sin_psi = (x * cr + y * sr) * s21 - z * (cr * s01 + sr * s11)
+    return rotation, points, f.atan2(sin_psi, length * cos_psi)
 
 
 def forward_kinematics(model: ArmModel, joints: FloatArray) -> ArmPose:
-    """Flange pose, arm angle and link points of configurations ``(..., 7)``."""
-    q = np.asarray(joints, dtype=np.float64)
-    shoulder_frame = _rz(q[..., 0]) @ _ry(q[..., 1]) @ _rz(q[..., 2])
-    forearm_frame = shoulder_frame @ _ry(-q[..., 3])
-    flange_frame = forearm_frame @ _rz(q[..., 4]) @ _ry(q[..., 5]) @ _rz(q[..., 6])
-    shoulder = np.broadcast_to(model.shoulder_m, (*q.shape[:-1], 3))
-    elbow = shoulder + model.d_se_m * shoulder_frame[..., :, 2]
-    wrist = elbow + model.d_ew_m * forearm_frame[..., :, 2]
-    flange = wrist + model.d_wf_m * flange_frame[..., :, 2]
-    base = np.zeros_like(shoulder)
-    points = np.stack([base, shoulder, elbow, wrist, flange], axis=-2)
+    """Flange pose, arm angle and link points of configurations ``(..., 7)``.
 
-    # The arm angle is the rotation about the shoulder-wrist axis that takes the reference
-    # shoulder frame to the actual one; defined even with a straight elbow.
-    sw = wrist - shoulder
-    axis = sw / np.linalg.norm(sw, axis=-1, keepdims=True)
-    elbow_sign = np.where(q[..., 3] < 0.0, -1.0, 1.0)
-    _, _, m0 = _reference_shoulder(model, sw, elbow_sign)
-    rot = shoulder_frame @ np.swapaxes(m0, -1, -2)
-    skew = np.stack(
-        [
-            rot[..., 2, 1] - rot[..., 1, 2],
-            rot[..., 0, 2] - rot[..., 2, 0],
-            rot[..., 1, 0] - rot[..., 0, 1],
-        ],
-        axis=-1,
+    One closed form for the whole chain (the products of the seven joint rotations written
+    out): for one configuration it runs on floats, for many on arrays of every configuration.
+    """
+    q = np.asarray(joints, dtype=np.float64)
+    lead = q.shape[:-1]
+    f = _ARRAYS if lead else _FLOATS
+    rotation, points, psi = _forward(f, model, _components(np.cos(q), 1), _components(np.sin(q), 1))
+    out = _link_points(model, points, lead)
+    return ArmPose(
+        out[..., 4, :], _stack(rotation, lead).reshape(*lead, 3, 3), np.asarray(psi), out
     )
-    sin_psi = 0.5 * np.sum(skew * axis, axis=-1)
-    cos_psi = 0.5 * (np.trace(rot, axis1=-2, axis2=-1) - 1.0)
-    return ArmPose(flange, flange_frame, np.arctan2(sin_psi, cos_psi), points)
 
 
 @dataclass(frozen=True, slots=True)
@@ -265,6 +315,79 @@ class IKSolution:
     points_m: FloatArray = field(repr=False)
 
 
+def _zyz_angles(f: _Elementwise, m: Sequence[Any], sign: Any) -> tuple[Any, Any, Any]:
+    """ZYZ Euler angles ``(a, b, c)`` of ``Rz(a) Ry(b) Rz(c)`` with ``sign(b) = sign``, from
+    the entries m02, m12, m22, m20, m21."""
+    m02, m12, m22, m20, m21 = m
+    b = f.atan2(sign * f.sqrt(m02 * m02 + m12 * m12), m22)
+    return f.atan2(sign * m12, sign * m02), b, f.atan2(sign * m21, -sign * m20)
+
+
+def _inverse(
+    f: _Elementwise,
+    model: ArmModel,
+    p: Sequence[Any],
+    r: Sequence[Any],
+    psi: Any,
+    signs: Sequence[Any],
+) -> tuple[tuple[Any, ...], tuple[Any, ...], Any]:
+    """The closed form of the inverse kinematics: joints, elbow and wrist, reachability.
+
+    The shoulder frame is ``A Rz(psi) Ry(-beta)``, ``A = Rz(q1r) Ry(theta)`` pointing its z
+    axis along the shoulder-wrist axis (``Rz(q1r) Ry(theta - beta)`` is the reference frame
+    with ``q3 = 0``, ``A Rz(psi) A^T`` the turn by the arm angle about that axis), and the
+    forearm frame ``A Rz(psi) Ry(gamma)``, ``gamma = -beta - q4``.
+    """
+    dse, dew, dwf = model.d_se_m, model.d_ew_m, model.d_wf_m
+    g2, g4, g6 = signs
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    wx, wy, wz = p[0] - dwf * r02, p[1] - dwf * r12, p[2] - dwf * r22
+    x, y, z = wx, wy, wz - model.d_bs_m
+    rho2 = x * x + y * y
+    length = f.sqrt(rho2 + z * z)
+    c4_raw = (rho2 + z * z - dse * dse - dew * dew) / (2.0 * dse * dew)
+    c4 = f.minimum(f.maximum(c4_raw, -1.0), 1.0)
+    s4 = g4 * f.sqrt(1.0 - c4 * c4)
+    q4 = f.atan2(s4, c4)
+    q1r, theta = f.atan2(y, x), f.atan2(f.sqrt(rho2), z)
+    # With q3 = 0 the wrist is at S + Rz(q1r) Ry(theta - beta) (0, 0, |SW|).
+    beta = f.atan2(-dew * s4, dse + dew * c4)
+    gamma = -beta - q4
+    c1, s1, ct, st = f.cos(q1r), f.sin(q1r), f.cos(theta), f.sin(theta)
+    cp, sp, cb, sb = f.cos(psi), f.sin(psi), f.cos(beta), f.sin(beta)
+    cg, sg = f.cos(gamma), f.sin(gamma)
+    a00, a02, a10, a12 = c1 * ct, c1 * st, s1 * ct, s1 * st  # A = Rz(q1r) Ry(theta)
+    # The shoulder frame's z axis (its column 2) and bottom row give q1, q2, q3.
+    t0, t1 = -cp * sb, -sp * sb
+    s02 = a00 * t0 - s1 * t1 + a02 * cb
+    s12 = a10 * t0 + c1 * t1 + a12 * cb
+    s22 = ct * cb - st * t0
+    s20 = ct * sb - st * cp * cb
+    s21 = st * sp
+    q1, q2, q3 = _zyz_angles(f, (s02, s12, s22, s20, s21), g2)
+    # The forearm frame A G, G = Rz(psi) Ry(gamma), then the wrist's F^T R gives q5, q6, q7.
+    g00, g02, g10, g12 = cp * cg, cp * sg, sp * cg, sp * sg
+    f00 = a00 * g00 - s1 * g10 - a02 * sg
+    f01 = -a00 * sp - s1 * cp
+    f02 = a00 * g02 - s1 * g12 + a02 * cg
+    f10 = a10 * g00 + c1 * g10 - a12 * sg
+    f11 = -a10 * sp + c1 * cp
+    f12 = a10 * g02 + c1 * g12 + a12 * cg
+    f20 = -st * g00 - ct * sg
+    f21 = st * sp
+    f22 = -st * g02 + ct * cg
+    w02 = f00 * r02 + f10 * r12 + f20 * r22
+    w12 = f01 * r02 + f11 * r12 + f21 * r22
+    w22 = f02 * r02 + f12 * r12 + f22 * r22
+    w20 = f02 * r00 + f12 * r10 + f22 * r20
+    w21 = f02 * r01 + f12 * r11 + f22 * r21
+    q5, q6, q7 = _zyz_angles(f, (w02, w12, w22, w20, w21), g6)
+    elbow = (dse * s02, dse * s12, model.d_bs_m + dse * s22)
+    # A wrist on the shoulder (length 0) has no axis: treat it as out of reach.
+    reachable = (abs(c4_raw) <= 1.0 + 1e-12) & (length > 1e-9)
+    return (q1, q2, q3, q4, q5, q6, q7), (*elbow, wx, wy, wz), reachable
+
+
 def inverse_kinematics(
     model: ArmModel,
     position_m: FloatArray,
@@ -275,40 +398,36 @@ def inverse_kinematics(
     """Joints for flange poses, arm angles and branches (signs of q2, q4, q6).
 
     Shapes: ``position_m (..., 3)``, ``rotation (..., 3, 3)``, ``arm_angle_rad (...)``,
-    ``branch (..., 3)``; leading axes broadcast.
+    ``branch (..., 3)``; leading axes broadcast. One closed form, on floats for one pose and
+    on arrays for many.
     """
     p = np.asarray(position_m, dtype=np.float64)
     r = np.asarray(rotation, dtype=np.float64)
     psi = np.asarray(arm_angle_rad, dtype=np.float64)
     signs = np.asarray(branch).astype(np.float64)
-    g2, g4, g6 = signs[..., 0], signs[..., 1], signs[..., 2]
-
-    wrist = p - model.d_wf_m * r[..., :, 2]
-    sw = wrist - model.shoulder_m
-    length = np.linalg.norm(sw, axis=-1)
-    q4, c4_raw, m0 = _reference_shoulder(model, sw, g4)
-    # A wrist on the shoulder (length 0) has no axis: treat it as out of reach.
-    reachable = (np.abs(c4_raw) <= 1.0 + 1e-12) & (length > 1e-9)
-    axis = sw / np.maximum(length, 1e-12)[..., None]
-    shoulder_frame = _axis_angle_matrix(axis, psi) @ m0
-    q1, q2, q3 = _zyz(shoulder_frame, g2)
-    forearm_frame = shoulder_frame @ _ry(-q4)
-    q5, q6, q7 = _zyz(np.swapaxes(forearm_frame, -1, -2) @ r, g6)
-    joints = np.stack(np.broadcast_arrays(q1, q2, q3, q4, q5, q6, q7), axis=-1)
-    lead = joints.shape[:-1]
-    reachable = np.broadcast_to(reachable, lead)
-    valid = reachable & within_limits(model, joints)
-    shoulder = np.broadcast_to(model.shoulder_m, (*lead, 3))
-    elbow = shoulder + model.d_se_m * np.broadcast_to(shoulder_frame[..., :, 2], (*lead, 3))
-    wrist_b = np.broadcast_to(wrist, (*lead, 3))
-    flange = np.broadcast_to(p, (*lead, 3))
-    points = np.stack([np.zeros_like(shoulder), shoulder, elbow, wrist_b, flange], axis=-2)
-    return IKSolution(joints, reachable, valid, points)
+    lead = _broadcast_shapes(p.shape[:-1], r.shape[:-2], psi.shape, signs.shape[:-1])
+    f = _ARRAYS if lead else _FLOATS
+    position = _components(p, 1)
+    joints, points, reachable = _inverse(
+        f,
+        model,
+        position,
+        _components(r, 2),
+        psi if psi.ndim else float(psi),
+        _components(signs, 1),
+    )
+    q = _stack(joints, lead)
+    ok = np.asarray(reachable, dtype=bool)
+    if ok.shape != lead:
+        ok = np.broadcast_to(ok, lead)
+    return IKSolution(
+        q, ok, ok & within_limits(model, q), _link_points(model, (*points, *position), lead)
+    )
 
 
 def within_limits(model: ArmModel, joints: FloatArray) -> BoolArray:
     """``(...,)``: every joint of each configuration inside its position limits."""
-    inside: BoolArray = np.all(np.abs(joints) <= model.limits, axis=-1)
+    inside: BoolArray = np.logical_and.reduce(np.abs(joints) <= model.limits, axis=-1)
     return inside
 
 
