@@ -7,29 +7,48 @@ holds on a shared, noisy machine.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from nfdrive.control import PlanarController
+import nfdrive.control.arm as arm_control
+from nfdrive.control import ArmController, ArmControlParams, PlanarController
 from nfdrive.field import (
     DEFAULT_FIELD,
+    CirculantInteraction,
+    DenseInteraction,
+    Interaction,
     NeuralField,
     circle_codebook,
     circle_interaction,
     codebook_interaction,
     target_stimulus,
 )
+from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import Goal2D, PlanarObservation, Pose2D, RangeScan
+from nfdrive.interfaces_arm import ArmGoal, ArmObservation
 from nfdrive.io.benchmark import benchmark_recorder
+from nfdrive.kinematics import (
+    IIWA14,
+    Obstacles,
+    branch_of,
+    forward_kinematics,
+    inverse_kinematics,
+    link_clearances,
+    reference,
+)
 from nfdrive.runtime.clock import VirtualClock
 from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service, create_driver
+from nfdrive.sim.arm import FIGURE8
 
 
 def _time_calls(fn: Callable[[], object], calls: int, warmup: int = 50) -> dict[str, float]:
@@ -48,27 +67,222 @@ def _time_calls(fn: Callable[[], object], calls: int, warmup: int = 50) -> dict[
     }
 
 
-def _field_case(n: int, dense: bool = False) -> Callable[[], object]:
-    params = DEFAULT_FIELD
-    interaction = (
-        codebook_interaction(circle_codebook(n), params.kernel, 2.0 * math.pi / n)
-        if dense
-        else circle_interaction(n, params.kernel)
-    )
-    field = NeuralField(params, interaction, n)
+def _time_interleaved(
+    cases: dict[str, Callable[[], object]], rounds: int, inner: int = 5, warmup: int = 20
+) -> dict[str, dict[str, float]]:
+    """Median and 99th percentile per call of every case, measured side by side.
+
+    Each round calls every case ``inner`` times, the order rotating from round to round, so
+    that load from other processes on a shared machine falls on all cases alike and their
+    ratios hold even when the absolute numbers drift.
+    """
+    names = list(cases)
+    for name in names:
+        for _ in range(warmup):
+            cases[name]()
+    samples: dict[str, list[int]] = {name: [] for name in names}
+    clock = time.perf_counter_ns
+    for r in range(rounds):
+        shift = r % len(names)
+        for name in names[shift:] + names[:shift]:
+            fn, out = cases[name], samples[name]
+            for _ in range(inner):
+                t0 = clock()
+                fn()
+                out.append(clock() - t0)
+    return {
+        name: {
+            "median_us": float(np.median(values) / 1e3),
+            "p99_us": float(np.percentile(values, 99) / 1e3),
+            "calls": len(values),
+        }
+        for name, values in samples.items()
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Comparison:
+    """A hot path and its baseline, timed in the same run."""
+
+    case: str
+    baseline: str
+    case_us: dict[str, float]
+    baseline_us: dict[str, float]
+
+    @property
+    def ratio(self) -> float:
+        """Baseline median over the case's median: how many times faster the case is."""
+        return self.baseline_us["median_us"] / self.case_us["median_us"]
+
+
+def _compare(
+    case: str, fn: Callable[[], object], baseline: str, base: Callable[[], object], rounds: int
+) -> Comparison:
+    timed = _time_interleaved({case: fn, baseline: base}, rounds)
+    return Comparison(case, baseline, timed[case], timed[baseline])
+
+
+def _field(n: int, interaction: Interaction) -> Callable[[], object]:
+    field = NeuralField(DEFAULT_FIELD, interaction, n)
     stimulus = target_stimulus(circle_codebook(n), np.array([1.0, 0.3]), 2.0)
     return lambda: field.step(stimulus, 0.02)
+
+
+def _dense(n: int) -> DenseInteraction:
+    return codebook_interaction(circle_codebook(n), DEFAULT_FIELD.kernel, 2.0 * math.pi / n)
+
+
+def field_comparisons(rounds: int) -> list[Comparison]:
+    """The field step at several sizes against the dense kernel and against ``np.fft``'s
+    Python wrappers (the path before issue 17, kept as the fallback)."""
+    out = []
+    for n in (90, 360, 1440, 5760):
+        chosen = circle_interaction(n, DEFAULT_FIELD.kernel)
+        step = _field(n, chosen)
+        # The dense product at 5760 neurons costs milliseconds: fewer rounds.
+        dense_rounds = rounds if n <= 1440 else max(3, rounds // 20)
+        out.append(
+            _compare(f"field step, N={n}", step, "dense kernel", _field(n, _dense(n)), dense_rounds)
+        )
+        if isinstance(chosen, CirculantInteraction):
+            first_row = _dense(n).weights[0]
+            wrapped = _field(n, CirculantInteraction(first_row, fast=False))
+            out.append(_compare(f"field step, N={n}", step, "np.fft wrappers", wrapped, rounds))
+    return out
+
+
+def kernel_table(rounds: int) -> dict[int, tuple[float, float]]:
+    """Median cost of one kernel application, dense and by FFT, per size (``kernel.py``'s
+    ``MEASURED_APPLY_US`` is this table from one run)."""
+    out: dict[int, tuple[float, float]] = {}
+    for n in (64, 90, 128, 180, 256, 360, 512):
+        dense = _dense(n)
+        fft = CirculantInteraction(dense.weights[0])
+        output = np.random.default_rng(n).random(n)
+        timed = _time_interleaved(
+            {
+                "dense": functools.partial(dense.apply, output),
+                "fft": functools.partial(fft.apply, output),
+            },
+            rounds,
+        )
+        out[n] = (timed["dense"]["median_us"], timed["fft"]["median_us"])
+    return out
+
+
+def arm_scene(count: int) -> Obstacles:
+    """``count`` obstacles ahead of the fig. 8 arm, spheres, boxes and capsules in turn, none
+    touching it (``tools/bench_arm.py``'s scene)."""
+    rng = np.random.default_rng(0)
+    spheres, boxes, capsules = [], [], []
+    for k in range(count):
+        x, y, z = rng.uniform([0.7, -0.6, 0.0], [1.0, 0.6, 0.8])
+        if k % 3 == 0:
+            spheres.append((x, y, z, 0.05))
+        elif k % 3 == 1:
+            boxes.append((x, y, z, 0.05, 0.05, 0.05))
+        else:
+            capsules.append((x, y, z, x, y + 0.1, z, 0.03))
+    return Obstacles.make(spheres=spheres, boxes=boxes, capsules=capsules)
+
+
+@contextlib.contextmanager
+def reference_kinematics() -> Iterator[None]:
+    """The arm controller on the kinematics of before issue 17, while inside.
+
+    For the benchmark's baseline only: it swaps the three functions the controller module
+    calls for those of :mod:`nfdrive.kinematics.reference`, and puts them back.
+    """
+    swaps = {
+        "forward_kinematics": reference.reference_forward_kinematics,
+        "inverse_kinematics": reference.reference_inverse_kinematics,
+        "link_clearances": reference.reference_link_clearances,
+    }
+    saved = {name: getattr(arm_control, name) for name in swaps}
+    for name, fn in swaps.items():
+        setattr(arm_control, name, fn)
+    try:
+        yield
+    finally:
+        for name, fn in saved.items():
+            setattr(arm_control, name, fn)
+
+
+def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
+    """The arm controller's tick and its kinematics against the reference implementation."""
+    model = IIWA14
+    q0 = FIGURE8.start_rad
+    scene = arm_scene(obstacles)
+    observation = ArmObservation(0, q0, 0, scene)
+    x_m, y_m, z_m = FIGURE8.goal_m
+    goal = ArmGoal(x_m, y_m, z_m, 0.01)
+    controller = ArmController(ArmControlParams(), model)
+    baseline = ArmController(ArmControlParams(), model)
+
+    def reference_tick() -> object:
+        with reference_kinematics():
+            return baseline.update(observation, goal, 0, 0.01)
+
+    pose = forward_kinematics(model, q0)
+    n = controller.params.neurons
+    positions = pose.position_m + 0.01 * np.concatenate([controller.codebook, np.zeros((2, 3))])
+    angles = np.full(n + 2, float(pose.arm_angle_rad))
+    branch = branch_of(q0)
+    rotation = pose.rotation
+    ref = reference
+    return [
+        _compare(
+            f"arm tick, {n} neurons, {scene.count} obstacles",
+            lambda: controller.update(observation, goal, 0, 0.01),
+            "reference kinematics",
+            reference_tick,
+            rounds,
+        ),
+        _compare(
+            "arm forward kinematics, 1 configuration",
+            lambda: forward_kinematics(model, q0),
+            "reference",
+            lambda: ref.reference_forward_kinematics(model, q0),
+            rounds,
+        ),
+        _compare(
+            f"arm inverse kinematics, {n + 2} poses",
+            lambda: inverse_kinematics(model, positions, rotation, angles, branch),
+            "reference",
+            lambda: ref.reference_inverse_kinematics(model, positions, rotation, angles, branch),
+            rounds,
+        ),
+        _compare(
+            f"arm link clearances, 1 configuration, {scene.count} obstacles",
+            lambda: link_clearances(model, pose.points_m, scene),
+            "reference",
+            lambda: ref.reference_link_clearances(model, pose.points_m, scene),
+            rounds,
+        ),
+    ]
+
+
+def _comparison_table(rows: list[Comparison]) -> None:
+    print("| case | median (us) | p99 (us) | baseline, same run | its median (us) | ratio |")
+    print("| --- | ---: | ---: | --- | ---: | ---: |")
+    for row in rows:
+        print(
+            f"| {row.case} | {row.case_us['median_us']:.1f} | {row.case_us['p99_us']:.1f} | "
+            f"{row.baseline} | {row.baseline_us['median_us']:.1f} | {row.ratio:.2f}x |"
+        )
 
 
 def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dict[str, object]:
     """Run every case, print a Markdown table, and return (and optionally write) the results."""
     calls = 500 if quick else 5000
+    # Interleaved cases: rounds of 5 calls per case.
+    rounds = 40 if quick else 400
+    field_rows = field_comparisons(rounds)
+    arm_rows = arm_comparisons(max(10, rounds // 8))
+    table = kernel_table(rounds)
     results: dict[str, dict[str, float]] = {}
-    for n in (90, 360, 1440, 5760):
-        results[f"field step, N={n}"] = _time_calls(_field_case(n), calls)
-    results["field step, N=5760, dense kernel (baseline)"] = _time_calls(
-        _field_case(5760, dense=True), max(50, calls // 10)
-    )
+    for row in field_rows:
+        results.setdefault(row.case, row.case_us)
 
     config = load_config(None)
     controller = PlanarController(config.controller, config.robot)
@@ -112,11 +326,18 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
     out: dict[str, object] = {"per_call": results, "rates": rates}
     ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
-    ratio_dense = (
-        results["field step, N=5760, dense kernel (baseline)"]["median_us"]
-        / results["field step, N=5760"]["median_us"]
+    comparisons = [*field_rows, *arm_rows]
+    out["comparisons"] = [
+        {"case": c.case, "baseline": c.baseline, "ratio": c.ratio, "case_us": c.case_us}
+        | {"baseline_us": c.baseline_us}
+        for c in comparisons
+    ]
+    # Where the FFT starts to beat the dense product on this machine, against the table.
+    crossover = next(
+        (n for n in table if all(table[m][1] < table[m][0] for m in table if m >= n)), None
     )
-    out["ratios"] = {"field N=5760 / N=360": ratio_n, "dense / FFT at N=5760": ratio_dense}
+    out["kernel_apply_us"] = {str(n): {"dense": d, "fft": f} for n, (d, f) in table.items()}
+    out["ratios"] = {"field N=5760 / N=360": ratio_n}
 
     print("| case | median (us) | p99 (us) |")
     print("| --- | ---: | ---: |")
@@ -129,9 +350,16 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     for name, value in rates.items():
         print(f"| {name} | {value:.0f} |")
     print()
+    _comparison_table(comparisons)
+    print()
+    print("| neurons | dense kernel (us) | FFT (us) |")
+    print("| ---: | ---: | ---: |")
+    for n, (dense_us, fft_us) in table.items():
+        print(f"| {n} | {dense_us:.1f} | {fft_us:.1f} |")
+    print()
     print(
-        f"field step N=5760 / N=360: {ratio_n:.1f}x; dense kernel / FFT at N=5760: "
-        f"{ratio_dense:.1f}x"
+        f"field step N=5760 / N=360: {ratio_n:.1f}x; FFT cheaper from N={crossover} here "
+        f"(the table in nfdrive/field/kernel.py switches at N={CIRCULANT_MIN_NEURONS})"
     )
     if json_path is not None:
         json_path.write_text(json.dumps(out, indent=2), encoding="utf-8")

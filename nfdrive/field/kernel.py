@@ -131,15 +131,28 @@ class CirculantInteraction:
         return np.fft.irfft(spectrum, n=self.n, out=out)
 
 
-#: Median cost of one kernel application on this class of machine (2-core AMD EPYC, numpy 2.4,
-#: OpenBLAS; ``nfdrive bench`` measures and prints the same table), us: neurons -> (dense
-#: matrix-vector product, FFT through the gufuncs).
-MEASURED_APPLY_US: dict[int, tuple[float, float]] = {}
+#: Median cost of one kernel application, us, measured on this project's machine (2-core AMD
+#: EPYC, numpy 2.4 with OpenBLAS, interleaved, one run of ``nfdrive bench``, which prints the
+#: same table for the machine it runs on): neurons -> (dense product, FFT through the gufuncs).
+MEASURED_APPLY_US: dict[int, tuple[float, float]] = {
+    64: (1.9, 4.5),
+    90: (2.3, 4.9),
+    128: (3.2, 5.4),
+    180: (4.4, 6.1),
+    256: (10.3, 6.4),
+    360: (19.4, 7.9),
+    512: (34.7, 9.0),
+}
 
-#: From this size on the FFT is the cheaper way (the first size of ``MEASURED_APPLY_US`` from
-#: which it stays cheaper); below it the dense product. A table, not a measurement at start-up:
-#: the two differ in the last bits, and a run must not depend on the machine's load.
-CIRCULANT_MIN_NEURONS = 256
+#: From this size on the FFT is applied, below it the dense product: the first size of
+#: ``MEASURED_APPLY_US`` from which the FFT stays the cheaper one. A table rather than a
+#: measurement at start-up, because the two differ in the last bits and a run must not depend
+#: on how loaded the machine was when it started.
+CIRCULANT_MIN_NEURONS = min(
+    n
+    for n in MEASURED_APPLY_US
+    if all(fft < dense for m, (dense, fft) in MEASURED_APPLY_US.items() if m >= n)
+)
 
 
 def circle_interaction(n: int, params: KernelParams) -> Interaction:

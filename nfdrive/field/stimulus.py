@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -18,7 +20,8 @@ def target_stimulus(
     """
     if out is None:
         out = np.empty(codebook.shape[0])
-    norm = float(np.linalg.norm(target))
+    # np.linalg.norm's own sum for one vector (a dot product, then the root), without its cost.
+    norm = math.sqrt(float(target.dot(target)))
     if norm == 0.0:
         out.fill(0.5 * gain)
         return out

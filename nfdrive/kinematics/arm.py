@@ -186,7 +186,7 @@ def _components(values: FloatArray, core: int) -> list[Any]:
         out: list[Any] = values.ravel().tolist()
         return out
     flat = values.reshape(*values.shape[: values.ndim - core], -1)
-    return list(np.moveaxis(flat, -1, 0))
+    return list(flat.transpose(flat.ndim - 1, *range(flat.ndim - 1)))
 
 
 def _stack(components: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
@@ -194,7 +194,8 @@ def _stack(components: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
     if not lead:
         return np.array(components, dtype=np.float64)
     if all(isinstance(c, np.ndarray) and c.shape == lead for c in components):
-        return np.moveaxis(np.array(components), 0, -1)
+        stacked = np.array(components)
+        return stacked.transpose(*range(1, stacked.ndim), 0)
     stacked = np.stack(np.broadcast_arrays(*components), axis=-1)
     return np.broadcast_to(stacked, (*lead, len(components)))
 

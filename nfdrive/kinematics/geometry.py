@@ -399,16 +399,18 @@ def _kinds(
 
 def link_clearances(model: ArmModel, points_m: FloatArray, obstacles: Obstacles) -> FloatArray:
     """``(..., 4, M)``: clearance of every link to every obstacle (spheres, capsules, boxes)."""
-    # (3, 1, ..., 5): coordinates first, then room for the obstacles' axis.
-    points = np.moveaxis(np.asarray(points_m, dtype=np.float64), -1, 0)[:, None]
-    points = np.ascontiguousarray(points)
+    if obstacles.count == 0:
+        return np.full((*np.shape(points_m)[:-2], len(LINK_NAMES), 0), np.inf)
+    given = np.asarray(points_m, dtype=np.float64)
+    ndim = given.ndim
+    # (3, 1, ..., 5): coordinates first, then room for the obstacles' axis (a transpose, as
+    # np.moveaxis is, without its argument handling).
+    points = np.ascontiguousarray(given.transpose(ndim - 1, *range(ndim - 1))[:, None])
     a, b = points[..., :-1], points[..., 1:]
     radii = model.capsule_radii_m
     parts = [core - radius - radii for core, radius in _kinds(a, b, obstacles)]
-    if not parts:
-        return np.full((*points.shape[2:-1], len(LINK_NAMES), 0), np.inf)
     per_pair = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
-    return np.moveaxis(per_pair, 0, -1)
+    return per_pair.transpose(*range(1, ndim), 0)
 
 
 def min_clearance(model: ArmModel, points_m: FloatArray, obstacles: Obstacles) -> FloatArray:
