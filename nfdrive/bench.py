@@ -115,9 +115,10 @@ class Comparison:
         return self.baseline_us["median_us"] / self.case_us["median_us"]
 
 
-def _compare(
+def compare(
     case: str, fn: Callable[[], object], baseline: str, base: Callable[[], object], rounds: int
 ) -> Comparison:
+    """``fn`` and its baseline ``base``, timed interleaved (:func:`_time_interleaved`)."""
     timed = _time_interleaved({case: fn, baseline: base}, rounds)
     return Comparison(case, baseline, timed[case], timed[baseline])
 
@@ -142,12 +143,12 @@ def field_comparisons(rounds: int) -> list[Comparison]:
         # The dense product at 5760 neurons costs milliseconds: fewer rounds.
         dense_rounds = rounds if n <= 1440 else max(3, rounds // 20)
         out.append(
-            _compare(f"field step, N={n}", step, "dense kernel", _field(n, _dense(n)), dense_rounds)
+            compare(f"field step, N={n}", step, "dense kernel", _field(n, _dense(n)), dense_rounds)
         )
         if isinstance(chosen, CirculantInteraction):
             first_row = _dense(n).weights[0]
             wrapped = _field(n, CirculantInteraction(first_row, fast=False))
-            out.append(_compare(f"field step, N={n}", step, "np.fft wrappers", wrapped, rounds))
+            out.append(compare(f"field step, N={n}", step, "np.fft wrappers", wrapped, rounds))
     return out
 
 
@@ -231,28 +232,28 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
     rotation = pose.rotation
     ref = reference
     return [
-        _compare(
+        compare(
             f"arm tick, {n} neurons, {scene.count} obstacles",
             lambda: controller.update(observation, goal, 0, 0.01),
             "reference kinematics",
             reference_tick,
             rounds,
         ),
-        _compare(
+        compare(
             "arm forward kinematics, 1 configuration",
             lambda: forward_kinematics(model, q0),
             "reference",
             lambda: ref.reference_forward_kinematics(model, q0),
             rounds,
         ),
-        _compare(
+        compare(
             f"arm inverse kinematics, {n + 2} poses",
             lambda: inverse_kinematics(model, positions, rotation, angles, branch),
             "reference",
             lambda: ref.reference_inverse_kinematics(model, positions, rotation, angles, branch),
             rounds,
         ),
-        _compare(
+        compare(
             f"arm link clearances, 1 configuration, {scene.count} obstacles",
             lambda: link_clearances(model, pose.points_m, scene),
             "reference",

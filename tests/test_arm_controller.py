@@ -7,10 +7,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
+import nfdrive.control.arm as arm_module
 from nfdrive.control import ArmController, ArmControlParams, ArmMode, ArmOutput
 from nfdrive.errors import ConfigError, DriverOperationError
 from nfdrive.interfaces_arm import ArmGoal, JointCommand
-from nfdrive.kinematics import IIWA14, forward_kinematics
+from nfdrive.kinematics import IIWA14, forward_kinematics, reference
 from nfdrive.sim.arm import FIGURE8, SimArmConfig, SimArmDriver
 
 PERIOD_S = 0.01
@@ -181,3 +182,21 @@ def test_skipping_far_obstacles_changes_nothing(monkeypatch: pytest.MonkeyPatch)
     )
     every = stimuli()
     np.testing.assert_array_equal(np.array(skipping), np.array(every))
+
+
+def test_figure_8_on_the_fast_kinematics_is_the_run_on_the_reference_kinematics(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue 17's kinematics reorder floating-point operations: the fig. 8 run is the same run,
+    tick for tick, with joint targets within 1e-10 rad (the largest difference seen is 7e-15:
+    per-tick rounding that never grows into a different decision; 1e-10 rad moves the flange
+    by 0.1 nm)."""
+    fast = drive(FIGURE8)
+    monkeypatch.setattr(arm_module, "forward_kinematics", reference.reference_forward_kinematics)
+    monkeypatch.setattr(arm_module, "inverse_kinematics", reference.reference_inverse_kinematics)
+    monkeypatch.setattr(arm_module, "link_clearances", reference.reference_link_clearances)
+    before = drive(FIGURE8)
+    assert fast.out.mode is before.out.mode is ArmMode.REACHED
+    assert fast.joints.shape == before.joints.shape  # the same number of ticks
+    np.testing.assert_allclose(fast.joints, before.joints, rtol=0.0, atol=1e-10)
+    np.testing.assert_allclose(fast.clearance, before.clearance, rtol=0.0, atol=1e-10)

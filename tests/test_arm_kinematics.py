@@ -16,8 +16,10 @@ from nfdrive.kinematics import (
     branch_of,
     forward_kinematics,
     inverse_kinematics,
+    link_clearances,
     min_clearance,
     point_segment_distance,
+    reference,
     segment_box_distance,
     segment_segment_distance,
     within_limits,
@@ -192,3 +194,141 @@ def test_clearance_of_the_straight_arm_to_each_kind_of_obstacle() -> None:
     # Vectorised over configurations: one value each.
     many = forward_kinematics(model, np.zeros((5, 7))).points_m
     assert min_clearance(model, many, sphere).shape == (5,)
+
+
+# -- the fast closed forms against the reference (the code before issue 17) --------------------
+
+# The closed forms reorder floating-point operations (the chain's products written out, no
+# Rodrigues matrix): they agree with the reference within a few units in the last place of
+# quantities of order 1 (radians, metres). 1e-12 bounds that with room (the largest difference
+# seen is 9e-15, 40 ulps) and is far below anything a controller or a test tolerates (the
+# round trips above allow 1e-9).
+AGREE = 1e-12
+
+
+def wrapped(angle: np.ndarray) -> np.ndarray:
+    out: np.ndarray = np.angle(np.exp(1j * angle))
+    return out
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.name)
+def test_forward_kinematics_agrees_with_the_reference_one_configuration_as_many(
+    model: ArmModel,
+) -> None:
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-math.pi, math.pi, size=(3000, 7))
+    q[0] = 0.0  # straight up: the shoulder-wrist axis vertical
+    q[1:4, 3] = 0.0  # a straight elbow
+    q[4:7, [1, 3, 5]] = 0.0  # aligned axes
+    fast = forward_kinematics(model, q)
+    ref = reference.reference_forward_kinematics(model, q)
+    np.testing.assert_allclose(fast.position_m, ref.position_m, rtol=0.0, atol=AGREE)
+    np.testing.assert_allclose(fast.rotation, ref.rotation, rtol=0.0, atol=AGREE)
+    np.testing.assert_allclose(fast.points_m, ref.points_m, rtol=0.0, atol=AGREE)
+    # The arm angle is undefined on a vertical shoulder-wrist axis (there both forms follow
+    # the signs of zeros, in which they differ): compared everywhere else.
+    sw = ref.points_m[:, 3] - ref.points_m[:, 1]
+    defined = np.hypot(sw[:, 0], sw[:, 1]) > 1e-9
+    assert (~defined).sum() == 4  # straight up, and the three with q2 = q4 = q6 = 0
+    difference = wrapped(fast.arm_angle_rad - ref.arm_angle_rad)[defined]
+    np.testing.assert_allclose(difference, 0.0, atol=AGREE)
+    # One configuration runs the same closed form on floats: the batch's rows, bit for bit.
+    for i in (0, 1, 5, 100, 2999):
+        one = forward_kinematics(model, q[i])
+        assert one.points_m.shape == (5, 3)
+        assert one.rotation.shape == (3, 3)
+        np.testing.assert_array_equal(one.points_m, fast.points_m[i])
+        np.testing.assert_array_equal(one.rotation, fast.rotation[i])
+        assert float(one.arm_angle_rad) == float(fast.arm_angle_rad[i])
+        np.testing.assert_array_equal(one.position_m, fast.position_m[i])
+
+
+def test_inverse_kinematics_agrees_with_the_reference_on_every_branch() -> None:
+    model = IIWA14
+    rng = np.random.default_rng(6)
+    n = 2000
+    position = rng.uniform([-0.9, -0.9, -0.3], [0.9, 0.9, 1.3], size=(n, 3))
+    rotation = random_rotations(rng, n)
+    psi = rng.uniform(-math.pi, math.pi, n)
+    for branch in all_branches():
+        fast = inverse_kinematics(model, position, rotation, psi, branch)
+        ref = reference.reference_inverse_kinematics(model, position, rotation, psi, branch)
+        np.testing.assert_array_equal(fast.reachable, ref.reachable)
+        np.testing.assert_array_equal(fast.valid, ref.valid)
+        ok = ref.reachable
+        assert ok.sum() > 500
+        np.testing.assert_allclose(wrapped(fast.joints[ok] - ref.joints[ok]), 0.0, atol=AGREE)
+        np.testing.assert_allclose(fast.points_m, ref.points_m, rtol=0.0, atol=AGREE)
+        assert np.isfinite(fast.joints).all()  # meaningless where unreachable, never NaN
+        for i in np.flatnonzero(ok)[:3]:
+            one = inverse_kinematics(model, position[i], rotation[i], float(psi[i]), branch)
+            np.testing.assert_array_equal(one.joints, fast.joints[i])
+            np.testing.assert_array_equal(one.points_m, fast.points_m[i])
+            assert bool(one.valid) == bool(fast.valid[i])
+    # Leading axes broadcast as before: one pose, five arm angles, eight branches.
+    pose_p, pose_r = position[0], rotation[0]
+    fast = inverse_kinematics(model, pose_p, pose_r, psi[:5], all_branches()[:, None, :])
+    ref = reference.reference_inverse_kinematics(
+        model, pose_p, pose_r, psi[:5], all_branches()[:, None, :]
+    )
+    assert fast.joints.shape == ref.joints.shape == (8, 5, 7)
+    assert fast.points_m.shape == (8, 5, 5, 3)
+    np.testing.assert_array_equal(fast.reachable, ref.reachable)
+
+
+def random_obstacles(rng: np.random.Generator, rotated: bool) -> Obstacles:
+    boxes = 4
+    rotations = random_rotations(rng, boxes) if rotated else np.broadcast_to(np.eye(3), (4, 3, 3))
+    capsules = np.c_[rng.uniform(-0.9, 0.9, (4, 6)), rng.uniform(0.0, 0.1, 4)]
+    capsules[0, 3:6] = capsules[0, :3]  # a capsule of zero length: a sphere
+    return Obstacles(
+        spheres=np.c_[rng.uniform(-0.9, 0.9, (5, 3)), rng.uniform(0.0, 0.2, 5)],
+        capsules=capsules,
+        box_centres=rng.uniform(-0.9, 0.9, (boxes, 3)),
+        box_half_extents=rng.uniform(0.01, 0.3, (boxes, 3)),
+        box_rotations=rotations.copy(),
+    )
+
+
+@pytest.mark.parametrize("rotated", [False, True], ids=["axis-aligned", "rotated boxes"])
+def test_link_clearances_agree_with_the_reference_for_every_kind(rotated: bool) -> None:
+    model = IIWA14
+    rng = np.random.default_rng(7)
+    points = forward_kinematics(model, rng.uniform(-2.0, 2.0, (200, 7))).points_m
+    obstacles = random_obstacles(rng, rotated)
+    fast = link_clearances(model, points, obstacles)
+    ref = reference.reference_link_clearances(model, points, obstacles)
+    assert fast.shape == ref.shape == (200, 4, obstacles.count)
+    spheres_and_capsules = obstacles.spheres.shape[0] + obstacles.capsules.shape[0]
+    # Spheres and capsules: the same operations in the same order, bit for bit.
+    np.testing.assert_array_equal(fast[..., :spheres_and_capsules], ref[..., :spheres_and_capsules])
+    # Boxes: the minimum of the same convex function over each piece's stationary point
+    # instead of those and the knots, which are redundant; equal but for rounding.
+    np.testing.assert_allclose(fast, ref, rtol=0.0, atol=AGREE)
+    one = link_clearances(model, points[3], obstacles)
+    np.testing.assert_array_equal(one, fast[3])
+    keep = np.arange(obstacles.count) % 3 == 1
+    chosen = obstacles.select(keep)
+    assert chosen is obstacles.select(keep.copy())  # derived once per mask
+    np.testing.assert_array_equal(link_clearances(model, points, chosen), fast[..., keep])
+    assert link_clearances(model, points, Obstacles.make()).shape == (200, 4, 0)
+
+
+def test_degenerate_segments_agree_with_the_reference() -> None:
+    rng = np.random.default_rng(8)
+    p0, p1, q0, q1 = rng.normal(size=(4, 300, 3))
+    p1[:50] = p0[:50]  # points against segments
+    q1[25:75] = q0[25:75]  # segments against points, and points against points
+    q1[100:150] = q0[100:150] + 2.0 * (p1[100:150] - p0[100:150])  # parallel
+    got = segment_segment_distance(p0, p1, q0, q1)
+    np.testing.assert_array_equal(got, reference._segment_segment_distance(p0, p1, q0, q1))
+    np.testing.assert_array_equal(
+        point_segment_distance(q0, p0, p1), reference._point_segment_distance(q0, p0, p1)
+    )
+    centre, half = rng.normal(size=(300, 3)) * 0.3, rng.uniform(0.1, 0.5, (300, 3))
+    np.testing.assert_allclose(
+        segment_box_distance(p0, p1, centre, half, np.eye(3)),
+        reference._segment_box_distance(p0, p1, centre, half, np.eye(3)),
+        rtol=0.0,
+        atol=AGREE,
+    )

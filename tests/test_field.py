@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,7 @@ from nfdrive.field import (
     speed_factor,
     target_stimulus,
 )
+from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS, MEASURED_APPLY_US
 
 N = 180
 DT = 0.02
@@ -120,12 +123,13 @@ def test_peak_height_and_speed_fall_as_the_peak_is_pushed_off_target() -> None:
     assert speeds[0] > speeds[1] > speeds[2] > 0.0
 
 
+@pytest.mark.parametrize("gufuncs", [True, False], ids=["gufuncs", "np.fft"])
 @pytest.mark.parametrize("n", [16, 90, 360, 1440])
-def test_fft_interaction_equals_the_dense_kernel(n: int) -> None:
+def test_fft_interaction_equals_the_dense_kernel(n: int, gufuncs: bool) -> None:
     params = DEFAULT_FIELD.kernel
     dense = codebook_interaction(circle_codebook(n), params, 2.0 * np.pi / n)
     first_row = dense.weights[0]
-    fast = CirculantInteraction(first_row)
+    fast = CirculantInteraction(first_row, fast=gufuncs)
     output = np.random.default_rng(n).random(n)
     np.testing.assert_allclose(fast.apply(output), dense.apply(output), atol=1e-10)
     chosen = circle_interaction(n, params)
@@ -182,3 +186,56 @@ def test_target_stimulus_range_and_the_target_itself() -> None:
     assert stimulus.min() == pytest.approx(0.0, abs=1e-3)
     at_target = target_stimulus(circle_codebook(8), np.zeros(2), 3.0)
     np.testing.assert_allclose(at_target, 1.5)
+
+
+# -- the fast step against the paths it replaces --------------------------------------------
+
+
+def stepped(field: NeuralField, stimuli: list[np.ndarray], steps: int) -> np.ndarray:
+    for k in range(steps):
+        field.step(stimuli[k * len(stimuli) // steps], DT)
+    return field.activation.copy()
+
+
+@pytest.mark.parametrize("n", [256, 360, 361, 1440, 5760])
+def test_the_fft_through_numpys_gufuncs_steps_exactly_as_np_fft(n: int) -> None:
+    """Where numpy has them (numpy >= 2) the transforms skip np.fft's Python wrappers; the
+    activations on the same inputs are the same to the last bit as through np.fft, the path
+    kept as the fallback for other numpy versions."""
+    chosen = circle_interaction(n, DEFAULT_FIELD.kernel)
+    row = codebook_interaction(circle_codebook(n), DEFAULT_FIELD.kernel, 2.0 * np.pi / n).weights[0]
+    fast = CirculantInteraction(row)
+    wrapped = CirculantInteraction(row, fast=False)
+    assert not wrapped.uses_gufuncs
+    assert fast.uses_gufuncs == (importlib.util.find_spec("numpy.fft._pocketfft_umath") is not None)
+    assert isinstance(chosen, CirculantInteraction)
+    stimuli = [target_at(40.0, n), np.maximum(target_at(10.0, n), 0.95 * target_at(190.0, n))]
+    a = stepped(NeuralField(DEFAULT_FIELD, fast, n), stimuli, 120)
+    b = stepped(NeuralField(DEFAULT_FIELD, wrapped, n), stimuli, 120)
+    np.testing.assert_array_equal(a, b)
+    assert select(a).peak > 0.0  # a real peak formed: the comparison is not of resting fields
+
+
+def test_the_sigmoid_output_is_the_clipped_logistic_to_the_last_bit() -> None:
+    """The output function clips exp's argument at 60 only: below -60, 1 + exp(x) is 1.0
+    whether clipped or not, so it equals the logistic with both clips of before."""
+    u = np.concatenate(
+        [np.linspace(-30.0, 30.0, 20001), [-np.inf, np.inf, -15.0, 15.0, -14.999, 1e-300]]
+    )
+    field = NeuralField(DEFAULT_FIELD, circle_interaction(u.size, DEFAULT_FIELD.kernel), u.size)
+    field.activation[:] = u
+    beta = DEFAULT_FIELD.output_beta
+    expected = 1.0 / (1.0 + np.exp(np.clip(-beta * u, -60.0, 60.0)))
+    np.testing.assert_array_equal(field.output(), expected)
+
+
+def test_dense_below_the_measured_crossover_fft_from_it() -> None:
+    table = MEASURED_APPLY_US
+    below = [n for n in table if n < CIRCULANT_MIN_NEURONS]
+    # The table's crossover: the FFT is the cheaper one from there on, not just below it.
+    assert all(table[n][1] < table[n][0] for n in table if n >= CIRCULANT_MIN_NEURONS)
+    assert table[max(below)][0] <= table[max(below)][1]
+    for n in (16, 90, 180, CIRCULANT_MIN_NEURONS - 1):
+        assert isinstance(circle_interaction(n, DEFAULT_FIELD.kernel), DenseInteraction)
+    for n in (CIRCULANT_MIN_NEURONS, 360, 5760):
+        assert isinstance(circle_interaction(n, DEFAULT_FIELD.kernel), CirculantInteraction)

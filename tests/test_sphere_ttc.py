@@ -59,6 +59,23 @@ def test_time_to_contact_matches_hand_computed_cases() -> None:
     np.testing.assert_allclose(t, [[5.0, math.inf], [math.inf, 1.0]])
 
 
+def test_time_to_contact_is_never_for_an_infinite_closing_and_keeps_nan() -> None:
+    inf, nan = math.inf, math.nan
+    d0 = np.array([1.0, 1.0, inf, nan, -inf, 0.5, 0.5])
+    d_step = np.array([-inf, inf, 0.5, 0.5, 0.0, 0.5, 0.25])
+    t = time_to_contact(d0, d_step, 0.1)
+    # Closing by an infinite amount or not at all: never. A NaN distance: NaN, as before.
+    assert t[0] == math.inf  # moves away infinitely
+    assert t[1] == math.inf  # approaches by an infinite amount
+    assert t[2] == math.inf
+    assert math.isnan(t[3])
+    assert t[4] == math.inf
+    assert t[5] == math.inf
+    assert t[6] == pytest.approx(0.5 * 0.1 / 0.25)
+    out = np.empty(7)
+    assert time_to_contact(d0, d_step, 0.1, out=out) is out
+
+
 def test_in_contact_only_moving_away_is_free() -> None:
     t = time_to_contact(-0.01, np.array([-0.02, -0.01, 0.0]), 0.1)
     assert t[0] == 0.0
