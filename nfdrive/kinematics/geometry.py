@@ -40,6 +40,8 @@ class _Layout:
     #: The capsules' axes ``(3, C)`` and ``(C,)`` radii.
     capsule_axes: _Segments
     capsule_radii: FloatArray
+    #: Every obstacle's radius in the order spheres, capsules, boxes (0 for a box).
+    radii: FloatArray
     #: ``(3, B)`` centres and half extents.
     box_centres: FloatArray
     box_half: FloatArray
@@ -176,6 +178,9 @@ class Obstacles:
                     np.ascontiguousarray(self.capsules[:, 3:6].T),
                 ),
                 capsule_radii=self.capsules[:, 6].copy(),
+                radii=np.concatenate(
+                    [self.spheres[:, 3], self.capsules[:, 6], np.zeros(self.box_centres.shape[0])]
+                ),
                 box_centres=np.ascontiguousarray(self.box_centres.T),
                 box_half=np.ascontiguousarray(self.box_half_extents.T),
                 box_rt=None if axis_aligned else np.ascontiguousarray(rotations.transpose(2, 1, 0)),
@@ -407,9 +412,13 @@ def link_clearances(model: ArmModel, points_m: FloatArray, obstacles: Obstacles)
     # np.moveaxis is, without its argument handling).
     points = np.ascontiguousarray(given.transpose(ndim - 1, *range(ndim - 1))[:, None])
     a, b = points[..., :-1], points[..., 1:]
-    radii = model.capsule_radii_m
-    parts = [core - radius - radii for core, radius in _kinds(a, b, obstacles)]
-    per_pair = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
+    kinds = _kinds(a, b, obstacles)
+    if len(kinds) == 1:
+        core, radius = kinds[0]
+    else:
+        core = np.concatenate([k[0] for k in kinds], axis=0)
+        radius = obstacles._layout().radii.reshape(-1, *(1,) * (core.ndim - 1))
+    per_pair = core - radius - model.capsule_radii_m
     return per_pair.transpose(*range(1, ndim), 0)
 
 
