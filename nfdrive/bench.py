@@ -282,8 +282,9 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     arm_rows = arm_comparisons(max(10, rounds // 8))
     table = kernel_table(rounds)
     results: dict[str, dict[str, float]] = {}
-    for row in field_rows:
-        results.setdefault(row.case, row.case_us)
+    for row in field_rows:  # a case timed against two baselines: the longer of its runs
+        if row.case not in results or row.case_us["calls"] > results[row.case]["calls"]:
+            results[row.case] = row.case_us
 
     config = load_config(None)
     controller = PlanarController(config.controller, config.robot)

@@ -1,0 +1,42 @@
+"""``nfdrive bench``'s side-by-side cases: every hot path beside its baseline, no timing claims."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import nfdrive.control.arm as arm_module
+from nfdrive import bench
+from nfdrive.kinematics import reference
+
+
+def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
+    rows = bench.field_comparisons(rounds=2) + bench.arm_comparisons(rounds=2)
+    pairs = {(row.case, row.baseline) for row in rows}
+    assert ("field step, N=360", "dense kernel") in pairs
+    assert ("field step, N=360", "np.fft wrappers") in pairs
+    assert ("field step, N=5760", "dense kernel") in pairs
+    assert ("arm tick, 114 neurons, 10 obstacles", "reference kinematics") in pairs
+    assert ("arm forward kinematics, 1 configuration", "reference") in pairs
+    for row in rows:
+        assert row.case_us["calls"] == row.baseline_us["calls"] > 0
+        assert math.isfinite(row.ratio)
+        assert row.ratio > 0.0
+
+
+def test_the_reference_kinematics_are_swapped_in_only_inside() -> None:
+    fast = arm_module.forward_kinematics
+    with bench.reference_kinematics():
+        assert arm_module.forward_kinematics is reference.reference_forward_kinematics
+        assert arm_module.link_clearances is reference.reference_link_clearances
+    assert arm_module.forward_kinematics is fast
+    with pytest.raises(RuntimeError), bench.reference_kinematics():
+        raise RuntimeError("a failing case")
+    assert arm_module.forward_kinematics is fast
+
+
+def test_the_kernel_table_has_both_costs_for_every_size() -> None:
+    table = bench.kernel_table(rounds=2)
+    assert set(table) == {64, 90, 128, 180, 256, 360, 512}
+    assert all(dense > 0.0 and fft > 0.0 for dense, fft in table.values())
