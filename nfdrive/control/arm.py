@@ -438,12 +438,16 @@ class ArmController:
         within ``influence_m`` are kept too, for the arm angle's clearance gradient.
         """
         n = self.params.neurons
-        moved = _lengths(candidates.points_m - points0)  # (K, 5)
-        moved *= candidates.valid[:, None]
-        link_moved = np.maximum(moved[:, :-1], moved[:, 1:])  # (K, 4)
+        step = candidates.points_m - points0
+        moved2 = np.add.reduce(step * step, axis=-1)  # (K, 5) squared motions of the points
+        moved2 *= candidates.valid[:, None]
+        # The largest motion of each point over the position steps and over the arm-angle
+        # steps, then of each link's end points: the maxima first, the roots of 2 x 5 values
+        # after (the same numbers, as the root is monotonic).
+        most = np.sqrt(np.array([moved2[:n].max(axis=0), moved2[n:].max(axis=0)]))  # (2, 5)
+        link_moved = np.maximum(most[:, :-1], most[:, 1:])  # (2, 4)
         reach = np.maximum(
-            link_moved[:n].max(axis=0) * (t_target / dt_virtual),
-            link_moved[n:].max(axis=0) * (t_target / dt_arm),
+            link_moved[0] * (t_target / dt_virtual), link_moved[1] * (t_target / dt_arm)
         )
         keep: BoolArray = np.logical_or.reduce(pairs0 < reach[:, None], axis=0)
         keep |= pairs0.min(axis=0, initial=np.inf) < self.params.influence_m
