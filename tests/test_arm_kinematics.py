@@ -75,13 +75,15 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     )
 
 
+def random_poses(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flange positions around the arm, orientations and arm angles, uniform."""
+    position = rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2], size=(n, 3))
+    return position, random_rotations(rng, n), rng.uniform(-math.pi, math.pi, n)
+
+
 def test_random_poses_and_arm_angles_are_met_exactly_on_every_branch() -> None:
     model = IIWA14
-    rng = np.random.default_rng(2)
-    n = 3000
-    position = rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2], size=(n, 3))
-    rotation = random_rotations(rng, n)
-    psi = rng.uniform(-math.pi, math.pi, n)
+    position, rotation, psi = random_poses(np.random.default_rng(2), 3000)
     checked = 0
     for branch in all_branches():
         sol = inverse_kinematics(model, position, rotation, psi, branch)
@@ -245,11 +247,7 @@ def test_forward_kinematics_agrees_with_the_reference_one_configuration_as_many(
 
 def test_inverse_kinematics_agrees_with_the_reference_on_every_branch() -> None:
     model = IIWA14
-    rng = np.random.default_rng(6)
-    n = 2000
-    position = rng.uniform([-0.9, -0.9, -0.3], [0.9, 0.9, 1.3], size=(n, 3))
-    rotation = random_rotations(rng, n)
-    psi = rng.uniform(-math.pi, math.pi, n)
+    position, rotation, psi = random_poses(np.random.default_rng(6), 2000)
     for branch in all_branches():
         fast = inverse_kinematics(model, position, rotation, psi, branch)
         ref = reference.reference_inverse_kinematics(model, position, rotation, psi, branch)

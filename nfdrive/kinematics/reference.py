@@ -127,11 +127,8 @@ def reference_inverse_kinematics(
     arm_angle_rad: FloatArray | float,
     branch: IntArray | tuple[int, int, int],
 ) -> IKSolution:
-    """Joints for flange poses, arm angles and branches (signs of q2, q4, q6).
-
-    Shapes: ``position_m (..., 3)``, ``rotation (..., 3, 3)``, ``arm_angle_rad (...)``,
-    ``branch (..., 3)``; leading axes broadcast.
-    """
+    """:func:`nfdrive.kinematics.inverse_kinematics` as it was: Rodrigues' turn times the
+    reference frame, then the ZYZ angles of both spherical joints."""
     p = np.asarray(position_m, dtype=np.float64)
     r = np.asarray(rotation, dtype=np.float64)
     psi = np.asarray(arm_angle_rad, dtype=np.float64)
@@ -180,12 +177,7 @@ def _point_segment_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> Floa
 def _segment_segment_distance(
     p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray
 ) -> FloatArray:
-    """Distance between segments ``p0-p1`` and ``q0-q1`` (broadcast over leading axes).
-
-    The minimum of ``|p0 + s u - q0 - t v|`` over the unit square: the unconstrained optimum
-    for ``s`` clamped, ``t`` from it, and ``s`` again when ``t`` had to be clamped; degenerate
-    (point) segments and parallel ones fall out of the guarded divisions.
-    """
+    """:func:`nfdrive.kinematics.segment_segment_distance` as it was."""
     u = p1 - p0
     v = q1 - q0
     w = p0 - q0
@@ -215,13 +207,8 @@ def _segment_segment_distance(
 def _segment_box_distance(
     a: FloatArray, b: FloatArray, centre: FloatArray, half: FloatArray, rotation: FloatArray
 ) -> FloatArray:
-    """Distance from segments ``a-b`` ``(..., 3)`` to solid boxes (0 when they meet).
-
-    In the box frame the squared distance of ``a + t (b - a)`` to the box is convex and
-    piecewise quadratic in ``t``, with pieces bounded where a coordinate crosses a face plane
-    (at most six breakpoints). Its minimum is at a breakpoint, an end, or the stationary point
-    of one piece: all of them are evaluated at once, no iteration.
-    """
+    """:func:`nfdrive.kinematics.segment_box_distance` as it was: the 15 candidate points
+    of every segment, coordinate-major, with einsum for the box frame."""
     rt = np.swapaxes(rotation, -1, -2)
     la_full = np.einsum("...ij,...j->...i", rt, a - centre)
     lead = la_full.shape[:-1]
