@@ -26,14 +26,16 @@ def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
 
 
 def test_the_reference_kinematics_are_swapped_in_only_inside() -> None:
-    fast = arm_module.forward_kinematics
+    names = vars(arm_module)  # the controller module's globals, which it calls
+    fast = names["forward_kinematics"]
     with bench.reference_kinematics():
-        assert arm_module.forward_kinematics is reference.reference_forward_kinematics
-        assert arm_module.link_clearances is reference.reference_link_clearances
-    assert arm_module.forward_kinematics is fast
+        assert names["forward_kinematics"] is reference.reference_forward_kinematics
+        assert names["inverse_kinematics"] is reference.reference_inverse_kinematics
+        assert names["link_clearances"] is reference.reference_link_clearances
+    assert names["forward_kinematics"] is fast
     with pytest.raises(RuntimeError), bench.reference_kinematics():
         raise RuntimeError("a failing case")
-    assert arm_module.forward_kinematics is fast
+    assert names["forward_kinematics"] is fast
 
 
 def test_the_kernel_table_has_both_costs_for_every_size() -> None:
