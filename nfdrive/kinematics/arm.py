@@ -190,14 +190,15 @@ def _components(values: FloatArray, core: int) -> list[Any]:
 
 
 def _stack(components: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
-    """``(*lead, len(components))``: the inverse of :func:`_components`."""
+    """``(*lead, len(components))``, a new array: the inverse of :func:`_components`."""
     if not lead:
         return np.array(components, dtype=np.float64)
     if all(isinstance(c, np.ndarray) and c.shape == lead for c in components):
         stacked = np.array(components)
-        return stacked.transpose(*range(1, stacked.ndim), 0)
+        return np.ascontiguousarray(stacked.transpose(*range(1, stacked.ndim), 0))
     stacked = np.stack(np.broadcast_arrays(*components), axis=-1)
-    return np.broadcast_to(stacked, (*lead, len(components)))
+    shape = (*lead, len(components))
+    return stacked if stacked.shape == shape else np.broadcast_to(stacked, shape).copy()
 
 
 def _link_points(model: ArmModel, points: Sequence[Any], lead: tuple[int, ...]) -> FloatArray:
@@ -298,7 +299,7 @@ def forward_kinematics(model: ArmModel, joints: FloatArray) -> ArmPose:
     rotation, points, psi = _forward(f, model, _components(np.cos(q), 1), _components(np.sin(q), 1))
     out = _link_points(model, points, lead)
     return ArmPose(
-        out[..., 4, :], _stack(rotation, lead).reshape(*lead, 3, 3), np.asarray(psi), out
+        out[..., 4, :].copy(), _stack(rotation, lead).reshape(*lead, 3, 3), np.asarray(psi), out
     )
 
 
