@@ -126,9 +126,9 @@ class CirculantInteraction:
             np.multiply(spectrum, self._kernel_hat, out=spectrum)
             inverse(spectrum, self._inverse_scale, out=out)
             return out
-        np.fft.rfft(output, out=spectrum)
-        np.multiply(spectrum, self._kernel_hat, out=spectrum)
-        return np.fft.irfft(spectrum, n=self.n, out=out)
+        # np.fft's own arrays: its out= arguments are numpy >= 2 only.
+        np.multiply(np.fft.rfft(output), self._kernel_hat, out=spectrum)
+        return np.fft.irfft(spectrum, n=self.n)
 
 
 #: Median cost of one kernel application, us, measured on this project's machine (2-core AMD
