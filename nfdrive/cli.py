@@ -23,7 +23,7 @@ from nfdrive import __version__
 from nfdrive.drivers import load_driver
 from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError, LogError
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.config import (

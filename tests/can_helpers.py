@@ -34,7 +34,7 @@ import pytest
 
 from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
 from nfdrive.interfaces import RobotSpec
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.config import Config, load_config
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.can_devices import EmulatedBase

@@ -26,7 +26,7 @@ from typing import Any
 from nfdrive.drivers import Driver
 from nfdrive.drivers.mavlink import MavlinkDriver
 from nfdrive.drivers.ranges import RangeComposedDriver
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import Config, load_config, with_driver_options
 from nfdrive.runtime.service import RunResult, Service, create_driver

@@ -18,13 +18,15 @@ from nfdrive.analysis import (
     Summary,
     analyze,
 )
-from nfdrive.analysis.arm_figures import polar_projection
+from nfdrive.analysis.arm.figures import polar_projection
 from nfdrive.cli import main
-from nfdrive.io.arm_records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.log import ArmLayout
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.synthetic import BLOCKED_REASON, synthetic_arm_header, synthetic_arm_ticks
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.records import EventRecord
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
-from nfdrive.io.synthetic_arm import BLOCKED_REASON, synthetic_arm_header, synthetic_arm_ticks
+from nfdrive.io.messages import EventRecord
+from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 TICKS = 120
 BLOCKED = range(30, 40)
@@ -32,7 +34,9 @@ _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _write(path: Path, header: ArmRunHeader, ticks: list[ArmTickRecord]) -> None:
-    with McapRecorder(path, header, block_when_full=True, chunk_size=16 * 1024) as recorder:
+    with McapRecorder(
+        path, ArmLayout(header), block_when_full=True, chunk_size=16 * 1024
+    ) as recorder:
         for tick in ticks:
             recorder.record(tick)
         recorder.event(EventRecord(ticks[BLOCKED.start].stamp_ns, "blocked", BLOCKED_REASON))
@@ -125,7 +129,7 @@ def test_cli_analyzes_arm_and_planar_logs(
 
     planar = tmp_path / "planar.mcap"
     header = synthetic_header()
-    with McapRecorder(planar, header, block_when_full=True) as recorder:
+    with McapRecorder(planar, PlanarLayout(header), block_when_full=True) as recorder:
         for tick in synthetic_ticks(header, 50):
             recorder.record(tick)
     assert isinstance(analyze(planar, tmp_path / "planar"), Summary)

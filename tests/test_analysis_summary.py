@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nfdrive.analysis import FIGURE_FILES, SUMMARY_FILE, analyze
+from nfdrive.analysis import FIGURE_FILES, SUMMARY_FILE, Summary, analyze
 from nfdrive.interfaces import Pose2D, RangeScan
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.records import Mode, TickRecord
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.planar.records import TickRecord
+from nfdrive.io.planar.schemas import Mode
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 PERIOD_NS = 10_000_000
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -52,7 +54,9 @@ def _known_run() -> list[TickRecord]:
 
 def _write(path: Path) -> None:
     header = synthetic_header()
-    with McapRecorder(path, header, block_when_full=True, chunk_size=32 * 1024) as recorder:
+    with McapRecorder(
+        path, PlanarLayout(header), block_when_full=True, chunk_size=32 * 1024
+    ) as recorder:
         for tick in _known_run():
             recorder.record(tick)
 
@@ -63,6 +67,7 @@ def test_analyze_writes_figures_and_a_correct_summary(tmp_path: Path) -> None:
     out = tmp_path / "analysis"
 
     summary = analyze(log, out)
+    assert isinstance(summary, Summary)
 
     for name in FIGURE_FILES:
         assert (out / name).read_bytes()[:8] == PNG_MAGIC
@@ -95,6 +100,7 @@ def test_analyze_works_on_a_recovered_log(tmp_path: Path) -> None:
 
     summary = analyze(cut, tmp_path / "analysis")
 
+    assert isinstance(summary, Summary)
     assert summary.recovered
     assert 0 < summary.ticks < 200
     assert json.loads((tmp_path / "analysis" / SUMMARY_FILE).read_text())["recovered"] is True

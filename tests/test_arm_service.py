@@ -10,6 +10,7 @@ import pytest
 
 from nfdrive.cli import main
 from nfdrive.interfaces_arm import ArmObservation
+from nfdrive.io.arm.log import ArmLogData
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import VirtualClock
 from nfdrive.runtime.config import ArmConfig, load_any_config
@@ -88,11 +89,11 @@ def test_bad_arm_configs_name_the_key(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_arm_log_reads_back_and_draws_the_papers_figures(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from nfdrive.io.arm_read import read_arm_log
+    from nfdrive.io.mcap_read import read_log
 
     log = tmp_path / "fig8.mcap"
     assert main(["sim", str(FIG8), "--log", str(log)]) == 0
-    data = read_arm_log(log)
+    data = read_log(log, ArmLogData)
     assert not data.recovered
     assert list(data.tick) == list(range(data.ticks))
     assert data.ticks > 100

@@ -30,7 +30,7 @@ from nfdrive.drivers.can import CanArmConfig, CanArmDriver
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import FloatArray
 from nfdrive.interfaces_arm import JointCommand
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.kinematics import forward_kinematics
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock

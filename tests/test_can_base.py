@@ -13,7 +13,7 @@ import math
 import pytest
 
 from nfdrive.drivers import DriverState
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Outcome, Service
 from nfdrive.sim.can_devices import BaseTruth

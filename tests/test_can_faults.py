@@ -22,7 +22,7 @@ from nfdrive.drivers.can import CanBaseDriver
 from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import VelocityCommand
-from nfdrive.io.records import EventRecord
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import RunResult, Service
 

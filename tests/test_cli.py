@@ -15,6 +15,7 @@ import pytest
 
 from nfdrive.cli import main
 from nfdrive.io.mcap_read import read_log
+from nfdrive.io.planar.log import LogData
 from nfdrive.runtime.config import load_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -87,7 +88,7 @@ def test_log_reads_back_tick_for_tick(capsys: pytest.CaptureFixture[str], tmp_pa
         capsys, str(INDOOR), "--arena", str(ARENAS / "gap.toml"), "--log", str(log)
     )
     assert code == 0
-    data = read_log(log)
+    data = read_log(log, LogData)
     assert not data.recovered
     # Every control tick, plus the stop command sent at shutdown when the robot still moved.
     assert data.ticks in (int(summary["ticks"]) + 1, int(summary["ticks"]) + 2)  # type: ignore[call-overload]
@@ -234,7 +235,7 @@ def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -
     assert proc.returncode == 0, err
     assert "SIGTERM" in err
     assert "interrupted" in out
-    data = read_log(log)
+    data = read_log(log, LogData)
     assert not data.recovered  # closed cleanly
     assert data.ticks > 10
     assert data.linear_mps[-1] == 0.0
@@ -263,13 +264,13 @@ def test_daemon_killed_with_sigkill_leaves_a_log_that_still_reads(tmp_path: Path
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
-    data = read_log(log)
+    data = read_log(log, LogData)
     assert data.recovered
     assert data.ticks > 50
     assert list(data.tick) == list(range(data.ticks))
     fixed = tmp_path / "fixed.mcap"
     assert main(["log", "recover", str(log), str(fixed)]) == 0
-    again = read_log(fixed)
+    again = read_log(fixed, LogData)
     assert not again.recovered
     assert again.ticks == data.ticks
     assert main(["analyze", str(log), "--out", str(tmp_path / "figs")]) == 0

@@ -22,8 +22,8 @@ import zenoh
 from nfdrive.client import DaemonUnreachableError, Robot
 from nfdrive.errors import DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import PlanarObservation
-from nfdrive.io.records import EventRecord
-from nfdrive.io.schemas import Lifecycle, Mode
+from nfdrive.io.messages import EventRecord, Lifecycle
+from nfdrive.io.planar.schemas import Mode
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.commands import CommandDesk, Workspace
 from nfdrive.runtime.config import load_config

@@ -11,6 +11,7 @@ import pytest
 
 from nfdrive.client import DaemonUnreachableError, Fleet, Robot
 from nfdrive.io.mcap_read import read_log
+from nfdrive.io.planar.log import LogData
 
 from .daemon_helpers import (
     PASSWORDS,
@@ -100,7 +101,7 @@ def test_robot_keeps_driving_while_the_router_is_down(tmp_path: Path) -> None:
             robot.close()
     # The robot drove on while nobody could see it: the log has every tick.
     assert after["tick"] > before["tick"] + 100
-    data = read_log(log)
+    data = read_log(log, LogData)
     assert list(data.tick) == list(range(data.ticks))
     outage = (data.stamp_ns > before["stamp_ns"]) & (data.stamp_ns < after["stamp_ns"])
     assert data.ticks > 0

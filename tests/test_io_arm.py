@@ -3,6 +3,7 @@ cut off by a killed writer is read and recovered."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 from pathlib import Path
@@ -15,39 +16,35 @@ from mcap.reader import make_reader
 
 from nfdrive.control.arm import ArmMode
 from nfdrive.errors import LogError
-from nfdrive.io.arm_read import ArmLogData, read_any_log, read_arm_log
-from nfdrive.io.arm_records import (
-    ArmRunHeader,
-    ArmTickRecord,
-    quaternion_from_rotation,
-    rotation_from_quaternion,
-)
-from nfdrive.io.arm_schemas import ARM_CHANNELS
-from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.mcap_read import LogData, read_log, recover_log
-from nfdrive.io.records import EventRecord
-from nfdrive.io.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, ArmLogMode, ArmTopic
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
-from nfdrive.io.synthetic_arm import (
+from nfdrive.io.arm.log import ArmLayout, ArmLogData
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
+from nfdrive.io.arm.synthetic import (
     BLOCKED_REASON,
     SYNTHETIC_END_RAD,
     synthetic_arm_header,
     synthetic_arm_ticks,
 )
+from nfdrive.io.foxglove import quaternion_from_rotation, rotation_from_quaternion
+from nfdrive.io.mcap_log import McapRecorder
+from nfdrive.io.mcap_read import read_log, recover_log
+from nfdrive.io.messages import MESSAGE_ENCODING, SCHEMA_ENCODING, EventRecord
+from nfdrive.io.planar.log import LogData, PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 from nfdrive.kinematics.arm import forward_kinematics
 
 TICKS = 150
 
 
 def _write(path: Path, header: ArmRunHeader, ticks: list[ArmTickRecord], **kwargs: Any) -> None:
-    with McapRecorder(path, header, block_when_full=True, **kwargs) as recorder:
+    with McapRecorder(path, ArmLayout(header), block_when_full=True, **kwargs) as recorder:
         for tick in ticks:
             recorder.record(tick)
         recorder.event(EventRecord(ticks[-1].stamp_ns, "outcome_reached", "goal reached"))
 
 
 def _assert_same_tick(read: ArmTickRecord, written: ArmTickRecord) -> None:
-    for name in ArmTickRecord.__slots__:
+    for name in [f.name for f in dataclasses.fields(ArmTickRecord)]:
         got, want = getattr(read, name), getattr(written, name)
         if isinstance(want, np.ndarray):
             # The rotation goes through a quaternion; everything else is exact.
@@ -75,7 +72,7 @@ def test_arm_log_reads_back_tick_for_tick(
     path = tmp_path / "arm.mcap"
     _write(path, header, ticks)
 
-    data = read_arm_log(path)
+    data = read_log(path, ArmLogData)
 
     assert not data.recovered
     assert data.ticks == TICKS
@@ -112,16 +109,16 @@ def test_read_any_log_tells_arm_and_planar_logs_apart(
     arm_path, planar_path = tmp_path / "arm.mcap", tmp_path / "planar.mcap"
     _write(arm_path, header, ticks[:10])
     planar_header = synthetic_header()
-    with McapRecorder(planar_path, planar_header, block_when_full=True) as recorder:
+    with McapRecorder(planar_path, PlanarLayout(planar_header), block_when_full=True) as recorder:
         for tick in synthetic_ticks(planar_header, 10):
             recorder.record(tick)
 
-    assert isinstance(read_any_log(arm_path), ArmLogData)
-    assert isinstance(read_any_log(planar_path), LogData)
+    assert isinstance(read_log(arm_path), ArmLogData)
+    assert isinstance(read_log(planar_path), LogData)
     with pytest.raises(LogError, match="no readable nfdrive arm run header"):
-        read_arm_log(planar_path)
+        read_log(planar_path, ArmLogData)
     with pytest.raises(LogError, match="no readable nfdrive run header"):
-        read_log(arm_path)
+        read_log(arm_path, LogData)
 
 
 def test_a_record_of_the_other_kind_is_refused(
@@ -129,20 +126,25 @@ def test_a_record_of_the_other_kind_is_refused(
 ) -> None:
     planar_header = synthetic_header()
     planar_tick = next(synthetic_ticks(planar_header, 1))
-    with McapRecorder(tmp_path / "arm.mcap", header, block_when_full=True) as recorder:
+    with McapRecorder(tmp_path / "arm.mcap", ArmLayout(header), block_when_full=True) as recorder:
         with pytest.raises(TypeError, match="records ArmTickRecord, not TickRecord"):
             recorder.record(planar_tick)
         recorder.record(ticks[0])
-    planar = McapRecorder(tmp_path / "planar.mcap", planar_header, block_when_full=True)
+    planar = McapRecorder(
+        tmp_path / "planar.mcap", PlanarLayout(planar_header), block_when_full=True
+    )
     with planar, pytest.raises(TypeError, match="records TickRecord, not ArmTickRecord"):
         planar.record(ticks[0])
-    assert read_arm_log(tmp_path / "arm.mcap").ticks == 1
+    assert read_log(tmp_path / "arm.mcap", ArmLogData).ticks == 1
 
 
 def test_controller_modes_are_accepted_and_unknown_modes_refused(
     ticks: list[ArmTickRecord],
 ) -> None:
-    fields = {name: getattr(ticks[0], name) for name in ArmTickRecord.__slots__}
+    fields = {
+        name: getattr(ticks[0], name)
+        for name in [f.name for f in dataclasses.fields(ArmTickRecord)]
+    }
     converted = ArmTickRecord(**{**fields, "mode": ArmMode.NO_SOLUTION})
     assert converted.mode is ArmLogMode.NO_SOLUTION
     assert ArmTickRecord(**{**fields, "mode": "estop"}).mode is ArmLogMode.ESTOP
@@ -274,7 +276,7 @@ def test_killed_arm_log_is_read_up_to_the_damage_and_recovered(
     with killed.open("r+b") as stream:
         stream.truncate(int(full.stat().st_size * 0.6))
 
-    data = read_arm_log(killed)
+    data = read_log(killed, ArmLogData)
 
     assert data.recovered
     assert 0 < data.ticks < TICKS
@@ -288,7 +290,7 @@ def test_killed_arm_log_is_read_up_to_the_damage_and_recovered(
     assert report.damaged_end
     assert report.messages_per_topic["/nfdrive/arm/run"] == 1
     assert report.messages_per_topic["/nfdrive/arm/field"] >= data.ticks
-    again = read_arm_log(fixed)
+    again = read_log(fixed, ArmLogData)
     assert not again.recovered
     assert again.ticks == data.ticks
     for index in range(again.ticks):

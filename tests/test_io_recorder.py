@@ -15,7 +15,8 @@ from nfdrive.errors import LogError
 from nfdrive.io.benchmark import benchmark_recorder
 from nfdrive.io.mcap_log import DROPPED_EVENT_KIND, McapRecorder
 from nfdrive.io.mcap_read import read_log
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.io.planar.log import LogData, PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 
 class GatedFile(io.FileIO):
@@ -50,7 +51,7 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
     path = tmp_path / "stalled.mcap"
     stream = GatedFile(path)
     recorder = McapRecorder(
-        path, header, block_when_full=False, queue_size=4, chunk_size=1, stream=stream
+        path, PlanarLayout(header), block_when_full=False, queue_size=4, chunk_size=1, stream=stream
     )
     stream.gate.clear()
     slowest_s = 0.0
@@ -65,7 +66,7 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
     # The writer holds at most one tick while stalled, the queue four: the rest is dropped.
     assert dropped >= len(ticks) - 4 - 1
     assert slowest_s < 0.1  # generous: a blocking put would wait for the gate forever
-    log = read_log(path)
+    log = read_log(path, LogData)
     assert log.ticks == len(ticks) - dropped
     assert [e.kind for e in log.events] == [DROPPED_EVENT_KIND]
     assert str(dropped) in log.events[0].detail
@@ -74,18 +75,20 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
 def test_blocking_mode_loses_nothing_with_a_tiny_queue(tmp_path: Path) -> None:
     header = synthetic_header()
     path = tmp_path / "sim.mcap"
-    with McapRecorder(path, header, block_when_full=True, queue_size=1) as recorder:
+    with McapRecorder(path, PlanarLayout(header), block_when_full=True, queue_size=1) as recorder:
         for tick in synthetic_ticks(header, 300):
             recorder.record(tick)
     assert recorder.dropped == 0
-    assert read_log(path).ticks == 300
+    assert read_log(path, LogData).ticks == 300
 
 
 def test_writer_failure_surfaces_as_log_error_at_close(tmp_path: Path) -> None:
     header = synthetic_header()
     path = tmp_path / "full-disk.mcap"
     stream = FailingFile(path)
-    recorder = McapRecorder(path, header, block_when_full=True, chunk_size=1, stream=stream)
+    recorder = McapRecorder(
+        path, PlanarLayout(header), block_when_full=True, chunk_size=1, stream=stream
+    )
     stream.fail = True
     for tick in synthetic_ticks(header, 3):
         recorder.record(tick)
@@ -99,7 +102,9 @@ def test_writer_failure_surfaces_at_the_next_record(tmp_path: Path) -> None:
     header = synthetic_header()
     path = tmp_path / "full-disk.mcap"
     stream = FailingFile(path)
-    recorder = McapRecorder(path, header, block_when_full=False, chunk_size=1, stream=stream)
+    recorder = McapRecorder(
+        path, PlanarLayout(header), block_when_full=False, chunk_size=1, stream=stream
+    )
     stream.fail = True
     ticks = synthetic_ticks(header, 10_000)
 
@@ -119,17 +124,17 @@ def test_writer_failure_surfaces_at_the_next_record(tmp_path: Path) -> None:
 def test_unwritable_path_fails_at_start(tmp_path: Path) -> None:
     path = tmp_path / "missing-dir" / "run.mcap"
     with pytest.raises(LogError, match="missing-dir"):
-        McapRecorder(path, synthetic_header(), block_when_full=True)
+        McapRecorder(path, PlanarLayout(synthetic_header()), block_when_full=True)
 
 
 def test_close_is_idempotent_and_record_after_close_fails(tmp_path: Path) -> None:
     header = synthetic_header()
-    recorder = McapRecorder(tmp_path / "run.mcap", header, block_when_full=True)
+    recorder = McapRecorder(tmp_path / "run.mcap", PlanarLayout(header), block_when_full=True)
     recorder.close()
     recorder.close()
     with pytest.raises(LogError, match="closed"):
         recorder.record(next(synthetic_ticks(header, 1)))
-    log = read_log(tmp_path / "run.mcap")
+    log = read_log(tmp_path / "run.mcap", LogData)
     assert log.ticks == 0
     assert log.activation.shape == (0, len(header.directions_rad))
 

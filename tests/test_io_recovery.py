@@ -20,12 +20,15 @@ from mcap.writer import Writer
 from nfdrive.errors import LogError
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log, recover_log
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.io.planar.log import LogData, PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 
 def _finished_log(path: Path, count: int = 300) -> None:
     header = synthetic_header()
-    with McapRecorder(path, header, block_when_full=True, chunk_size=16 * 1024) as recorder:
+    with McapRecorder(
+        path, PlanarLayout(header), block_when_full=True, chunk_size=16 * 1024
+    ) as recorder:
         for tick in synthetic_ticks(header, count):
             recorder.record(tick)
 
@@ -43,7 +46,7 @@ def test_truncated_log_is_read_up_to_the_damage(tmp_path: Path) -> None:
     data = full.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
 
-    log = read_log(cut)
+    log = read_log(cut, LogData)
 
     assert log.recovered
     assert 0 < log.ticks < 300
@@ -64,7 +67,7 @@ def test_recover_log_writes_a_valid_file(tmp_path: Path) -> None:
     with fixed.open("rb") as stream:
         summary = make_reader(stream).get_summary()
     assert summary is not None
-    log = read_log(fixed)
+    log = read_log(fixed, LogData)
     assert not log.recovered
     assert report.messages_per_topic["/nfdrive/state"] == log.ticks
     assert report.messages_per_topic["/nfdrive/run"] == 1
@@ -83,9 +86,11 @@ _CHILD = textwrap.dedent(
     """
     import sys, time
     from nfdrive.io.mcap_log import McapRecorder
-    from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+    from nfdrive.io.planar.log import PlanarLayout
+    from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
     header = synthetic_header()
-    recorder = McapRecorder(sys.argv[1], header, block_when_full=True, chunk_size=16 * 1024)
+    layout = PlanarLayout(header)
+    recorder = McapRecorder(sys.argv[1], layout, block_when_full=True, chunk_size=16 * 1024)
     for tick in synthetic_ticks(header, 300):
         recorder.record(tick)
     while recorder.stats.ticks_written < 300:
@@ -111,7 +116,7 @@ def test_sigkilled_writer_leaves_a_recoverable_log(tmp_path: Path) -> None:
     with path.open("rb") as stream, pytest.raises(McapError):
         make_reader(stream).get_summary()  # no footer, no summary: mcap cannot open it
 
-    log = read_log(path)
+    log = read_log(path, LogData)
 
     assert log.recovered
     # At most the chunk in progress (16 KiB, a few ticks) is lost.
@@ -119,7 +124,7 @@ def test_sigkilled_writer_leaves_a_recoverable_log(tmp_path: Path) -> None:
     _assert_prefix_of_synthetic(log.tick, log.activation)
     report = recover_log(path, tmp_path / "fixed.mcap")
     assert report.damaged_end
-    assert not read_log(tmp_path / "fixed.mcap").recovered
+    assert not read_log(tmp_path / "fixed.mcap", LogData).recovered
 
 
 def _valid_bytes(tmp_path: Path) -> bytes:
@@ -146,7 +151,7 @@ def test_corrupt_input_raises_log_error_naming_the_file(
     path = tmp_path / "bad.mcap"
     path.write_bytes(_valid_bytes(tmp_path)[:20] if content is None else content)
     with pytest.raises(LogError, match=r"bad\.mcap"):
-        read_log(path)
+        read_log(path, LogData)
     with pytest.raises(LogError, match=r"bad\.mcap"):
         recover_log(path, tmp_path / "out.mcap")
 
@@ -181,9 +186,9 @@ def test_a_state_message_without_its_tick_raises_log_error_naming_the_file(
             writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
         writer.finish()  # type: ignore[no-untyped-call]
     with pytest.raises(LogError, match=r"no-tick\.mcap.*without a valid tick"):
-        read_log(path)
+        read_log(path, LogData)
 
 
 def test_missing_file_raises_log_error(tmp_path: Path) -> None:
     with pytest.raises(LogError, match=r"nope\.mcap"):
-        read_log(tmp_path / "nope.mcap")
+        read_log(tmp_path / "nope.mcap", LogData)

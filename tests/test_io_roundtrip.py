@@ -14,26 +14,31 @@ from mcap.reader import make_reader
 from nfdrive.interfaces import RangeScan
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log
-from nfdrive.io.records import (
+from nfdrive.io.messages import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
     EventRecord,
-    Mode,
-    TickRecord,
+    Lifecycle,
     decode,
+    encode,
+)
+from nfdrive.io.planar.log import LogData, PlanarLayout
+from nfdrive.io.planar.records import (
+    TickRecord,
     decode_run_header,
     decode_tick,
-    encode,
     field_message,
     run_header_message,
     scan_message,
     state_message,
 )
-from nfdrive.io.schemas import CHANNELS, MESSAGE_ENCODING, SCHEMA_ENCODING, Topic
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 
 def _write(path: Path, ticks: list[TickRecord], **kwargs: object) -> None:
     header = synthetic_header()
-    with McapRecorder(path, header, block_when_full=True, **kwargs) as recorder:  # type: ignore[arg-type]
+    with McapRecorder(path, PlanarLayout(header), block_when_full=True, **kwargs) as recorder:  # type: ignore[arg-type]
         for tick in ticks:
             recorder.record(tick)
         recorder.event(EventRecord(ticks[-1].stamp_ns, "outcome_reached", "goal reached"))
@@ -45,7 +50,7 @@ def test_log_reads_back_tick_for_tick(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     _write(path, ticks, chunk_size=32 * 1024)
 
-    data = read_log(path)
+    data = read_log(path, LogData)
 
     assert not data.recovered
     assert data.ticks == len(ticks)
@@ -166,3 +171,26 @@ def test_run_header_round_trip() -> None:
     assert len(back.arena.polygons) == 1
     np.testing.assert_array_equal(back.arena.polygons[0], header.arena.polygons[0])
     np.testing.assert_array_equal(back.arena.segments, header.arena.segments)
+
+
+def test_the_loop_health_reads_back_lifecycle_and_fault_included(tmp_path: Path) -> None:
+    # The planar reader used to drop lifecycle and fault: a faulted stretch of a log must say so.
+    header = synthetic_header()
+    ticks = [
+        dataclasses.replace(
+            tick, lifecycle=Lifecycle.FAULT, fault="driver sim: drive 2: heartbeat lost"
+        )
+        if 40 <= tick.tick < 60
+        else tick
+        for tick in synthetic_ticks(header, 100)
+    ]
+    path = tmp_path / "faulted.mcap"
+    _write(path, ticks)
+
+    data = read_log(path, LogData)
+
+    assert data.lifecycle == tuple(t.lifecycle for t in ticks)
+    assert data.fault == tuple(t.fault for t in ticks)
+    assert data.fault[50] == "driver sim: drive 2: heartbeat lost"
+    assert data.lifecycle[0] is Lifecycle.ACTIVE
+    np.testing.assert_array_equal(data.overruns, [t.overruns for t in ticks])

@@ -42,6 +42,7 @@ from nfdrive.drivers.ranges import RangeComposedDriver, RangeSource
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import Goal2D, Pose2D, RangeScan, RobotSpec
 from nfdrive.io.mcap_read import read_log
+from nfdrive.io.planar.log import LogData
 from nfdrive.runtime.config import Config, parse_config
 from nfdrive.runtime.service import create_driver
 
@@ -574,7 +575,9 @@ def test_driver_counters_reach_diagnostics_and_the_log(tmp_path: Path) -> None:
     assert counters["malformed_messages"] >= 3
     assert counters["setpoints_sent"] > 0
     assert counters["mode"] == "GUIDED"
-    logged = [json.loads(e.detail) for e in read_log(log).events if e.kind == "driver_counters"]
+    logged = [
+        json.loads(e.detail) for e in read_log(log, LogData).events if e.kind == "driver_counters"
+    ]
     assert logged, "no driver counters in the log"
     assert logged[-1]["bad_packets"] >= 3
     assert logged[-1]["setpoints_sent"] >= counters["setpoints_sent"]

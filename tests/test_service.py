@@ -14,7 +14,8 @@ from nfdrive.drivers import DriverState, available_drivers, load_driver
 from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
 from nfdrive.interfaces import PlanarObservation, Pose2D, RangeScan, RobotSpec, VelocityCommand
 from nfdrive.io.mcap_read import read_log
-from nfdrive.io.schemas import Lifecycle
+from nfdrive.io.messages import Lifecycle
+from nfdrive.io.planar.log import LogData
 from nfdrive.runtime.clock import VirtualClock
 from nfdrive.runtime.config import Config, load_config, with_driver_options
 from nfdrive.runtime.safety import SafetyFilter
@@ -61,7 +62,7 @@ def test_boxed_in_robot_stops_without_touching_anything(tmp_path: Path) -> None:
     result = Service(config, VirtualClock(), log_path=log).run()
     assert result.outcome is Outcome.STOPPED
     assert math.hypot(result.final_x_m, result.final_y_m) < 0.5
-    data = read_log(log)
+    data = read_log(log, LogData)
     assert "collapsed" in {str(m) for m in data.mode}
     assert "collided" not in {str(m) for m in data.mode}
     assert data.linear_mps[-1] == 0.0
@@ -89,7 +90,7 @@ def test_stale_scan_gives_zero_command_within_one_tick_and_a_fault(tmp_path: Pat
     assert result.outcome is Outcome.FAULT
     assert result.fault is not None
     assert "stale scan" in result.fault
-    data = read_log(log)
+    data = read_log(log, LogData)
     limit_ns = round(config.service.max_observation_age_s * 1e9)
     frozen_ns = driver.frozen_stamp_ns
     faults = [i for i, m in enumerate(data.mode) if str(m) == "fault"]

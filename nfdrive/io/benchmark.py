@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from mcap.writer import CompressionType
 
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
 __all__ = ["RecorderBenchmark", "benchmark_recorder"]
 
@@ -40,7 +41,9 @@ def benchmark_recorder(
     header = synthetic_header(neurons=neurons)
     records = list(synthetic_ticks(header, ticks, beams=beams))
     started = time.perf_counter_ns()
-    with McapRecorder(path, header, block_when_full=True, compression=compression) as recorder:
+    with McapRecorder(
+        path, PlanarLayout(header), block_when_full=True, compression=compression
+    ) as recorder:
         for record in records:
             recorder.record(record)
         queued = time.perf_counter_ns()

@@ -1,148 +1,278 @@
-"""How each kind of run is laid out in an MCAP file: its channels, what is written once at the
-start, and the messages of one tick.
+"""How a robot kind's run is laid out in an MCAP file, both ways: its channels, what is written
+once at the start and the messages of one tick, and how a log's messages assemble back into
+arrays (:class:`RunLog`).
 
-``McapRecorder`` owns the file, the queue and the writer thread; a layout only turns records
-into messages, through the ``add(topic, stamp_ns, data, sequence)`` it is handed. The layout
-is chosen by the type of the run header (:func:`layout_for`): a ``RunHeader`` is the planar
-robot, an ``ArmRunHeader`` the 7-DOF arm. A layout lives as long as one recorder and may keep
-state between ticks (the planar one remembers the last beam angles).
+``McapRecorder`` owns the file, the queue and the writer thread, and ``read_log``
+(:mod:`nfdrive.io.mcap_read`) the reading of any log; a layout only turns records into messages,
+through the ``add(topic, stamp_ns, data, sequence)`` it is handed, and messages back into a
+kind's :class:`RunLog`. Each kind has one (:mod:`nfdrive.io.planar.log`,
+:mod:`nfdrive.io.arm.log`), listed in :data:`nfdrive.io.mcap_read.LAYOUTS`. A layout for
+writing lives as long as one recorder and may keep state between ticks.
+
+Reading: the messages of a tick are matched by their ``tick`` (topics in ``tick_topics``) or,
+for Foxglove's messages that carry none, by log time and sequence (``stamp_topics``); a tick is
+complete when every topic of ``required`` is there (the field, written last, implies the rest in
+a cut-off log).
 """
 
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
+from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.arm_records import (
-    ArmRunHeader,
-    ArmTickRecord,
-    arm_field_message,
-    arm_run_header_message,
-    arm_scene_message,
-    arm_state_message,
-    flange_message,
-    joints_message,
-    links_message,
-)
-from nfdrive.io.arm_schemas import ARM_CHANNELS
-from nfdrive.io.records import (
-    RunHeader,
-    TickRecord,
-    beams_evenly_spaced,
+from nfdrive.io.messages import (
+    EVENT_TOPIC,
+    ChannelSpec,
+    EventRecord,
+    Lifecycle,
+    Message,
+    decode_event,
     encode,
-    field_message,
-    pose_message,
-    run_header_message,
-    scan_message,
-    scene_message,
-    state_message,
 )
-from nfdrive.io.schemas import CHANNELS, ArmTopic, ChannelSpec, Topic
 
-__all__ = ["AddMessage", "ArmLayout", "LogLayout", "PlanarLayout", "layout_for"]
+__all__ = [
+    "AddMessage",
+    "IntArray",
+    "LogLayout",
+    "LogParts",
+    "RawMessage",
+    "RunLog",
+    "TickParts",
+]
+
+IntArray = npt.NDArray[np.int64]
 
 #: ``add(topic, stamp_ns, data, sequence)``: write one message (log and publish time
 #: ``stamp_ns``) on a channel of the layout.
 AddMessage = Callable[[str, int, bytes, int], None]
 
-R = TypeVar("R")
+#: MCAP ``sequence`` is 32 bits; ticks wrap there (at 1 kHz after 49 days).
+SEQUENCE_MASK = 0xFFFF_FFFF
 
 
-class LogLayout(abc.ABC, Generic[R]):
-    """Channels and message writing of one kind of run (records of type ``R``).
+class _Header(Protocol):
+    """What every kind's run header has."""
 
-    Must implement: ``channels``, ``record_type``, ``event_topic``, ``write_start`` and
-    ``write_tick``. Both writers run on the recorder's writer thread.
+    @property
+    def start_stamp_ns(self) -> int:
+        """The loop clock when the run began."""
+        ...
+
+
+class _Record(Protocol):
+    """What every kind's tick record has."""
+
+    @property
+    def tick(self) -> int:
+        """Tick counter from 0."""
+        ...
+
+    @property
+    def stamp_ns(self) -> int:
+        """The loop clock of the tick."""
+        ...
+
+
+H = TypeVar("H", bound=_Header)
+R = TypeVar("R", bound=_Record)
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """One decoded message of a log, with its topic, log time and sequence."""
+
+    topic: str
+    log_time: int
+    sequence: int
+    message: Message
+
+
+#: The messages of one complete tick, by topic.
+TickParts = Mapping[str, Message]
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class RunLog(Generic[H]):
+    """A log as arrays over its T complete ticks, in log-time order: what every kind's log has
+    (each kind adds its own columns).
+
+    The loop's health is in ``period_ns``, ``compute_ns``, ``overruns`` (T,), ``lifecycle`` and
+    ``fault`` (one per tick). ``recovered`` says the file was damaged (writer killed) and only
+    the part before the damage was read.
+    """
+
+    path: str
+    header: H
+    tick: IntArray
+    stamp_ns: IntArray
+    period_ns: IntArray
+    compute_ns: IntArray
+    overruns: IntArray
+    lifecycle: tuple[Lifecycle, ...]
+    fault: tuple[str | None, ...]
+    events: tuple[EventRecord, ...]
+    recovered: bool
+
+    @property
+    def ticks(self) -> int:
+        """Number of complete ticks."""
+        return len(self.tick)
+
+    def health_at(self, index: int) -> dict[str, Any]:
+        """The loop's health at the ``index``-th tick, as keyword arguments of a tick record."""
+        return {
+            "period_ns": int(self.period_ns[index]),
+            "compute_ns": int(self.compute_ns[index]),
+            "overruns": int(self.overruns[index]),
+            "lifecycle": self.lifecycle[index],
+            "fault": self.fault[index],
+        }
+
+    @property
+    def time_s(self) -> FloatArray:
+        """Seconds since the first tick."""
+        if not len(self.stamp_ns):
+            return np.zeros(0)
+        elapsed: FloatArray = (self.stamp_ns - self.stamp_ns[0]).astype(np.float64)
+        return elapsed / 1e9
+
+
+@dataclass(frozen=True, slots=True)
+class LogParts(Generic[H]):
+    """What reading found in a log of a kind: its header, its complete ticks (the messages of
+    each, by topic, in time order) and its events."""
+
+    path: str
+    header: H
+    ticks: Sequence[TickParts]
+    events: tuple[EventRecord, ...]
+    recovered: bool
+
+    def common(self) -> dict[str, Any]:
+        """The fields every :class:`RunLog` has besides its columns."""
+        return {
+            "path": self.path,
+            "header": self.header,
+            "events": self.events,
+            "recovered": self.recovered,
+        }
+
+
+class LogLayout(abc.ABC, Generic[H, R]):
+    """Channels, message writing and reading back of one kind of run: header ``H`` (with a
+    ``start_stamp_ns``), tick records ``R`` (with ``tick`` and ``stamp_ns``).
+
+    Must implement: the class attributes, ``start_messages``, ``tick_messages``,
+    ``decode_header`` and ``assemble``. Writing runs on the recorder's writer thread.
     """
 
     #: Every channel, in registration order.
-    channels: tuple[ChannelSpec, ...]
+    channels: ClassVar[tuple[ChannelSpec, ...]]
     #: The tick record type ``McapRecorder.record`` accepts.
-    record_type: type[R]
+    record_type: ClassVar[type[Any]]
+    #: The log's class (a :class:`RunLog`) that ``assemble`` returns.
+    log_type: ClassVar[type[Any]]
+    #: Topic of the run header (what tells a log of this kind), and how errors name it.
+    run_topic: ClassVar[str]
+    header_name: ClassVar[str]
+    #: Topics whose messages carry their tick, and those matched by log time and sequence.
+    tick_topics: ClassVar[tuple[str, ...]]
+    stamp_topics: ClassVar[tuple[str, ...]] = ()
+    #: The topics a tick needs to count as complete.
+    required: ClassVar[tuple[str, ...]]
     #: Topic of ``EventRecord`` messages (one of ``channels``).
-    event_topic: str
+    event_topic: ClassVar[str] = EVENT_TOPIC
+
+    def __init__(self, header: H) -> None:
+        self.header = header
+
+    @property
+    def start_stamp_ns(self) -> int:
+        """The loop clock when the run began (the log time of what comes once)."""
+        return self.header.start_stamp_ns
 
     @abc.abstractmethod
+    def start_messages(self) -> list[tuple[str, Message]]:
+        """What comes once at the start, by topic (the run header first)."""
+
+    @abc.abstractmethod
+    def tick_messages(self, record: R) -> list[tuple[str, Message]]:
+        """The messages of one tick, by topic, in the order written (the field last)."""
+
     def write_start(self, add: AddMessage) -> None:
-        """Write what comes once at the start (the run header first)."""
+        """Write what comes once, at the start stamp."""
+        stamp = self.start_stamp_ns
+        for topic, message in self.start_messages():
+            add(topic, stamp, encode(message), 0)
 
-    @abc.abstractmethod
     def write_tick(self, add: AddMessage, record: R) -> None:
-        """Write the messages of one tick."""
+        """Write the messages of one tick at its stamp, its tick as their sequence."""
+        stamp, tick = record.stamp_ns, record.tick
+        for topic, message in self.tick_messages(record):
+            add(topic, stamp, encode(message), tick)
+
+    @staticmethod
+    @abc.abstractmethod
+    def decode_header(message: Message) -> Any:
+        """The run header from its message; LogError if it is not one."""
+
+    @classmethod
+    @abc.abstractmethod
+    def assemble(cls, parts: LogParts[H]) -> RunLog[H]:
+        """The log's arrays from its complete ticks; LogError naming the file if a message
+        is not nfdrive's."""
+
+    @classmethod
+    def read(cls, path: str, raws: Sequence[RawMessage], recovered: bool, detail: str) -> Any:
+        """Assemble a log of this kind from its messages (in log-time order)."""
+        header: H | None = None
+        events: list[EventRecord] = []
+        by_tick: dict[str, dict[int, Message]] = {topic: {} for topic in cls.tick_topics}
+        by_stamp: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in cls.stamp_topics}
+        for raw in raws:
+            topic = raw.topic
+            if topic in by_tick:
+                by_tick[topic].setdefault(message_tick(path, raw), raw.message)
+            elif topic in by_stamp:
+                by_stamp[topic].setdefault((raw.log_time, raw.sequence), raw.message)
+            elif topic == cls.event_topic:
+                events.append(decode_event(raw.message))
+            elif topic == cls.run_topic and header is None:
+                header = cls.decode_header(raw.message)
+        if header is None:
+            why = f" ({detail})" if detail else ""
+            raise LogError(f"{path!r} holds no readable {cls.header_name}{why}")
+        first = cls.tick_topics[0]
+        complete: list[dict[str, Message]] = []
+        try:
+            for tick, state in by_tick[first].items():
+                parts = {first: state}
+                key = (int(state["stamp_ns"]), tick & SEQUENCE_MASK)
+                for topic, messages in by_tick.items():
+                    if tick in messages:
+                        parts[topic] = messages[tick]
+                for topic, stamped in by_stamp.items():
+                    if key in stamped:
+                        parts[topic] = stamped[key]
+                if all(topic in parts for topic in cls.required):
+                    complete.append(parts)
+            complete.sort(key=lambda p: (int(p[first]["stamp_ns"]), int(p[first]["tick"])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogError(f"{path!r}: invalid {first} message: {exc!r}") from None
+        ordered = tuple(sorted(events, key=lambda event: event.stamp_ns))
+        return cls.assemble(LogParts(path, header, complete, ordered, recovered))
 
 
-class PlanarLayout(LogLayout[TickRecord]):
-    """The planar robot: run header and arena scene, then pose, scan, state and field."""
-
-    channels = CHANNELS
-    record_type = TickRecord
-    event_topic = Topic.EVENT.value
-
-    def __init__(self, header: RunHeader) -> None:
-        self._header = header
-        self._last_angles: FloatArray | None = None
-        self._last_angles_even = True
-
-    def write_start(self, add: AddMessage) -> None:
-        """Run header and arena scene at the start stamp."""
-        header = self._header
-        stamp = header.start_stamp_ns
-        add(Topic.RUN.value, stamp, encode(run_header_message(header)), 0)
-        add(Topic.SCENE.value, stamp, encode(scene_message(header.arena, stamp)), 0)
-
-    def write_tick(self, add: AddMessage, record: TickRecord) -> None:
-        """Scan, pose, state, field (last: see ``nfdrive.io.mcap_read``)."""
-        angles = record.scan.angles_rad
-        # Drivers usually hand the same angles every tick: check the spacing only when they change.
-        last = self._last_angles
-        if angles is not last and (last is None or not np.array_equal(angles, last)):
-            self._last_angles_even = beams_evenly_spaced(angles)
-        self._last_angles = angles
-        stamp, seq = record.stamp_ns, record.tick
-        # Field last: a tick whose field message is in the file has all its other messages
-        # before it, which is what a reader of a cut-off log relies on.
-        add(Topic.SCAN.value, stamp, encode(scan_message(record)), seq)
-        add(Topic.POSE.value, stamp, encode(pose_message(record)), seq)
-        state = state_message(record, beams_even=self._last_angles_even)
-        add(Topic.STATE.value, stamp, encode(state), seq)
-        add(Topic.FIELD.value, stamp, encode(field_message(record)), seq)
-
-
-class ArmLayout(LogLayout[ArmTickRecord]):
-    """The 7-DOF arm: run header and scene, then links, flange, joints, state and field."""
-
-    channels = ARM_CHANNELS
-    record_type = ArmTickRecord
-    event_topic = ArmTopic.EVENT.value
-
-    def __init__(self, header: ArmRunHeader) -> None:
-        self._header = header
-
-    def write_start(self, add: AddMessage) -> None:
-        """Run header and the static scene (obstacles, goal) at the start stamp."""
-        header = self._header
-        stamp = header.start_stamp_ns
-        add(ArmTopic.RUN.value, stamp, encode(arm_run_header_message(header)), 0)
-        add(ArmTopic.SCENE.value, stamp, encode(arm_scene_message(header, stamp)), 0)
-
-    def write_tick(self, add: AddMessage, record: ArmTickRecord) -> None:
-        """Links, flange, joints, state, field (last, as in the planar layout)."""
-        stamp, seq = record.stamp_ns, record.tick
-        add(ArmTopic.LINKS.value, stamp, encode(links_message(record, self._header.model)), seq)
-        add(ArmTopic.FLANGE.value, stamp, encode(flange_message(record)), seq)
-        add(ArmTopic.JOINTS.value, stamp, encode(joints_message(record)), seq)
-        add(ArmTopic.STATE.value, stamp, encode(arm_state_message(record)), seq)
-        add(ArmTopic.FIELD.value, stamp, encode(arm_field_message(record)), seq)
-
-
-def layout_for(header: RunHeader | ArmRunHeader) -> LogLayout[Any]:
-    """The layout of a run, by the type of its header."""
-    if isinstance(header, ArmRunHeader):
-        return ArmLayout(header)
-    if isinstance(header, RunHeader):
-        return PlanarLayout(header)
-    raise TypeError(f"no log layout for a header of type {type(header).__name__}")
+def message_tick(path: str, raw: RawMessage) -> int:
+    """The tick a message is for; LogError naming the file if it has no valid one."""
+    try:
+        return int(raw.message["tick"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LogError(f"{path!r}: a {raw.topic} message without a valid tick: {exc!r}") from None

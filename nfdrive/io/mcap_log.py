@@ -12,9 +12,9 @@ Each completed chunk is written straight to the file, so a writer killed mid-run
 chunk before the last one readable: see ``nfdrive.io.mcap_read.recover_log``. ``chunk_size``
 bounds what a crash can lose.
 
-What goes into the file depends on the kind of run, chosen by the header's type: a
-``RunHeader`` (planar robot, ``TickRecord``) or an ``ArmRunHeader`` (7-DOF arm,
-``ArmTickRecord``); see ``nfdrive.io.layouts``.
+What goes into the file is the kind's layout (:mod:`nfdrive.io.layouts`): a mobile base's
+(:class:`~nfdrive.io.planar.log.PlanarLayout`, ``TickRecord``) or an arm's
+(:class:`~nfdrive.io.arm.log.ArmLayout`, ``ArmTickRecord``), built on the run's header.
 """
 
 from __future__ import annotations
@@ -32,15 +32,17 @@ from mcap.writer import CompressionType, Writer
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.io.arm_records import ArmRunHeader, ArmTickRecord
-from nfdrive.io.layouts import LogLayout, layout_for
-from nfdrive.io.records import EventRecord, RunHeader, TickRecord, encode, event_message
-from nfdrive.io.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING
+from nfdrive.io.layouts import SEQUENCE_MASK, LogLayout
+from nfdrive.io.messages import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    EventRecord,
+    encode,
+    event_message,
+)
 
 __all__ = ["McapRecorder", "RecorderStats"]
 
-#: MCAP ``sequence`` is 32 bits; ticks wrap there (at 1 kHz after 49 days).
-_SEQUENCE_MASK = 0xFFFF_FFFF
 #: Event kind written at close when records were dropped.
 DROPPED_EVENT_KIND = "log_dropped"
 
@@ -68,11 +70,11 @@ class RecorderStats:
 
 
 class McapRecorder:
-    """Writes a run header, the arena scene, ticks and events into an MCAP file.
+    """Writes a run header, its scene, ticks and events into an MCAP file, as ``layout`` (the
+    kind's, built on the run's header) lays them out.
 
-    The header's type says the kind of run: ``RunHeader`` (planar; ``record`` takes
-    ``TickRecord``) or ``ArmRunHeader`` (arm; ``ArmTickRecord``); a record of the other kind is
-    a ``TypeError`` at ``record``.
+    ``record`` takes the layout's record type (``TickRecord`` for a mobile base,
+    ``ArmTickRecord`` for an arm); a record of another kind is a ``TypeError`` there.
 
     The file is created (truncated) by the constructor; a path that cannot be written is a
     ``LogError`` there. Use as a context manager or call ``close()`` (idempotent). ``record``
@@ -88,7 +90,7 @@ class McapRecorder:
     def __init__(
         self,
         path: str | os.PathLike[str],
-        header: RunHeader | ArmRunHeader,
+        layout: LogLayout[Any, Any],
         *,
         block_when_full: bool,
         queue_size: int = 8192,
@@ -105,11 +107,9 @@ class McapRecorder:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         self._path = os.fspath(path)
         self._block = block_when_full
-        self._layout: LogLayout[Any] = layout_for(header)
-        self._record_type: type[TickRecord | ArmTickRecord] = self._layout.record_type
-        self._queue: queue.Queue[TickRecord | ArmTickRecord | EventRecord | _Stop] = queue.Queue(
-            queue_size
-        )
+        self._layout = layout
+        self._record_type: type[Any] = layout.record_type
+        self._queue: queue.Queue[Any] = queue.Queue(queue_size)
         self._error: BaseException | None = None
         self._error_raised = False
         self._closed = False
@@ -118,7 +118,7 @@ class McapRecorder:
         self._ticks_written = 0
         self._events_written = 0
         self._busy_ns = 0
-        self._last_stamp_ns = header.start_stamp_ns
+        self._last_stamp_ns = layout.start_stamp_ns
         if stream is None:
             try:
                 stream = open(self._path, "wb")  # noqa: SIM115 - owned until close()
@@ -170,10 +170,10 @@ class McapRecorder:
             self._ticks_written, self._events_written, self._dropped, self._busy_ns
         )
 
-    def record(self, tick: TickRecord | ArmTickRecord) -> None:
+    def record(self, tick: Any) -> None:
         """Queue a tick for writing. O(1); blocks only with ``block_when_full``.
 
-        TypeError if the tick is not of the header's kind (before anything is queued).
+        TypeError if the tick is not of the layout's kind (before anything is queued).
         """
         if not isinstance(tick, self._record_type):
             raise TypeError(
@@ -208,7 +208,7 @@ class McapRecorder:
     ) -> None:
         self.close()
 
-    def _put(self, item: TickRecord | ArmTickRecord | EventRecord) -> None:
+    def _put(self, item: Any) -> None:
         # Once the writer has failed, every further record raises: the log is dead.
         self._raise_if_failed(again=True)
         if self._closed:
@@ -222,7 +222,7 @@ class McapRecorder:
             with self._drop_lock:
                 self._dropped += 1
 
-    def _put_blocking(self, item: TickRecord | ArmTickRecord | EventRecord | _Stop) -> None:
+    def _put_blocking(self, item: Any) -> None:
         # The writer drains the queue even after a failure, so this only waits for disk speed;
         # the poll guards against a writer thread that is gone for any other reason.
         while True:
@@ -244,10 +244,10 @@ class McapRecorder:
 
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
         self._writer.add_message(
-            self._channel_ids[topic], stamp_ns, data, stamp_ns, sequence & _SEQUENCE_MASK
+            self._channel_ids[topic], stamp_ns, data, stamp_ns, sequence & SEQUENCE_MASK
         )
 
-    def _write_tick(self, tick: TickRecord | ArmTickRecord) -> None:
+    def _write_tick(self, tick: Any) -> None:
         self._layout.write_tick(self._add, tick)
         self._last_stamp_ns = tick.stamp_ns
         self._ticks_written += 1

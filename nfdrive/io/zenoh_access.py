@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
-from nfdrive.io.records import Message
+from nfdrive.io.messages import Message
 
 #: Messages the daemon publishes, as ``nfdrive/<robot_id>/<name>``.
 TELEMETRY = ("state", "field", "scan", "diagnostics", "event")

@@ -51,16 +51,8 @@ import zenoh
 
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import require
-from nfdrive.io.records import (
-    EventRecord,
-    Message,
-    TickRecord,
-    encode,
-    event_message,
-    field_message,
-    scan_message,
-    state_message,
-)
+from nfdrive.io.messages import EventRecord, Message, encode, event_message
+from nfdrive.io.planar.records import TickRecord, field_message, scan_message, state_message
 from nfdrive.io.zenoh_access import QUERIES, TELEMETRY, alive_key, daemon_acl, robot_prefix
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[^\s/]+:\d{1,5}$")

@@ -31,10 +31,10 @@ from nfdrive.control import ArmController, ArmMode, ArmOutput
 from nfdrive.drivers import Driver, DriverState, load_driver
 from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
-from nfdrive.io.arm_records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.log import ArmLayout
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.records import EventRecord
-from nfdrive.io.schemas import ClockKind, Lifecycle
+from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle
 from nfdrive.kinematics import ArmModel, ArmPose, forward_kinematics
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.config import ArmConfig
@@ -305,7 +305,7 @@ class ArmService(ServiceCore):
         )
         recorder = McapRecorder(
             self.log_path,
-            header,
+            ArmLayout(header),
             block_when_full=self.virtual,
             queue_size=self.config.log.queue_size,
         )

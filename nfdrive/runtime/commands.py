@@ -42,7 +42,7 @@ from typing import Any
 
 from nfdrive.control import PlanarParams
 from nfdrive.interfaces import Goal2D, require
-from nfdrive.io.records import Message
+from nfdrive.io.messages import Message
 from nfdrive.io.zenoh_link import Responder, clipped, error_message, parse_json_object, shown
 
 

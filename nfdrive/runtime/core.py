@@ -10,7 +10,7 @@ from typing import Any
 
 from nfdrive.drivers import Driver
 from nfdrive.errors import ConfigError, DriverError
-from nfdrive.io.schemas import Lifecycle
+from nfdrive.io.messages import Lifecycle
 from nfdrive.runtime.clock import Clock
 
 

@@ -47,8 +47,10 @@ from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, WorldGeometry
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.records import EventRecord, Message, RunHeader, TickRecord
-from nfdrive.io.schemas import ClockKind, Lifecycle, Mode
+from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
+from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.planar.records import RunHeader, TickRecord
+from nfdrive.io.planar.schemas import Mode
 from nfdrive.io.zenoh_link import ZenohLink, error_message
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.commands import Command, CommandDesk, CommandKind, Workspace
@@ -696,7 +698,7 @@ class Service(ServiceCore):
         )
         recorder = McapRecorder(
             self.log_path,
-            header,
+            PlanarLayout(header),
             block_when_full=self.virtual,
             queue_size=self.config.log.queue_size,
         )

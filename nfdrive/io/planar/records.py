@@ -1,53 +1,52 @@
-"""What the loop hands to the recorder, and its one JSON encoding (shared by MCAP and Zenoh).
+"""What a mobile base's loop hands to the recorder, and its one JSON encoding (the log's and
+Zenoh's).
 
 Records are immutable values of plain numbers and numpy arrays; the loop passes arrays it will
 not modify afterwards, so a record can be encoded later on another thread without a copy.
 
-Times are integer nanoseconds on the loop's clock (``RunHeader.clock``): virtual time from 0 in
-simulation, wall-clock Unix ns in real time.
-
-JSON cannot carry ``inf`` or ``nan``: orjson writes them as ``null``. Decoding maps a ``null``
-range back to ``inf`` (no hit; a ``nan`` range also reads back as ``inf``), a ``null`` in the
-field arrays to ``nan``, ``selected_rad: null`` to ``None`` (collapsed field).
+Decoding maps a ``null`` range back to ``inf`` (no hit; a ``nan`` range also reads back as
+``inf``), a ``null`` in the field arrays to ``nan``, ``selected_rad: null`` to ``None``
+(collapsed field).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import orjson
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.interfaces import (
-    FloatArray,
-    Goal2D,
-    Pose2D,
-    RangeScan,
-    VelocityCommand,
-    WorldGeometry,
+from nfdrive.interfaces import FloatArray, Goal2D, Pose2D, RangeScan, VelocityCommand, WorldGeometry
+from nfdrive.io.foxglove import (
+    GOAL_COLOR,
+    LINE_LIST,
+    LINE_LOOP,
+    OBSTACLE_COLOR,
+    contiguous,
+    delete_all,
+    entity,
+    line,
+    planar_pose,
+    stamp_of,
+    time_of,
+    yaw_of,
 )
-from nfdrive.io.schemas import WORLD_FRAME, ClockKind, Lifecycle, Mode
+from nfdrive.io.health import LoopHealth, decode_health, health_message
+from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
+from nfdrive.io.planar.schemas import Mode
 
 __all__ = [
-    "ClockKind",
-    "EventRecord",
-    "Message",
-    "Mode",
     "RunHeader",
     "TickRecord",
     "beams_evenly_spaced",
-    "decode",
-    "decode_event",
     "decode_run_header",
+    "decode_scan",
     "decode_tick",
-    "encode",
-    "event_message",
     "field_message",
+    "pose_from_pose_message",
     "pose_message",
     "run_header_message",
     "scan_message",
@@ -55,10 +54,6 @@ __all__ = [
     "state_message",
 ]
 
-Message = dict[str, Any]
-
-_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
-_NS_PER_S = 1_000_000_000
 #: Tolerance (rad) under which beam angles count as evenly spaced, as Foxglove assumes.
 EVEN_SPACING_TOLERANCE_RAD = 1e-9
 
@@ -85,14 +80,14 @@ class RunHeader:
     nfdrive_version: str = __version__
 
 
-@dataclass(frozen=True, slots=True, eq=False)
-class TickRecord:
-    """Everything recorded about one control tick.
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class TickRecord(LoopHealth):
+    """Everything recorded about one control tick (the loop's health, :class:`LoopHealth`,
+    included).
 
     ``command`` is what went to the drive, ``controller_command`` what the controller asked for
     before the safety filter. ``selected_index`` is -1 and ``selected_rad`` None when the field
-    has collapsed. ``period_ns`` is the measured time since the previous tick, ``compute_ns`` the
-    time spent in read-update-write, ``overruns`` the count of missed deadlines so far.
+    has collapsed.
     """
 
     tick: int
@@ -110,67 +105,18 @@ class TickRecord:
     command: VelocityCommand
     controller_command: VelocityCommand
     distance_to_goal_m: float
-    period_ns: int
-    compute_ns: int
-    overruns: int
-    lifecycle: Lifecycle = Lifecycle.ACTIVE
-    fault: str | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class EventRecord:
-    """Something that happened once. ``kind`` is a short identifier (a StrEnum member works)."""
-
-    stamp_ns: int
-    kind: str
-    detail: str = ""
 
 
 # --- encoding -------------------------------------------------------------------------------
-
-
-def encode(message: Message) -> bytes:
-    """The JSON bytes of a message dict (numpy arrays and scalars allowed)."""
-    return orjson.dumps(message, option=_ORJSON_OPTIONS)
-
-
-def decode(data: bytes) -> Message:
-    """A message dict from JSON bytes; LogError if they are not a JSON object."""
-    try:
-        message = orjson.loads(data)
-    except orjson.JSONDecodeError as exc:
-        raise LogError(f"message is not valid JSON: {exc}") from None
-    if not isinstance(message, dict):
-        raise LogError(f"message is not a JSON object but {type(message).__name__}")
-    return message
-
-
-def _time(stamp_ns: int) -> dict[str, int]:
-    # Foxglove's time has non-negative seconds; a negative stamp would fail its validation.
-    sec, nsec = divmod(max(int(stamp_ns), 0), _NS_PER_S)
-    return {"sec": sec, "nsec": nsec}
-
-
-def _pose3(x_m: float, y_m: float, yaw_rad: float, z_m: float = 0.0) -> Message:
-    half = 0.5 * yaw_rad
-    return {
-        "position": {"x": x_m, "y": y_m, "z": z_m},
-        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
-    }
-
-
-def _contiguous(array: FloatArray) -> FloatArray:
-    # orjson serialises only C-contiguous arrays; this is a no-op for the usual case.
-    return np.ascontiguousarray(array)
 
 
 def pose_message(tick: TickRecord) -> Message:
     """``foxglove.PoseInFrame`` of the robot in the world frame."""
     pose = tick.pose
     return {
-        "timestamp": _time(tick.stamp_ns),
+        "timestamp": time_of(tick.stamp_ns),
         "frame_id": WORLD_FRAME,
-        "pose": _pose3(pose.x_m, pose.y_m, pose.yaw_rad),
+        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
     }
 
 
@@ -187,12 +133,12 @@ def scan_message(tick: TickRecord) -> Message:
     count = len(angles)
     pose = tick.pose
     return {
-        "timestamp": _time(scan.stamp_ns),
+        "timestamp": time_of(scan.stamp_ns),
         "frame_id": WORLD_FRAME,
-        "pose": _pose3(pose.x_m, pose.y_m, pose.yaw_rad),
+        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
         "start_angle": float(angles[0]) if count else 0.0,
         "end_angle": float(angles[-1]) if count else 0.0,
-        "ranges": _contiguous(scan.ranges_m),
+        "ranges": contiguous(scan.ranges_m),
         "intensities": [],
     }
 
@@ -211,24 +157,30 @@ def _min_range(ranges_m: FloatArray) -> float | None:
     return float(finite.min()) if finite.size else None
 
 
+def _goal_message(goal: Goal2D) -> Message:
+    return {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m}
+
+
+def _pose2_message(pose: Pose2D) -> Message:
+    return {"x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad}
+
+
+def command_message(command: VelocityCommand) -> Message:
+    """A velocity command as the state and status carry it."""
+    return {"linear_mps": command.linear_mps, "angular_radps": command.angular_radps}
+
+
 def state_message(tick: TickRecord, *, beams_even: bool | None = None) -> Message:
     """``nfdrive.State``; ``beams_even`` (if the caller already knows) skips the spacing check."""
     if beams_even is None:
         beams_even = beams_evenly_spaced(tick.scan.angles_rad)
-    pose, goal = tick.pose, tick.goal
     return {
         "tick": tick.tick,
         "stamp_ns": tick.stamp_ns,
-        "pose": {"x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad},
-        "goal": {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m},
-        "command": {
-            "linear_mps": tick.command.linear_mps,
-            "angular_radps": tick.command.angular_radps,
-        },
-        "controller_command": {
-            "linear_mps": tick.controller_command.linear_mps,
-            "angular_radps": tick.controller_command.angular_radps,
-        },
+        "pose": _pose2_message(tick.pose),
+        "goal": _goal_message(tick.goal),
+        "command": command_message(tick.command),
+        "controller_command": command_message(tick.controller_command),
         "selected_index": tick.selected_index,
         "selected_rad": tick.selected_rad,
         "peak_activation": tick.peak_activation,
@@ -236,12 +188,20 @@ def state_message(tick: TickRecord, *, beams_even: bool | None = None) -> Messag
         "mode": tick.mode.value,
         "distance_to_goal_m": tick.distance_to_goal_m,
         "min_range_m": _min_range(tick.scan.ranges_m),
-        "period_ns": tick.period_ns,
-        "compute_ns": tick.compute_ns,
-        "overruns": tick.overruns,
-        "lifecycle": tick.lifecycle.value,
-        "fault": tick.fault,
-        "scan_angles_rad": None if beams_even else _contiguous(tick.scan.angles_rad),
+        **health_message(tick),
+        "scan_angles_rad": None if beams_even else contiguous(tick.scan.angles_rad),
+    }
+
+
+def status_message(tick: TickRecord) -> Message:
+    """What ``status`` answers about the newest tick (besides the service's own state)."""
+    return {
+        "stamp_ns": tick.stamp_ns,
+        "pose": _pose2_message(tick.pose),
+        "goal": _goal_message(tick.goal),
+        "distance_to_goal_m": tick.distance_to_goal_m,
+        "peak_activation": tick.peak_activation,
+        "command": command_message(tick.command),
     }
 
 
@@ -250,14 +210,9 @@ def field_message(tick: TickRecord) -> Message:
     return {
         "tick": tick.tick,
         "stamp_ns": tick.stamp_ns,
-        "activation": _contiguous(tick.activation),
-        "stimulus": _contiguous(tick.stimulus),
+        "activation": contiguous(tick.activation),
+        "stimulus": contiguous(tick.stimulus),
     }
-
-
-def event_message(event: EventRecord) -> Message:
-    """``nfdrive.Event``."""
-    return {"stamp_ns": event.stamp_ns, "kind": str(event.kind), "detail": event.detail}
 
 
 def run_header_message(header: RunHeader) -> Message:
@@ -273,64 +228,29 @@ def run_header_message(header: RunHeader) -> Message:
         "robot_radius_m": header.robot_radius_m,
         "range_max_m": header.range_max_m,
         "range_min_m": header.range_min_m,
-        "directions_rad": _contiguous(header.directions_rad),
+        "directions_rad": contiguous(header.directions_rad),
         "start_stamp_ns": header.start_stamp_ns,
         "arena": {
             "name": arena.name,
-            "circles": _contiguous(arena.circles.reshape(-1, 3)),
-            "polygons": [_contiguous(p.reshape(-1, 2)) for p in arena.polygons],
-            "segments": _contiguous(arena.segments.reshape(-1, 4)),
-            "start": {
-                "x_m": arena.start.x_m,
-                "y_m": arena.start.y_m,
-                "yaw_rad": arena.start.yaw_rad,
-            },
-            "goal": {
-                "x_m": arena.goal.x_m,
-                "y_m": arena.goal.y_m,
-                "tolerance_m": arena.goal.tolerance_m,
-            },
+            "circles": contiguous(arena.circles.reshape(-1, 3)),
+            "polygons": [contiguous(p.reshape(-1, 2)) for p in arena.polygons],
+            "segments": contiguous(arena.segments.reshape(-1, 4)),
+            "start": _pose2_message(arena.start),
+            "goal": _goal_message(arena.goal),
         },
     }
 
 
 #: Height (m) of obstacles drawn in the 3D scene; the arena itself is planar.
 SCENE_OBSTACLE_HEIGHT_M = 0.5
-_OBSTACLE_COLOR = {"r": 0.45, "g": 0.45, "b": 0.5, "a": 1.0}
-_GOAL_COLOR = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 0.5}
+#: Width of the lines that draw polygons and walls, m.
+SCENE_LINE_THICKNESS_M = 0.05
 _START_COLOR = {"r": 0.2, "g": 0.4, "b": 1.0, "a": 1.0}
 
 
-def _entity(entity_id: str, stamp_ns: int, **primitives: list[Message]) -> Message:
-    entity: Message = {
-        "timestamp": _time(stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-    }
-    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
-        entity[kind] = primitives.get(kind, [])
-    entity["models"] = []
-    return entity
-
-
-def _line(kind: int, points: Sequence[Sequence[float]]) -> Message:
-    return {
-        "type": kind,
-        "pose": _pose3(0.0, 0.0, 0.0),
-        "thickness": 0.05,
-        "scale_invariant": False,
-        "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in points],
-        "color": _OBSTACLE_COLOR,
-        "colors": [],
-        "indices": [],
-    }
-
-
-_LINE_LOOP = 1
-_LINE_LIST = 2
+def _wall(kind: int, points: list[list[float]]) -> Message:
+    flat = [(float(x), float(y), 0.0) for x, y in points]
+    return line(kind, flat, OBSTACLE_COLOR, SCENE_LINE_THICKNESS_M)
 
 
 def scene_message(arena: WorldGeometry, stamp_ns: int) -> Message:
@@ -340,27 +260,27 @@ def scene_message(arena: WorldGeometry, stamp_ns: int) -> Message:
     height = SCENE_OBSTACLE_HEIGHT_M
     cylinders = [
         {
-            "pose": _pose3(float(x), float(y), 0.0, 0.5 * height),
+            "pose": planar_pose(float(x), float(y), 0.0, 0.5 * height),
             "size": {"x": 2.0 * float(r), "y": 2.0 * float(r), "z": height},
             "bottom_scale": 1.0,
             "top_scale": 1.0,
-            "color": _OBSTACLE_COLOR,
+            "color": OBSTACLE_COLOR,
         }
         for x, y, r in arena.circles.reshape(-1, 3)
     ]
-    lines = [_line(_LINE_LOOP, polygon.reshape(-1, 2).tolist()) for polygon in arena.polygons]
+    lines = [_wall(LINE_LOOP, polygon.reshape(-1, 2).tolist()) for polygon in arena.polygons]
     segments = arena.segments.reshape(-1, 4)
     if len(segments):
-        lines.append(_line(_LINE_LIST, segments.reshape(-1, 2).tolist()))
+        lines.append(_wall(LINE_LIST, segments.reshape(-1, 2).tolist()))
     goal, start = arena.goal, arena.start
     diameter = 2.0 * goal.tolerance_m
     sphere = {
-        "pose": _pose3(goal.x_m, goal.y_m, 0.0),
+        "pose": planar_pose(goal.x_m, goal.y_m, 0.0),
         "size": {"x": diameter, "y": diameter, "z": diameter},
-        "color": _GOAL_COLOR,
+        "color": GOAL_COLOR,
     }
     arrow = {
-        "pose": _pose3(start.x_m, start.y_m, start.yaw_rad),
+        "pose": planar_pose(start.x_m, start.y_m, start.yaw_rad),
         "shaft_length": 0.3,
         "shaft_diameter": 0.05,
         "head_length": 0.1,
@@ -368,11 +288,11 @@ def scene_message(arena: WorldGeometry, stamp_ns: int) -> Message:
         "color": _START_COLOR,
     }
     return {
-        "deletions": [{"timestamp": _time(stamp_ns), "type": 1, "id": ""}],
+        "deletions": delete_all(stamp_ns),
         "entities": [
-            _entity("obstacles", stamp_ns, cylinders=cylinders, lines=lines),
-            _entity("goal", stamp_ns, spheres=[sphere]),
-            _entity("start", stamp_ns, arrows=[arrow]),
+            entity("obstacles", stamp_ns, cylinders=cylinders, lines=lines),
+            entity("goal", stamp_ns, spheres=[sphere]),
+            entity("start", stamp_ns, arrows=[arrow]),
         ],
     }
 
@@ -380,36 +300,16 @@ def scene_message(arena: WorldGeometry, stamp_ns: int) -> Message:
 # --- decoding -------------------------------------------------------------------------------
 
 
-def _float(value: Any) -> float:
-    return math.nan if value is None else float(value)
-
-
-def _floats(values: Any, null: float = math.nan) -> FloatArray:
-    # numpy turns JSON null (None) into nan when the dtype is float.
-    array = np.asarray(values, dtype=np.float64)
-    if not math.isnan(null):
-        array[np.isnan(array)] = null
-    return array
-
-
-def _stamp(time: Mapping[str, Any]) -> int:
-    return int(time["sec"]) * _NS_PER_S + int(time["nsec"])
-
-
 def _pose2(data: Mapping[str, Any]) -> Pose2D:
-    return Pose2D(_float(data["x_m"]), _float(data["y_m"]), _float(data["yaw_rad"]))
+    return Pose2D(as_float(data["x_m"]), as_float(data["y_m"]), as_float(data["yaw_rad"]))
 
 
 def _goal2(data: Mapping[str, Any]) -> Goal2D:
-    return Goal2D(_float(data["x_m"]), _float(data["y_m"]), _float(data["tolerance_m"]))
+    return Goal2D(as_float(data["x_m"]), as_float(data["y_m"]), as_float(data["tolerance_m"]))
 
 
 def _command(data: Mapping[str, Any]) -> VelocityCommand:
-    return VelocityCommand(_float(data["linear_mps"]), _float(data["angular_radps"]))
-
-
-def _yaw(orientation: Mapping[str, Any]) -> float:
-    return 2.0 * math.atan2(float(orientation["z"]), float(orientation["w"]))
+    return VelocityCommand(as_float(data["linear_mps"]), as_float(data["angular_radps"]))
 
 
 def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
@@ -419,36 +319,26 @@ def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
         return RunHeader(
             robot_id=str(message["robot_id"]),
             nfdrive_version=str(message["nfdrive_version"]),
-            rate_hz=_float(message["rate_hz"]),
+            rate_hz=as_float(message["rate_hz"]),
             clock=ClockKind(message["clock"]),
             seed=None if message["seed"] is None else int(message["seed"]),
             config_toml=str(message["config_toml"]),
-            robot_radius_m=_float(message["robot_radius_m"]),
-            range_max_m=_float(message["range_max_m"]),
-            range_min_m=_float(message.get("range_min_m", 0.0)),
-            directions_rad=_floats(message["directions_rad"]),
+            robot_radius_m=as_float(message["robot_radius_m"]),
+            range_max_m=as_float(message["range_max_m"]),
+            range_min_m=as_float(message.get("range_min_m", 0.0)),
+            directions_rad=as_floats(message["directions_rad"]),
             start_stamp_ns=int(message["start_stamp_ns"]),
             arena=WorldGeometry(
                 name=str(arena["name"]),
-                circles=_floats(arena["circles"]).reshape(-1, 3),
-                polygons=tuple(_floats(p).reshape(-1, 2) for p in arena["polygons"]),
-                segments=_floats(arena["segments"]).reshape(-1, 4),
+                circles=as_floats(arena["circles"]).reshape(-1, 3),
+                polygons=tuple(as_floats(p).reshape(-1, 2) for p in arena["polygons"]),
+                segments=as_floats(arena["segments"]).reshape(-1, 4),
                 start=_pose2(arena["start"]),
                 goal=_goal2(arena["goal"]),
             ),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid nfdrive.RunHeader message: {exc!r}") from None
-
-
-def decode_event(message: Mapping[str, Any]) -> EventRecord:
-    """An EventRecord from its message."""
-    try:
-        return EventRecord(
-            int(message["stamp_ns"]), str(message["kind"]), str(message.get("detail", ""))
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise LogError(f"invalid nfdrive.Event message: {exc!r}") from None
 
 
 def decode_scan(
@@ -464,13 +354,13 @@ def decode_scan(
     evenly from ``start_angle`` to ``end_angle``, as Foxglove reads them.
     """
     try:
-        ranges = _floats(message["ranges"], null=math.inf)
+        ranges = as_floats(message["ranges"], null=np.inf)
         if angles_rad is None:
             angles_rad = np.linspace(
                 float(message["start_angle"]), float(message["end_angle"]), len(ranges)
             )
         return RangeScan(
-            stamp_ns=_stamp(message["timestamp"]),
+            stamp_ns=stamp_of(message["timestamp"]),
             angles_rad=angles_rad,
             ranges_m=ranges,
             range_max_m=range_max_m,
@@ -500,24 +390,20 @@ def decode_tick(
                 scan,
                 range_max_m=range_max_m,
                 range_min_m=range_min_m,
-                angles_rad=None if exact_angles is None else _floats(exact_angles),
+                angles_rad=None if exact_angles is None else as_floats(exact_angles),
             ),
             goal=_goal2(state["goal"]),
-            activation=_floats(field["activation"]),
-            stimulus=_floats(field["stimulus"]),
+            activation=as_floats(field["activation"]),
+            stimulus=as_floats(field["stimulus"]),
             selected_index=int(state["selected_index"]),
             selected_rad=None if selected is None else float(selected),
-            peak_activation=_float(state["peak_activation"]),
-            speed_factor=_float(state["speed_factor"]),
+            peak_activation=as_float(state["peak_activation"]),
+            speed_factor=as_float(state["speed_factor"]),
             mode=Mode(state["mode"]),
             command=_command(state["command"]),
             controller_command=_command(state["controller_command"]),
-            distance_to_goal_m=_float(state["distance_to_goal_m"]),
-            period_ns=int(state["period_ns"]),
-            compute_ns=int(state["compute_ns"]),
-            overruns=int(state["overruns"]),
-            lifecycle=Lifecycle(state.get("lifecycle", Lifecycle.ACTIVE.value)),
-            fault=state.get("fault"),
+            distance_to_goal_m=as_float(state["distance_to_goal_m"]),
+            **decode_health(state),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid nfdrive.State/Field message: {exc!r}") from None
@@ -527,5 +413,5 @@ def pose_from_pose_message(message: Mapping[str, Any]) -> Pose2D:
     """The planar pose of a PoseInFrame message (yaw from the quaternion about z)."""
     pose = message["pose"]
     return Pose2D(
-        float(pose["position"]["x"]), float(pose["position"]["y"]), _yaw(pose["orientation"])
+        float(pose["position"]["x"]), float(pose["position"]["y"]), yaw_of(pose["orientation"])
     )

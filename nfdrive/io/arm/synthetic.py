@@ -14,8 +14,9 @@ from collections.abc import Iterator
 import numpy as np
 
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.arm_records import ArmRunHeader, ArmTickRecord
-from nfdrive.io.schemas import ArmLogMode, ClockKind
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.schemas import ArmLogMode
+from nfdrive.io.messages import ClockKind
 from nfdrive.kinematics.arm import IIWA14, forward_kinematics
 from nfdrive.kinematics.geometry import Obstacles, min_clearance
 

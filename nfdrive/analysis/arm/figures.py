@@ -1,7 +1,6 @@
 """The paper's arm figures (section IV, figs. 7-9) from an arm log, as PNG files.
 
-Drawn like :mod:`nfdrive.analysis.figures`: matplotlib ``Figure`` objects on the Agg canvas,
-no pyplot, no global backend change.
+Drawn as :mod:`nfdrive.analysis.common` says (the Agg canvas, no pyplot).
 
 - Fig. 7: the neural-gas codebook on the sphere, its front hemisphere in orthographic view.
 - Fig. 8: the movement sequence, the arm's links at a few evenly spaced ticks among the
@@ -26,13 +25,11 @@ import numpy as np
 import numpy.typing as npt
 from matplotlib import colormaps
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from nfdrive.analysis.figures import DPI
+from nfdrive.analysis.common import new_figure, output_folder, save
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.arm_read import ArmLogData
+from nfdrive.io.arm.log import ArmLogData
 from nfdrive.kinematics.geometry import Obstacles
 
 __all__ = [
@@ -59,17 +56,6 @@ SPHERE_VIEW_DEG = (-60.0, 20.0)
 _OBSTACLE_STYLE = {"facecolor": "0.7", "edgecolor": "0.35", "linewidth": 0.8}
 
 
-def _figure(width: float, height: float) -> Figure:
-    figure = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
-
-
-def _save(figure: Figure, path: Path) -> Path:
-    figure.savefig(os.fspath(path), format="png")
-    return path
-
-
 def _recovered(data: ArmLogData) -> str:
     return " (recovered log)" if data.recovered else ""
 
@@ -88,7 +74,7 @@ def _view_basis(azimuth_deg: float, elevation_deg: float) -> FloatArray:
 
 def plot_sphere(codebook: FloatArray, path: Path, *, title: str = "") -> Path:
     """Fig. 7: the codebook's directions on the unit sphere, the hemisphere facing the viewer."""
-    figure = _figure(5.5, 5.5)
+    figure = new_figure(5.5, 5.5)
     axes = figure.add_subplot()
     basis = _view_basis(*SPHERE_VIEW_DEG)
     axes.add_patch(Circle((0.0, 0.0), 1.0, facecolor="0.96", edgecolor="0.3", linewidth=1.0))
@@ -136,7 +122,7 @@ def plot_sphere(codebook: FloatArray, path: Path, *, title: str = "") -> Path:
         f"viewed from azimuth {azimuth:g} deg, elevation {elevation:g} deg",
         fontsize="medium",
     )
-    return _save(figure, path)
+    return save(figure, path)
 
 
 # --- fig. 8 -------------------------------------------------------------------------------
@@ -201,7 +187,7 @@ def _snapshots(ticks: int, count: int) -> npt.NDArray[np.int64]:
 
 def plot_sequence(data: ArmLogData, path: Path, *, snapshots: int = SEQUENCE_SNAPSHOTS) -> Path:
     """Fig. 8: the arm at evenly spaced ticks among the obstacles, from the top and the side."""
-    figure = _figure(11.0, 5.0)
+    figure = new_figure(11.0, 5.0)
     header = data.header
     picks = _snapshots(data.ticks, snapshots)
     cmap = colormaps["viridis"]
@@ -242,7 +228,7 @@ def plot_sequence(data: ArmLogData, path: Path, *, snapshots: int = SEQUENCE_SNA
         if column == 1:
             axes.legend(loc="best", fontsize="x-small")
     figure.suptitle(f"Movement sequence of {header.model.name}" + _recovered(data))
-    return _save(figure, path)
+    return save(figure, path)
 
 
 # --- fig. 9 -------------------------------------------------------------------------------
@@ -350,12 +336,12 @@ def plot_field_projection(
     """
     rows = field_ticks(data, ticks)
     count = max(len(rows), 1)
-    figure = _figure(5.6, 2.5 * count + 1.2)
+    figure = new_figure(5.6, 2.5 * count + 1.2)
     if not len(rows):
         axes = figure.add_subplot()
         axes.text(0.5, 0.5, "no complete tick in the log", ha="center", va="center")
         axes.set_axis_off()
-        return _save(figure, path)
+        return save(figure, path)
     codebook = np.asarray(data.header.codebook, dtype=np.float64).reshape(-1, 3)
     xy = polar_projection(codebook)
     directions, inside = _inverse_projection(PROJECTION_PIXELS)
@@ -395,7 +381,7 @@ def plot_field_projection(
         "\n+x right, +y up; x: selected direction" + _recovered(data),
         fontsize="small",
     )
-    return _save(figure, path)
+    return save(figure, path)
 
 
 def write_arm_figures(
@@ -404,8 +390,7 @@ def write_arm_figures(
     """Write figs. 7-9 into ``out_dir`` (created if needed); ``ticks`` are fig. 9's tick
     numbers. Returns the paths."""
     field_ticks(data, ticks)  # a bad choice fails before anything is written
-    folder = Path(out_dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = output_folder(out_dir)
     sphere, sequence, field = (folder / name for name in ARM_FIGURE_FILES)
     return (
         plot_sphere(data.header.codebook, sphere),

@@ -1,44 +1,68 @@
 """The channel table of an arm run's MCAP log, with its JSON Schemas.
 
-Same conventions as :mod:`nfdrive.io.schemas` (JSON messages, hand-written JSON Schemas, one
-fixed frame ``world``, here the arm's base frame). The ``foxglove.*`` channels show the arm in
-Foxglove's 3D panel: ``/nfdrive/arm/scene`` (obstacles and goal, once) and
-``/nfdrive/arm/links`` (the links, every tick, replacing the entity ``arm``); the
-``nfdrive.*`` channels carry what the analysis reads back.
+Conventions as for the mobile base (:mod:`nfdrive.io.messages`: JSON messages, hand-written JSON
+Schemas, one fixed frame ``world``, here the arm's base frame). The ``foxglove.*`` channels show
+the arm in Foxglove's 3D panel: ``/nfdrive/arm/scene`` (obstacles and goal, once) and
+``/nfdrive/arm/links`` (the links, every tick, replacing the entity ``arm``); the ``nfdrive.*``
+channels carry what the analysis reads back.
 """
 
 from __future__ import annotations
 
-from nfdrive.io.schemas import (
-    _STAMP_NS,
+from enum import StrEnum
+
+from nfdrive.io import json_schema as js
+from nfdrive.io.foxglove import (
     CUBE_PRIMITIVE_SCHEMA,
-    EVENT_SCHEMA,
     POSE_IN_FRAME_SCHEMA,
-    ArmLogMode,
-    ArmTopic,
-    ChannelSpec,
-    ClockKind,
-    JsonSchema,
-    Lifecycle,
-    _array,
-    _int,
-    _num,
-    _object,
-    _str,
-    _time,
-    _with_root,
     scene_update_schema,
+    time_schema,
 )
+from nfdrive.io.health import HEALTH_PROPERTIES
+from nfdrive.io.json_schema import JsonSchema
+from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, ChannelSpec, ClockKind
 
 __all__ = [
     "ARM_CHANNELS",
-    "ARM_CHANNEL_BY_TOPIC",
     "ARM_FIELD_SCHEMA",
     "ARM_RUN_HEADER_SCHEMA",
     "ARM_SCENE_UPDATE_SCHEMA",
     "ARM_STATE_SCHEMA",
     "JOINT_STATE_SCHEMA",
+    "ArmLogMode",
+    "ArmTopic",
 ]
+
+
+class ArmTopic(StrEnum):
+    """Every topic of an arm run's log."""
+
+    RUN = "/nfdrive/arm/run"
+    SCENE = "/nfdrive/arm/scene"
+    LINKS = "/nfdrive/arm/links"
+    FLANGE = "/nfdrive/arm/flange"
+    JOINTS = "/nfdrive/arm/joints"
+    STATE = "/nfdrive/arm/state"
+    FIELD = "/nfdrive/arm/field"
+    EVENT = EVENT_TOPIC
+
+
+class ArmLogMode(StrEnum):
+    """What the arm is doing at a tick, as the log records it: the arm controller's modes
+    (``nfdrive.control.arm.ArmMode`` values) and the service's own."""
+
+    MOVING = "moving"
+    REACHED = "reached"
+    COLLAPSED = "collapsed"
+    BLOCKED = "blocked"
+    NO_SOLUTION = "no_solution"
+    UNREACHABLE = "unreachable"
+    GOAL_IN_OBSTACLE = "goal_in_obstacle"
+    STOPPED = "stopped"
+    ESTOP = "estop"
+    FAULT = "fault"
+    COLLIDED = "collided"
+
 
 _NUMBERS: JsonSchema = {"type": "array", "items": {"type": "number"}}
 _NULLABLE_NUMBERS: JsonSchema = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -53,21 +77,21 @@ def _nullable_numbers(description: str) -> JsonSchema:
 
 
 def _rows(description: str) -> JsonSchema:
-    return _array(_NUMBERS, description)
+    return js.array(_NUMBERS, description)
 
 
 #: SceneUpdate with cubes specified in full: boxes are drawn as cubes.
 ARM_SCENE_UPDATE_SCHEMA: JsonSchema = scene_update_schema(CUBE_PRIMITIVE_SCHEMA)
 
-JOINT_STATE_SCHEMA: JsonSchema = _with_root(
-    _object(
+JOINT_STATE_SCHEMA: JsonSchema = js.titled(
+    js.obj(
         None,
         "Joint positions of one tick: measured and commanded",
         {
-            "timestamp": _time("Loop clock of the tick"),
-            "tick": _int("Tick counter from 0", 0),
-            "stamp_ns": _STAMP_NS,
-            "name": _array({"type": "string"}, "Joint names, base to flange"),
+            "timestamp": time_schema("Loop clock of the tick"),
+            "tick": js.integer("Tick counter from 0", 0),
+            "stamp_ns": js.STAMP_NS,
+            "name": js.array({"type": "string"}, "Joint names, base to flange"),
             "positions_rad": _numbers("Measured joint positions"),
             "command_rad": _numbers("Commanded joint positions for the next period"),
         },
@@ -75,52 +99,41 @@ JOINT_STATE_SCHEMA: JsonSchema = _with_root(
     "nfdrive.JointState",
 )
 
-ARM_STATE_SCHEMA: JsonSchema = _with_root(
-    _object(
+ARM_STATE_SCHEMA: JsonSchema = js.titled(
+    js.obj(
         None,
         "One control tick of the arm: what the controller chose and why",
         {
-            "tick": _int("Tick counter from 0", 0),
-            "stamp_ns": _STAMP_NS,
-            "arm_angle_rad": _num("Arm angle (rotation of the elbow about shoulder-wrist)"),
-            "selected_index": _int("Index of the selected sphere neuron, -1 when none"),
+            "tick": js.integer("Tick counter from 0", 0),
+            "stamp_ns": js.STAMP_NS,
+            "arm_angle_rad": js.number("Arm angle (rotation of the elbow about shoulder-wrist)"),
+            "selected_index": js.integer("Index of the selected sphere neuron, -1 when none"),
             "direction": _nullable_numbers(
                 "Selected unit movement direction [x, y, z] in the base frame, nulls when not "
                 "moving"
             ),
-            "peak_activation": _num("Activation at the selected peak (or the field maximum)"),
-            "speed_factor": _num("Speed scaling 0..1 from the readout"),
-            "mode": {"type": "string", "enum": [mode.value for mode in ArmLogMode]},
-            "reason": _str("Why the arm stops or holds, empty while moving"),
-            "distance_to_goal_m": _num("Distance from the flange to the goal"),
+            "peak_activation": js.number("Activation at the selected peak (or the field maximum)"),
+            "speed_factor": js.number("Speed scaling 0..1 from the readout"),
+            "mode": js.enum_of(ArmLogMode),
+            "reason": js.string("Why the arm stops or holds, empty while moving"),
+            "distance_to_goal_m": js.number("Distance from the flange to the goal"),
             "min_clearance_m": {
                 "type": ["number", "null"],
                 "description": "Smallest link-obstacle clearance, null without obstacles",
             },
-            "period_ns": _int("Measured loop period"),
-            "compute_ns": _int("Time spent in read-update-write"),
-            "overruns": _int("Deadlines missed so far", 0),
-            "lifecycle": {
-                "type": "string",
-                "enum": [state.value for state in Lifecycle],
-                "description": "Lifecycle state of the service",
-            },
-            "fault": {
-                "type": ["string", "null"],
-                "description": "Why the service is in fault (or the e-stop latched), else null",
-            },
+            **HEALTH_PROPERTIES,
         },
     ),
     "nfdrive.ArmState",
 )
 
-ARM_FIELD_SCHEMA: JsonSchema = _with_root(
-    _object(
+ARM_FIELD_SCHEMA: JsonSchema = js.titled(
+    js.obj(
         None,
         "The arm's two fields of one tick; the sphere's directions are in the ArmRunHeader",
         {
-            "tick": _int("Tick counter from 0", 0),
-            "stamp_ns": _STAMP_NS,
+            "tick": js.integer("Tick counter from 0", 0),
+            "stamp_ns": js.STAMP_NS,
             "activation": _nullable_numbers("Sphere field activation per direction"),
             "stimulus": _nullable_numbers("Sphere field stimulus per direction"),
             "arm_angle_activation": _nullable_numbers("Arm-angle field: decrease, increase"),
@@ -130,32 +143,32 @@ ARM_FIELD_SCHEMA: JsonSchema = _with_root(
     "nfdrive.ArmField",
 )
 
-ARM_RUN_HEADER_SCHEMA: JsonSchema = _with_root(
-    _object(
+ARM_RUN_HEADER_SCHEMA: JsonSchema = js.titled(
+    js.obj(
         None,
         "Written once at the start of an arm run: what ran, with which arm, among what",
         {
-            "robot_id": _str("Identifier of the robot"),
-            "nfdrive_version": _str("nfdrive version that wrote the log"),
-            "rate_hz": _num("Loop rate"),
-            "clock": {"type": "string", "enum": [kind.value for kind in ClockKind]},
-            "config_toml": _str("The service config as given"),
-            "start_stamp_ns": _STAMP_NS,
-            "model": _object(
+            "robot_id": js.string("Identifier of the robot"),
+            "nfdrive_version": js.string("nfdrive version that wrote the log"),
+            "rate_hz": js.number("Loop rate"),
+            "clock": js.enum_of(ClockKind),
+            "config_toml": js.string("The service config as given"),
+            "start_stamp_ns": js.STAMP_NS,
+            "model": js.obj(
                 None,
                 "The arm (nfdrive.kinematics.arm.ArmModel)",
                 {
-                    "name": _str("Model name"),
-                    "d_bs_m": _num("Base to shoulder"),
-                    "d_se_m": _num("Shoulder to elbow"),
-                    "d_ew_m": _num("Elbow to wrist"),
-                    "d_wf_m": _num("Wrist to flange"),
+                    "name": js.string("Model name"),
+                    "d_bs_m": js.number("Base to shoulder"),
+                    "d_se_m": js.number("Shoulder to elbow"),
+                    "d_ew_m": js.number("Elbow to wrist"),
+                    "d_wf_m": js.number("Wrist to flange"),
                     "limits_rad": _numbers("Symmetric joint position limits"),
                     "max_velocity_radps": _numbers("Joint velocity limits"),
                     "link_radii_m": _numbers("Capsule radii: base, upper arm, forearm, hand"),
                 },
             ),
-            "obstacles": _object(
+            "obstacles": js.obj(
                 None,
                 "Static obstacles in the base frame",
                 {
@@ -163,17 +176,17 @@ ARM_RUN_HEADER_SCHEMA: JsonSchema = _with_root(
                     "capsules": _rows("[ax, ay, az, bx, by, bz, r] per capsule"),
                     "box_centres": _rows("[x, y, z] per box"),
                     "box_half_extents": _rows("[hx, hy, hz] per box"),
-                    "box_rotations": _array(_rows("3x3, columns are the box axes"), "Per box"),
+                    "box_rotations": js.array(_rows("3x3, columns are the box axes"), "Per box"),
                 },
             ),
-            "goal": _object(
+            "goal": js.obj(
                 None,
                 "Target flange position and how close counts as reached",
                 {
-                    "x_m": _num("x"),
-                    "y_m": _num("y"),
-                    "z_m": _num("z"),
-                    "tolerance_m": _num("radius"),
+                    "x_m": js.number("x"),
+                    "y_m": js.number("y"),
+                    "z_m": js.number("z"),
+                    "tolerance_m": js.number("radius"),
                 },
             ),
             "codebook": _rows("[x, y, z] unit movement direction per sphere neuron"),
@@ -193,7 +206,3 @@ ARM_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(ArmTopic.FIELD, "nfdrive.ArmField", ARM_FIELD_SCHEMA),
     ChannelSpec(ArmTopic.EVENT, "nfdrive.Event", EVENT_SCHEMA),
 )
-
-ARM_CHANNEL_BY_TOPIC: dict[ArmTopic, ChannelSpec] = {
-    ArmTopic(spec.topic): spec for spec in ARM_CHANNELS
-}

@@ -1,4 +1,5 @@
-"""Synthetic runs for tests, benchmarks and examples of the log format (no simulator needed).
+"""Synthetic runs of a mobile base for tests, benchmarks and examples of its log (no simulator
+needed).
 
 The robot drives a straight line from the arena's start towards its goal at constant speed; the
 field has a Gaussian bump towards the goal, the scan sees a wall. Everything is deterministic
@@ -13,7 +14,9 @@ from collections.abc import Iterator
 import numpy as np
 
 from nfdrive.interfaces import Goal2D, Pose2D, RangeScan, VelocityCommand, WorldGeometry
-from nfdrive.io.records import ClockKind, Mode, RunHeader, TickRecord
+from nfdrive.io.messages import ClockKind
+from nfdrive.io.planar.records import RunHeader, TickRecord
+from nfdrive.io.planar.schemas import Mode
 
 __all__ = ["synthetic_header", "synthetic_ticks"]
 

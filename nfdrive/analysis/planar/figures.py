@@ -1,8 +1,5 @@
-"""The paper's figures from a log, as PNG files.
-
-Drawn on matplotlib ``Figure`` objects with the Agg canvas directly: no pyplot, no display and
-no change to matplotlib's global backend, so importing this module is harmless anywhere.
-"""
+"""The paper's figures of a mobile base (section III, figs. 2-5) from its log, as PNG files
+(drawn as :mod:`nfdrive.analysis.common` says)."""
 
 from __future__ import annotations
 
@@ -12,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
+from nfdrive.analysis.common import new_figure, output_folder, save
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.mcap_read import LogData
+from nfdrive.io.planar.log import LogData
 
 __all__ = [
     "FIGURE_FILES",
@@ -34,18 +31,11 @@ FIGURE_FILES = ("fig2_path.png", "fig3_activation.png", "fig4_stimulus.png", "fi
 PATH_SENSOR_CIRCLES = 4
 #: At most this many time rows in the field images: more pixels than that only cost time.
 MAX_IMAGE_ROWS = 2000
-DPI = 120
 
 
 def _figure() -> tuple[Figure, Axes]:
-    figure = Figure(figsize=(7.0, 4.5), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(7.0, 4.5)
     return figure, figure.add_subplot()
-
-
-def _save(figure: Figure, path: Path) -> Path:
-    figure.savefig(os.fspath(path), format="png")
-    return path
 
 
 def plot_path(data: LogData, path: Path) -> Path:
@@ -86,7 +76,7 @@ def plot_path(data: LogData, path: Path) -> Path:
     axes.set_ylabel("y [m]")
     axes.set_title(f"Path in arena {arena.name!r}" + (" (recovered log)" if data.recovered else ""))
     axes.legend(loc="best", fontsize="small")
-    return _save(figure, path)
+    return save(figure, path)
 
 
 def _field_image(data: LogData, values: FloatArray, title: str, path: Path) -> Path:
@@ -112,7 +102,7 @@ def _field_image(data: LogData, values: FloatArray, title: str, path: Path) -> P
     axes.set_xlabel("time [s]")
     axes.set_ylabel("direction [deg]")
     axes.set_title(title)
-    return _save(figure, path)
+    return save(figure, path)
 
 
 def plot_activation(data: LogData, path: Path) -> Path:
@@ -134,12 +124,11 @@ def plot_peak(data: LogData, path: Path) -> Path:
     axes.set_ylabel("activation")
     axes.set_title("Peak activation")
     axes.legend(loc="best", fontsize="small")
-    return _save(figure, path)
+    return save(figure, path)
 
 
 def write_figures(data: LogData, out_dir: str | os.PathLike[str]) -> tuple[Path, ...]:
     """Write all four figures into ``out_dir`` (created if needed); returns their paths."""
-    folder = Path(out_dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = output_folder(out_dir)
     plots = (plot_path, plot_activation, plot_stimulus, plot_peak)
     return tuple(plot(data, folder / name) for plot, name in zip(plots, FIGURE_FILES, strict=True))

@@ -1,5 +1,6 @@
-"""What an arm run hands to the recorder, and its JSON encoding (the planar run's is in
-:mod:`nfdrive.io.records`, whose helpers and conventions this module shares).
+"""What an arm run hands to the recorder, and its JSON encoding (the log's and Zenoh's; the
+conventions and Foxglove's pieces are shared with every kind: :mod:`nfdrive.io.messages`,
+:mod:`nfdrive.io.foxglove`).
 
 One tick becomes five messages, written in this order (the field last, so a tick whose field
 message is in a cut-off file has all the others before it):
@@ -33,17 +34,24 @@ import numpy as np
 from nfdrive import __version__
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.records import (
-    _GOAL_COLOR,
-    _OBSTACLE_COLOR,
-    Message,
-    _contiguous,
-    _entity,
-    _float,
-    _floats,
-    _time,
+from nfdrive.io.arm.schemas import ArmLogMode
+from nfdrive.io.foxglove import (
+    GOAL_COLOR,
+    LINE_STRIP,
+    OBSTACLE_COLOR,
+    capsule,
+    contiguous,
+    delete_all,
+    entity,
+    line,
+    orientation,
+    pose,
+    rotation_from_quaternion,
+    sphere,
+    time_of,
 )
-from nfdrive.io.schemas import WORLD_FRAME, ArmLogMode, ClockKind, Lifecycle
+from nfdrive.io.health import LoopHealth, decode_health, health_message
+from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
 from nfdrive.kinematics.arm import ArmModel
 from nfdrive.kinematics.geometry import Obstacles
 
@@ -61,8 +69,8 @@ __all__ = [
     "flange_message",
     "joints_message",
     "links_message",
-    "quaternion_from_rotation",
-    "rotation_from_quaternion",
+    "live_state_message",
+    "status_message",
 ]
 
 #: Joint names in ``nfdrive.JointState``, base to flange.
@@ -73,8 +81,6 @@ ARM_ENTITY_ID = "arm"
 ARM_LINE_THICKNESS_M = 0.02
 _ARM_COLOR = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 1.0}
 _ARM_CAPSULE_COLOR = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 0.35}
-_LINE_STRIP = 0
-_EPS = 1e-12
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -98,16 +104,17 @@ class ArmRunHeader:
     nfdrive_version: str = __version__
 
 
-@dataclass(frozen=True, slots=True, eq=False)
-class ArmTickRecord:
-    """Everything recorded about one control tick of the arm.
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class ArmTickRecord(LoopHealth):
+    """Everything recorded about one control tick of the arm (the loop's health,
+    :class:`~nfdrive.io.health.LoopHealth`, included).
 
     ``points_m`` are base, shoulder, elbow, wrist and flange ``(5, 3)``; ``direction`` the
     selected unit movement direction, ``nan`` when not moving (``selected_index`` then -1);
     the arm-angle arrays are the two-neuron field (decrease, increase). ``mode`` is an
     :class:`ArmLogMode` value (``nfdrive.control.arm.ArmMode`` members are accepted and
     converted); ``reason`` says why the arm stops or holds. ``min_clearance_m`` is ``inf``
-    without obstacles. Times as in :class:`nfdrive.io.records.TickRecord`.
+    without obstacles. Times as in :class:`nfdrive.io.planar.records.TickRecord`.
     """
 
     tick: int
@@ -129,11 +136,6 @@ class ArmTickRecord:
     reason: str
     distance_to_goal_m: float
     min_clearance_m: float
-    period_ns: int
-    compute_ns: int
-    overruns: int
-    lifecycle: Lifecycle = Lifecycle.ACTIVE
-    fault: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, ArmLogMode):
@@ -149,118 +151,6 @@ def _arm_mode(mode: object) -> ArmLogMode:
 
 
 _ARM_MODE_VALUES = frozenset(m.value for m in ArmLogMode)
-
-
-# --- orientation ------------------------------------------------------------------------
-
-
-def quaternion_from_rotation(rotation: FloatArray) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` of a rotation matrix, ``w >= 0``, from its largest diagonal term (stable
-    for every rotation)."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = float(m[0, 0] + m[1, 1] + m[2, 2])
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        w = 0.25 * s
-        x = (m[2, 1] - m[1, 2]) / s
-        y = (m[0, 2] - m[2, 0]) / s
-        z = (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] >= m[1, 1] and m[0, 0] >= m[2, 2]:
-        s = 2.0 * math.sqrt(max(1.0 + m[0, 0] - m[1, 1] - m[2, 2], _EPS))
-        w = (m[2, 1] - m[1, 2]) / s
-        x = 0.25 * s
-        y = (m[0, 1] + m[1, 0]) / s
-        z = (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] >= m[2, 2]:
-        s = 2.0 * math.sqrt(max(1.0 + m[1, 1] - m[0, 0] - m[2, 2], _EPS))
-        w = (m[0, 2] - m[2, 0]) / s
-        x = (m[0, 1] + m[1, 0]) / s
-        y = 0.25 * s
-        z = (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m[2, 2] - m[0, 0] - m[1, 1], _EPS))
-        w = (m[1, 0] - m[0, 1]) / s
-        x = (m[0, 2] + m[2, 0]) / s
-        y = (m[1, 2] + m[2, 1]) / s
-        z = 0.25 * s
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    sign = -1.0 if w < 0.0 else 1.0
-    return (
-        float(sign * x / norm),
-        float(sign * y / norm),
-        float(sign * z / norm),
-        float(sign * w / norm),
-    )
-
-
-def rotation_from_quaternion(x: float, y: float, z: float, w: float) -> FloatArray:
-    """The rotation matrix of a quaternion (normalised first)."""
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _z_to(direction: FloatArray) -> Message:
-    """The quaternion turning +z onto unit ``direction`` (Foxglove cylinders lie along z)."""
-    ux, uy, uz = (float(v) for v in direction)
-    if uz < -1.0 + 1e-9:
-        return {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
-    # Half-way between z and u: axis z x u, cos(angle / 2) from 1 + z.u.
-    w = 1.0 + uz
-    norm = math.sqrt(uy * uy + ux * ux + w * w)
-    return {"x": -uy / norm, "y": ux / norm, "z": 0.0, "w": w / norm}
-
-
-def _pose(position: FloatArray, orientation: Message) -> Message:
-    x, y, z = (float(v) for v in position)
-    return {"position": {"x": x, "y": y, "z": z}, "orientation": orientation}
-
-
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-
-
-def _orientation(rotation: FloatArray) -> Message:
-    x, y, z, w = quaternion_from_rotation(rotation)
-    return {"x": x, "y": y, "z": z, "w": w}
-
-
-def _sphere(centre: FloatArray, radius: float, color: Message) -> Message:
-    diameter = 2.0 * float(radius)
-    return {
-        "pose": _pose(centre, _IDENTITY),
-        "size": {"x": diameter, "y": diameter, "z": diameter},
-        "color": color,
-    }
-
-
-def _cylinder(a: FloatArray, b: FloatArray, radius: float, color: Message) -> Message | None:
-    axis = b - a
-    length = float(np.linalg.norm(axis))
-    if length < 1e-9:
-        return None
-    diameter = 2.0 * float(radius)
-    return {
-        "pose": _pose(0.5 * (a + b), _z_to(axis / length)),
-        "size": {"x": diameter, "y": diameter, "z": length},
-        "bottom_scale": 1.0,
-        "top_scale": 1.0,
-        "color": color,
-    }
-
-
-def _capsule(
-    a: FloatArray, b: FloatArray, radius: float, color: Message
-) -> tuple[list[Message], list[Message]]:
-    """A capsule as (cylinders, spheres): a cylinder between two end spheres."""
-    cylinder = _cylinder(a, b, radius, color)
-    cylinders = [] if cylinder is None else [cylinder]
-    return cylinders, [_sphere(a, radius, color), _sphere(b, radius, color)]
 
 
 # --- encoding -----------------------------------------------------------------------------
@@ -288,14 +178,14 @@ def arm_run_header_message(header: ArmRunHeader) -> Message:
             "link_radii_m": list(model.link_radii_m),
         },
         "obstacles": {
-            "spheres": _contiguous(obstacles.spheres),
-            "capsules": _contiguous(obstacles.capsules),
-            "box_centres": _contiguous(obstacles.box_centres),
-            "box_half_extents": _contiguous(obstacles.box_half_extents),
-            "box_rotations": _contiguous(obstacles.box_rotations),
+            "spheres": contiguous(obstacles.spheres),
+            "capsules": contiguous(obstacles.capsules),
+            "box_centres": contiguous(obstacles.box_centres),
+            "box_half_extents": contiguous(obstacles.box_half_extents),
+            "box_rotations": contiguous(obstacles.box_rotations),
         },
         "goal": {"x_m": x, "y_m": y, "z_m": z, "tolerance_m": header.goal_tolerance_m},
-        "codebook": _contiguous(header.codebook),
+        "codebook": contiguous(header.codebook),
     }
 
 
@@ -303,28 +193,28 @@ def arm_scene_message(header: ArmRunHeader, stamp_ns: int) -> Message:
     """``foxglove.SceneUpdate`` of the static scene: obstacles (entity ``obstacles``) and the
     goal (entity ``goal``), after deleting whatever the topic showed before."""
     obstacles = header.obstacles
-    spheres = [_sphere(row[:3], float(row[3]), _OBSTACLE_COLOR) for row in obstacles.spheres]
+    spheres = [sphere(row[:3], float(row[3]), OBSTACLE_COLOR) for row in obstacles.spheres]
     cylinders: list[Message] = []
     for row in obstacles.capsules:
-        capsule_cylinders, caps = _capsule(row[:3], row[3:6], float(row[6]), _OBSTACLE_COLOR)
+        capsule_cylinders, caps = capsule(row[:3], row[3:6], float(row[6]), OBSTACLE_COLOR)
         cylinders += capsule_cylinders
         spheres += caps
     cubes = [
         {
-            "pose": _pose(centre, _orientation(rotation)),
+            "pose": pose(centre, orientation(rotation)),
             "size": {"x": 2.0 * float(h[0]), "y": 2.0 * float(h[1]), "z": 2.0 * float(h[2])},
-            "color": _OBSTACLE_COLOR,
+            "color": OBSTACLE_COLOR,
         }
         for centre, h, rotation in zip(
             obstacles.box_centres, obstacles.box_half_extents, obstacles.box_rotations, strict=True
         )
     ]
-    goal = _sphere(np.asarray(header.goal_m), header.goal_tolerance_m, _GOAL_COLOR)
+    goal = sphere(np.asarray(header.goal_m), header.goal_tolerance_m, GOAL_COLOR)
     return {
-        "deletions": [{"timestamp": _time(stamp_ns), "type": 1, "id": ""}],
+        "deletions": delete_all(stamp_ns),
         "entities": [
-            _entity("obstacles", stamp_ns, cubes=cubes, spheres=spheres, cylinders=cylinders),
-            _entity("goal", stamp_ns, spheres=[goal]),
+            entity("obstacles", stamp_ns, cubes=cubes, spheres=spheres, cylinders=cylinders),
+            entity("goal", stamp_ns, spheres=[goal]),
         ],
     }
 
@@ -333,29 +223,23 @@ def links_message(tick: ArmTickRecord, model: ArmModel) -> Message:
     """``foxglove.SceneUpdate`` replacing the entity ``arm``: a line strip through the five
     points (what the reader reads back) and the links' capsules."""
     points = tick.points_m
-    line = {
-        "type": _LINE_STRIP,
-        "pose": _pose(np.zeros(3), _IDENTITY),
-        "thickness": ARM_LINE_THICKNESS_M,
-        "scale_invariant": False,
-        "points": [{"x": x, "y": y, "z": z} for x, y, z in points.tolist()],
-        "color": _ARM_COLOR,
-        "colors": [],
-        "indices": [],
-    }
+    strip = line(
+        LINE_STRIP,
+        [(x, y, z) for x, y, z in points.tolist()],
+        _ARM_COLOR,
+        ARM_LINE_THICKNESS_M,
+    )
     cylinders: list[Message] = []
     spheres: list[Message] = []
     for index, radius in enumerate(model.link_radii_m):
-        link_cylinders, caps = _capsule(
-            points[index], points[index + 1], radius, _ARM_CAPSULE_COLOR
-        )
+        link_cylinders, caps = capsule(points[index], points[index + 1], radius, _ARM_CAPSULE_COLOR)
         cylinders += link_cylinders
         spheres += caps[1:] if index else caps
     return {
         "deletions": [],
         "entities": [
-            _entity(
-                ARM_ENTITY_ID, tick.stamp_ns, lines=[line], cylinders=cylinders, spheres=spheres
+            entity(
+                ARM_ENTITY_ID, tick.stamp_ns, lines=[strip], cylinders=cylinders, spheres=spheres
             )
         ],
     }
@@ -364,21 +248,21 @@ def links_message(tick: ArmTickRecord, model: ArmModel) -> Message:
 def flange_message(tick: ArmTickRecord) -> Message:
     """``foxglove.PoseInFrame`` of the flange in the base frame."""
     return {
-        "timestamp": _time(tick.stamp_ns),
+        "timestamp": time_of(tick.stamp_ns),
         "frame_id": WORLD_FRAME,
-        "pose": _pose(tick.points_m[-1], _orientation(tick.flange_rotation)),
+        "pose": pose(tick.points_m[-1], orientation(tick.flange_rotation)),
     }
 
 
 def joints_message(tick: ArmTickRecord) -> Message:
     """``nfdrive.JointState``."""
     return {
-        "timestamp": _time(tick.stamp_ns),
+        "timestamp": time_of(tick.stamp_ns),
         "tick": tick.tick,
         "stamp_ns": tick.stamp_ns,
         "name": JOINT_NAMES,
-        "positions_rad": _contiguous(tick.positions_rad),
-        "command_rad": _contiguous(tick.command_rad),
+        "positions_rad": contiguous(tick.positions_rad),
+        "command_rad": contiguous(tick.command_rad),
     }
 
 
@@ -389,18 +273,41 @@ def arm_state_message(tick: ArmTickRecord) -> Message:
         "stamp_ns": tick.stamp_ns,
         "arm_angle_rad": tick.arm_angle_rad,
         "selected_index": tick.selected_index,
-        "direction": _contiguous(tick.direction),
+        "direction": contiguous(tick.direction),
         "peak_activation": tick.peak_activation,
         "speed_factor": tick.speed_factor,
         "mode": str(tick.mode),
         "reason": tick.reason,
         "distance_to_goal_m": tick.distance_to_goal_m,
         "min_clearance_m": tick.min_clearance_m,
-        "period_ns": tick.period_ns,
-        "compute_ns": tick.compute_ns,
-        "overruns": tick.overruns,
-        "lifecycle": tick.lifecycle.value,
-        "fault": tick.fault,
+        **health_message(tick),
+    }
+
+
+def live_state_message(tick: ArmTickRecord) -> Message:
+    """The arm's ``state`` on Zenoh: the log's ``nfdrive.ArmState`` (mode, arm angle, the sphere
+    field's peak, lifecycle and fault) with the joints (measured and commanded) and the flange
+    pose (position and orientation, base frame) of the same tick."""
+    x, y, z = (float(v) for v in tick.points_m[-1])
+    return {
+        **arm_state_message(tick),
+        "positions_rad": contiguous(tick.positions_rad),
+        "command_rad": contiguous(tick.command_rad),
+        "flange": {"x_m": x, "y_m": y, "z_m": z, "orientation": orientation(tick.flange_rotation)},
+    }
+
+
+def status_message(tick: ArmTickRecord) -> Message:
+    """What ``status`` answers about the newest tick (besides the service's own state)."""
+    x, y, z = (float(v) for v in tick.points_m[-1])
+    return {
+        "stamp_ns": tick.stamp_ns,
+        "flange": {"x_m": x, "y_m": y, "z_m": z},
+        "distance_to_goal_m": tick.distance_to_goal_m,
+        "peak_activation": tick.peak_activation,
+        "positions_rad": contiguous(tick.positions_rad),
+        "command_rad": contiguous(tick.command_rad),
+        "arm_angle_rad": tick.arm_angle_rad,
     }
 
 
@@ -409,10 +316,10 @@ def arm_field_message(tick: ArmTickRecord) -> Message:
     return {
         "tick": tick.tick,
         "stamp_ns": tick.stamp_ns,
-        "activation": _contiguous(tick.activation),
-        "stimulus": _contiguous(tick.stimulus),
-        "arm_angle_activation": _contiguous(tick.arm_angle_activation),
-        "arm_angle_stimulus": _contiguous(tick.arm_angle_stimulus),
+        "activation": contiguous(tick.activation),
+        "stimulus": contiguous(tick.stimulus),
+        "arm_angle_activation": contiguous(tick.arm_angle_activation),
+        "arm_angle_stimulus": contiguous(tick.arm_angle_stimulus),
     }
 
 
@@ -420,7 +327,7 @@ def arm_field_message(tick: ArmTickRecord) -> Message:
 
 
 def _shaped(values: Any, shape: tuple[int, ...], what: str) -> FloatArray:
-    array = _floats(values)
+    array = as_floats(values)
     try:
         return array.reshape(shape)
     except ValueError:
@@ -434,16 +341,16 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
         return ArmRunHeader(
             robot_id=str(message["robot_id"]),
             nfdrive_version=str(message["nfdrive_version"]),
-            rate_hz=_float(message["rate_hz"]),
+            rate_hz=as_float(message["rate_hz"]),
             clock=ClockKind(message["clock"]),
             config_toml=str(message["config_toml"]),
             start_stamp_ns=int(message["start_stamp_ns"]),
             model=ArmModel(
                 name=str(model["name"]),
-                d_bs_m=_float(model["d_bs_m"]),
-                d_se_m=_float(model["d_se_m"]),
-                d_ew_m=_float(model["d_ew_m"]),
-                d_wf_m=_float(model["d_wf_m"]),
+                d_bs_m=as_float(model["d_bs_m"]),
+                d_se_m=as_float(model["d_se_m"]),
+                d_ew_m=as_float(model["d_ew_m"]),
+                d_wf_m=as_float(model["d_wf_m"]),
                 limits_rad=tuple(float(v) for v in model["limits_rad"]),
                 max_velocity_radps=tuple(float(v) for v in model["max_velocity_radps"]),
                 link_radii_m=_four(model["link_radii_m"]),
@@ -457,8 +364,8 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
                 ),
                 box_rotations=_shaped(obstacles["box_rotations"], (-1, 3, 3), "box_rotations"),
             ),
-            goal_m=(_float(goal["x_m"]), _float(goal["y_m"]), _float(goal["z_m"])),
-            goal_tolerance_m=_float(goal["tolerance_m"]),
+            goal_m=(as_float(goal["x_m"]), as_float(goal["y_m"]), as_float(goal["z_m"])),
+            goal_tolerance_m=as_float(goal["tolerance_m"]),
             codebook=_shaped(message["codebook"], (-1, 3), "codebook"),
         )
     except (KeyError, TypeError, ValueError) as exc:
@@ -471,9 +378,9 @@ def _four(values: Any) -> tuple[float, float, float, float]:
 
 
 def _arm_points(links: Mapping[str, Any]) -> FloatArray:
-    for entity in links["entities"]:
-        if entity["id"] == ARM_ENTITY_ID:
-            points = entity["lines"][0]["points"]
+    for drawn in links["entities"]:
+        if drawn["id"] == ARM_ENTITY_ID:
+            points = drawn["lines"][0]["points"]
             return np.array([[p["x"], p["y"], p["z"]] for p in points], dtype=np.float64)
     raise KeyError(f"no entity {ARM_ENTITY_ID!r}")
 
@@ -488,7 +395,7 @@ def decode_arm_tick(
     """The ArmTickRecord back from its five messages; LogError if one is not nfdrive's."""
     try:
         clearance = state["min_clearance_m"]
-        orientation = flange["pose"]["orientation"]
+        quaternion = flange["pose"]["orientation"]
         return ArmTickRecord(
             tick=int(state["tick"]),
             stamp_ns=int(state["stamp_ns"]),
@@ -496,29 +403,25 @@ def decode_arm_tick(
             command_rad=_shaped(joints["command_rad"], (7,), "command_rad"),
             points_m=_shaped(_arm_points(links), (5, 3), "points_m"),
             flange_rotation=rotation_from_quaternion(
-                float(orientation["x"]),
-                float(orientation["y"]),
-                float(orientation["z"]),
-                float(orientation["w"]),
+                float(quaternion["x"]),
+                float(quaternion["y"]),
+                float(quaternion["z"]),
+                float(quaternion["w"]),
             ),
-            arm_angle_rad=_float(state["arm_angle_rad"]),
-            activation=_floats(field["activation"]),
-            stimulus=_floats(field["stimulus"]),
+            arm_angle_rad=as_float(state["arm_angle_rad"]),
+            activation=as_floats(field["activation"]),
+            stimulus=as_floats(field["stimulus"]),
             arm_angle_activation=_shaped(field["arm_angle_activation"], (2,), "arm angle"),
             arm_angle_stimulus=_shaped(field["arm_angle_stimulus"], (2,), "arm angle"),
             selected_index=int(state["selected_index"]),
             direction=_shaped(state["direction"], (3,), "direction"),
-            peak_activation=_float(state["peak_activation"]),
-            speed_factor=_float(state["speed_factor"]),
+            peak_activation=as_float(state["peak_activation"]),
+            speed_factor=as_float(state["speed_factor"]),
             mode=ArmLogMode(state["mode"]),
             reason=str(state["reason"]),
-            distance_to_goal_m=_float(state["distance_to_goal_m"]),
+            distance_to_goal_m=as_float(state["distance_to_goal_m"]),
             min_clearance_m=math.inf if clearance is None else float(clearance),
-            period_ns=int(state["period_ns"]),
-            compute_ns=int(state["compute_ns"]),
-            overruns=int(state["overruns"]),
-            lifecycle=Lifecycle(state.get("lifecycle", Lifecycle.ACTIVE.value)),
-            fault=state.get("fault"),
+            **decode_health(state),
         )
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise LogError(f"invalid nfdrive arm tick messages: {exc!r}") from None

@@ -1,0 +1,184 @@
+"""An arm run's log, both ways: what the recorder writes (run header and scene once, then links,
+flange, joints, state and field every tick) and what reading it gives back
+(:class:`ArmLogData`: arrays over its ticks, each tick also as its record)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from nfdrive.errors import LogError
+from nfdrive.interfaces import FloatArray
+from nfdrive.io.arm.records import (
+    ArmRunHeader,
+    ArmTickRecord,
+    arm_field_message,
+    arm_run_header_message,
+    arm_scene_message,
+    arm_state_message,
+    decode_arm_run_header,
+    decode_arm_tick,
+    flange_message,
+    joints_message,
+    links_message,
+)
+from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
+from nfdrive.io.health import LoopHealth, health_columns
+from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
+from nfdrive.io.messages import Message
+
+__all__ = ["ArmLayout", "ArmLogData"]
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class ArmLogData(RunLog[ArmRunHeader]):
+    """An arm log as arrays over its ``T`` complete ticks, in time order.
+
+    Shapes: joint arrays ``(T, 7)``, ``points_m`` ``(T, 5, 3)`` (base, shoulder, elbow, wrist,
+    flange), ``flange_rotation`` ``(T, 3, 3)``, field arrays ``(T, N)`` with ``N`` the header's
+    codebook size, arm-angle arrays ``(T, 2)``, ``direction`` ``(T, 3)`` (nan when not moving);
+    the rest ``(T,)``.
+    """
+
+    positions_rad: FloatArray
+    command_rad: FloatArray
+    points_m: FloatArray
+    flange_rotation: FloatArray
+    arm_angle_rad: FloatArray
+    activation: FloatArray
+    stimulus: FloatArray
+    arm_angle_activation: FloatArray
+    arm_angle_stimulus: FloatArray
+    selected_index: IntArray
+    direction: FloatArray
+    peak_activation: FloatArray
+    speed_factor: FloatArray
+    mode: tuple[ArmLogMode, ...]
+    reason: tuple[str, ...]
+    distance_to_goal_m: FloatArray
+    min_clearance_m: FloatArray
+
+    @property
+    def flange_m(self) -> FloatArray:
+        """``(T, 3)`` flange positions."""
+        out: FloatArray = self.points_m[:, -1, :]
+        return out
+
+    def record(self, index: int) -> ArmTickRecord:
+        """The ``index``-th complete tick (0-based position, not tick number) as a record."""
+        i = range(self.ticks)[index]
+        return ArmTickRecord(
+            tick=int(self.tick[i]),
+            stamp_ns=int(self.stamp_ns[i]),
+            positions_rad=self.positions_rad[i],
+            command_rad=self.command_rad[i],
+            points_m=self.points_m[i],
+            flange_rotation=self.flange_rotation[i],
+            arm_angle_rad=float(self.arm_angle_rad[i]),
+            activation=self.activation[i],
+            stimulus=self.stimulus[i],
+            arm_angle_activation=self.arm_angle_activation[i],
+            arm_angle_stimulus=self.arm_angle_stimulus[i],
+            selected_index=int(self.selected_index[i]),
+            direction=self.direction[i],
+            peak_activation=float(self.peak_activation[i]),
+            speed_factor=float(self.speed_factor[i]),
+            mode=self.mode[i],
+            reason=self.reason[i],
+            distance_to_goal_m=float(self.distance_to_goal_m[i]),
+            min_clearance_m=float(self.min_clearance_m[i]),
+            **self.health_at(i),
+        )
+
+
+class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
+    """The 7-DOF arm: run header and scene, then links, flange, joints, state and field."""
+
+    channels = ARM_CHANNELS
+    record_type = ArmTickRecord
+    log_type = ArmLogData
+    run_topic = ArmTopic.RUN.value
+    header_name = "nfdrive arm run header"
+    tick_topics = (ArmTopic.STATE.value, ArmTopic.FIELD.value, ArmTopic.JOINTS.value)
+    # SceneUpdate and PoseInFrame carry no tick: they are matched by (log time, sequence).
+    stamp_topics = (ArmTopic.LINKS.value, ArmTopic.FLANGE.value)
+    required = (*tick_topics, *stamp_topics)
+
+    def start_messages(self) -> list[tuple[str, Message]]:
+        """Run header and the static scene (obstacles, goal)."""
+        header = self.header
+        return [
+            (ArmTopic.RUN, arm_run_header_message(header)),
+            (ArmTopic.SCENE, arm_scene_message(header, header.start_stamp_ns)),
+        ]
+
+    def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message]]:
+        """Links, flange, joints, state, field (last, as in every layout)."""
+        return [
+            (ArmTopic.LINKS, links_message(record, self.header.model)),
+            (ArmTopic.FLANGE, flange_message(record)),
+            (ArmTopic.JOINTS, joints_message(record)),
+            (ArmTopic.STATE, arm_state_message(record)),
+            (ArmTopic.FIELD, arm_field_message(record)),
+        ]
+
+    decode_header = staticmethod(decode_arm_run_header)
+
+    @classmethod
+    def assemble(cls, parts: LogParts[ArmRunHeader]) -> ArmLogData:
+        """Every tick decoded to its record, then stacked."""
+        path, header = parts.path, parts.header
+        records = [
+            decode_arm_tick(
+                tick[ArmTopic.STATE],
+                tick[ArmTopic.FIELD],
+                tick[ArmTopic.JOINTS],
+                tick[ArmTopic.LINKS],
+                tick[ArmTopic.FLANGE],
+            )
+            for tick in parts.ticks
+        ]
+        width = len(header.codebook)
+        health: list[LoopHealth] = list(records)
+        return ArmLogData(
+            **parts.common(),
+            tick=_ints([r.tick for r in records]),
+            stamp_ns=_ints([r.stamp_ns for r in records]),
+            positions_rad=_stack([r.positions_rad for r in records], (7,), path, "joint"),
+            command_rad=_stack([r.command_rad for r in records], (7,), path, "command"),
+            points_m=_stack([r.points_m for r in records], (5, 3), path, "points"),
+            flange_rotation=_stack([r.flange_rotation for r in records], (3, 3), path, "rotation"),
+            arm_angle_rad=_floats([r.arm_angle_rad for r in records]),
+            activation=_stack([r.activation for r in records], (width,), path, "activation"),
+            stimulus=_stack([r.stimulus for r in records], (width,), path, "stimulus"),
+            arm_angle_activation=_stack([r.arm_angle_activation for r in records], (2,), path, "a"),
+            arm_angle_stimulus=_stack([r.arm_angle_stimulus for r in records], (2,), path, "s"),
+            selected_index=_ints([r.selected_index for r in records]),
+            direction=_stack([r.direction for r in records], (3,), path, "direction"),
+            peak_activation=_floats([r.peak_activation for r in records]),
+            speed_factor=_floats([r.speed_factor for r in records]),
+            mode=tuple(ArmLogMode(r.mode) for r in records),
+            reason=tuple(r.reason for r in records),
+            distance_to_goal_m=_floats([r.distance_to_goal_m for r in records]),
+            min_clearance_m=_floats([r.min_clearance_m for r in records]),
+            **health_columns(health),
+        )
+
+
+def _stack(rows: Sequence[FloatArray], shape: tuple[int, ...], path: str, what: str) -> FloatArray:
+    if not rows:
+        return np.zeros((0, *shape))
+    try:
+        return np.stack(rows)
+    except ValueError:
+        raise LogError(f"{path!r}: {what} rows change length between ticks") from None
+
+
+def _floats(values: Sequence[float]) -> FloatArray:
+    return np.asarray(values, dtype=np.float64)
+
+
+def _ints(values: Sequence[int]) -> IntArray:
+    return np.asarray(values, dtype=np.int64)

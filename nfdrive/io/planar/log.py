@@ -1,0 +1,195 @@
+"""A mobile base's log, both ways: what the recorder writes (run header and arena scene once,
+then pose, scan, state and field every tick) and what reading it gives back
+(:class:`LogData`: arrays over its ticks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nfdrive.errors import LogError
+from nfdrive.interfaces import FloatArray
+from nfdrive.io.foxglove import stamp_of
+from nfdrive.io.health import decode_health, health_columns
+from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
+from nfdrive.io.messages import Message
+from nfdrive.io.planar.records import (
+    RunHeader,
+    TickRecord,
+    beams_evenly_spaced,
+    decode_run_header,
+    field_message,
+    pose_message,
+    run_header_message,
+    scan_message,
+    scene_message,
+    state_message,
+)
+from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
+
+__all__ = ["LogData", "PlanarLayout", "ScanData"]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ScanData:
+    """The range scans of a log, one row per tick (T, B)."""
+
+    stamp_ns: IntArray
+    angles_rad: FloatArray
+    ranges_m: FloatArray
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class LogData(RunLog[RunHeader]):
+    """A mobile base's log as arrays over its T complete ticks, in log-time order.
+
+    ``selected_rad`` is nan where the field had collapsed, ``min_range_m`` nan where the scan
+    hit nothing. ``activation``/``stimulus`` are (T, N) over ``header.directions_rad``.
+    ``scans`` is None when the log has none (or their beam count changes).
+    """
+
+    x_m: FloatArray
+    y_m: FloatArray
+    yaw_rad: FloatArray
+    goal_x_m: FloatArray
+    goal_y_m: FloatArray
+    goal_tolerance_m: FloatArray
+    linear_mps: FloatArray
+    angular_radps: FloatArray
+    controller_linear_mps: FloatArray
+    controller_angular_radps: FloatArray
+    selected_index: IntArray
+    selected_rad: FloatArray
+    peak_activation: FloatArray
+    speed_factor: FloatArray
+    mode: tuple[Mode, ...]
+    distance_to_goal_m: FloatArray
+    min_range_m: FloatArray
+    activation: FloatArray
+    stimulus: FloatArray
+    scans: ScanData | None
+
+
+class PlanarLayout(LogLayout[RunHeader, TickRecord]):
+    """The mobile base: run header and arena scene, then scan, pose, state and field."""
+
+    channels = CHANNELS
+    record_type = TickRecord
+    log_type = LogData
+    run_topic = Topic.RUN.value
+    header_name = "nfdrive run header"
+    tick_topics = (Topic.STATE.value, Topic.FIELD.value)
+    stamp_topics = (Topic.SCAN.value,)
+    required = (Topic.STATE.value, Topic.FIELD.value)
+
+    def __init__(self, header: RunHeader) -> None:
+        super().__init__(header)
+        self._last_angles: FloatArray | None = None
+        self._last_angles_even = True
+
+    def start_messages(self) -> list[tuple[str, Message]]:
+        """Run header and arena scene."""
+        header = self.header
+        return [
+            (Topic.RUN, run_header_message(header)),
+            (Topic.SCENE, scene_message(header.arena, header.start_stamp_ns)),
+        ]
+
+    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message]]:
+        """Scan, pose, state, field (last: see :mod:`nfdrive.io.layouts`)."""
+        angles = record.scan.angles_rad
+        # Drivers usually hand the same angles every tick: check the spacing only when they change.
+        last = self._last_angles
+        if angles is not last and (last is None or not np.array_equal(angles, last)):
+            self._last_angles_even = beams_evenly_spaced(angles)
+        self._last_angles = angles
+        return [
+            (Topic.SCAN, scan_message(record)),
+            (Topic.POSE, pose_message(record)),
+            (Topic.STATE, state_message(record, beams_even=self._last_angles_even)),
+            (Topic.FIELD, field_message(record)),
+        ]
+
+    decode_header = staticmethod(decode_run_header)
+
+    @classmethod
+    def assemble(cls, parts: LogParts[RunHeader]) -> LogData:
+        """The columns of the state and field messages, and the scans."""
+        path, header, ticks = parts.path, parts.header, parts.ticks
+        done = [tick[Topic.STATE] for tick in ticks]
+        fields = [tick[Topic.FIELD] for tick in ticks]
+        width = len(header.directions_rad)
+        try:
+            return LogData(
+                **parts.common(),
+                tick=_int_column(done, "tick"),
+                stamp_ns=_int_column(done, "stamp_ns"),
+                x_m=_column(done, "pose", "x_m"),
+                y_m=_column(done, "pose", "y_m"),
+                yaw_rad=_column(done, "pose", "yaw_rad"),
+                goal_x_m=_column(done, "goal", "x_m"),
+                goal_y_m=_column(done, "goal", "y_m"),
+                goal_tolerance_m=_column(done, "goal", "tolerance_m"),
+                linear_mps=_column(done, "command", "linear_mps"),
+                angular_radps=_column(done, "command", "angular_radps"),
+                controller_linear_mps=_column(done, "controller_command", "linear_mps"),
+                controller_angular_radps=_column(done, "controller_command", "angular_radps"),
+                selected_index=_int_column(done, "selected_index"),
+                selected_rad=_column(done, "selected_rad"),
+                peak_activation=_column(done, "peak_activation"),
+                speed_factor=_column(done, "speed_factor"),
+                mode=tuple(Mode(state["mode"]) for state in done),
+                distance_to_goal_m=_column(done, "distance_to_goal_m"),
+                min_range_m=_column(done, "min_range_m"),
+                **health_columns(decode_health(state) for state in done),
+                activation=_matrix([f["activation"] for f in fields], width, path, "activation"),
+                stimulus=_matrix([f["stimulus"] for f in fields], width, path, "stimulus"),
+                scans=_scans([tick.get(Topic.SCAN) for tick in ticks], done),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogError(f"{path!r}: invalid nfdrive.State/Field message: {exc!r}") from None
+
+
+def _column(states: list[Message], *keys: str) -> FloatArray:
+    values: list[Any] = []
+    for state in states:
+        value: Any = state
+        for key in keys:
+            value = value[key]
+        values.append(value)
+    return np.asarray(values, dtype=np.float64)  # JSON null -> nan
+
+
+def _int_column(states: list[Message], key: str) -> IntArray:
+    return np.asarray([state[key] for state in states], dtype=np.int64)
+
+
+def _matrix(rows: list[Any], width: int, path: str, what: str) -> FloatArray:
+    if not rows:
+        return np.zeros((0, width))
+    try:
+        return np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
+    except ValueError:
+        raise LogError(f"{path!r}: {what} rows change length between ticks") from None
+
+
+def _scans(scans: list[Message | None], states: list[Message]) -> ScanData | None:
+    if not scans or any(scan is None for scan in scans):
+        return None
+    present = [scan for scan in scans if scan is not None]
+    lengths = {len(scan["ranges"]) for scan in present}
+    if len(lengths) != 1:
+        return None
+    ranges = np.asarray([scan["ranges"] for scan in present], dtype=np.float64)
+    ranges[np.isnan(ranges)] = np.inf  # null: no hit
+    angles = np.empty_like(ranges)
+    for row, (scan, state) in enumerate(zip(present, states, strict=True)):
+        exact = state.get("scan_angles_rad")
+        if exact is not None:
+            angles[row] = exact
+        else:
+            angles[row] = np.linspace(scan["start_angle"], scan["end_angle"], ranges.shape[1])
+    stamps = np.asarray([stamp_of(scan["timestamp"]) for scan in present], dtype=np.int64)
+    return ScanData(stamp_ns=stamps, angles_rad=angles, ranges_m=ranges)
