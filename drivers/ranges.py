@@ -35,7 +35,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from nfdrive.drivers.base import Driver
+from nfdrive.drivers.base import DriverContext, PlanarDriver
 from nfdrive.interfaces import (
     Goal2D,
     PlanarObservation,
@@ -60,9 +60,10 @@ class RangeSource(ABC):
         self.robot = robot
 
     @classmethod  # noqa: B027 - an optional hook
-    def check_config(cls, config: Any) -> None:
-        """Validate the options beyond their types, without touching hardware (``nfdrive
-        check``); raises ConfigError. May be overridden."""
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """Validate the options beyond their types, without touching hardware, at every config
+        load (as :meth:`Driver.check_config <nfdrive.drivers.base.Driver.check_config>`);
+        raises ConfigError. May be overridden."""
 
     def open(self) -> None:  # noqa: B027 - an optional hook
         """Start the sensor (bus, threads); raises DriverInitializationError. May be overridden."""
@@ -122,20 +123,21 @@ def _widths(scan: RangeScan) -> Any:
     return scan.widths_rad if scan.widths_rad is not None else np.zeros(scan.angles_rad.size)
 
 
-class RangeComposedDriver(Driver[PlanarObservation, VelocityCommand]):
+class RangeComposedDriver(PlanarDriver):
     """Pose and actuation from ``base``, the scan from ``source`` (see the module docstring).
 
-    ``make_base`` builds a fresh base driver: a faulted base without a ``reset`` of its own is
-    replaced by one when the service restarts the driver.
+    Built by the service (:func:`compose`), not by the registry. ``make_base`` builds a fresh
+    base driver: a faulted base without a ``reset`` of its own is replaced by one when the
+    service restarts the driver.
     """
 
     def __init__(
         self,
-        base: Driver[PlanarObservation, VelocityCommand],
+        base: PlanarDriver,
         source: RangeSource,
-        make_base: Callable[[], Driver[PlanarObservation, VelocityCommand]],
+        make_base: Callable[[], PlanarDriver],
     ) -> None:
-        super().__init__()
+        super().__init__(base.config, base.robot)
         self.base = base
         self.source = source
         self._make_base = make_base
@@ -165,6 +167,11 @@ class RangeComposedDriver(Driver[PlanarObservation, VelocityCommand]):
             world = self.source.world_geometry()
             goal = None if world is None else world.goal
         return goal
+
+    @property
+    def seed(self) -> int | None:
+        """The base's."""
+        return self.base.seed
 
     def world_geometry(self) -> WorldGeometry | None:
         """The base's ground truth, or else the simulated sensor's."""
@@ -202,6 +209,9 @@ class RangeComposedDriver(Driver[PlanarObservation, VelocityCommand]):
         observation = self.base.read(now_ns)
         scan = self.source.read(now_ns, observation.pose)
         return dataclasses.replace(observation, scan=merge_scans(observation.scan, scan))
+
+    def _gate(self, command: VelocityCommand) -> VelocityCommand:
+        return command  # the base's own write gates it
 
     def _write(self, command: VelocityCommand) -> None:
         self.base.write(command)

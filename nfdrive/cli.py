@@ -20,14 +20,12 @@ from types import FrameType
 from typing import TypeVar
 
 from nfdrive import __version__
-from nfdrive.drivers import load_driver
-from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError, LogError
 from nfdrive.io.messages import EventRecord
-from nfdrive.runtime.arm_service import ArmService
+from nfdrive.kinds.arm import ArmConfig
+from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.config import (
-    ArmConfig,
     Config,
     load_any_config,
     load_router_settings,
@@ -158,17 +156,7 @@ def _positive_float(text: str) -> float:
 
 # -- run ------------------------------------------------------------------------------------------
 def _cmd_run(args: argparse.Namespace) -> int:
-    loaded = load_any_config(args.config)
-    notifier = SystemdNotifier()
-    service: Service | ArmService
-    if isinstance(loaded, ArmConfig):
-        if args.listen or args.connect:
-            raise ConfigError(f"{loaded.source}: zenoh: not available for the arm yet")
-        service = ArmService(
-            loaded, MonotonicClock(), log_path=args.log, on_event=_print_event, notifier=notifier
-        )
-        return _run_until_signal(service, args)
-    config = loaded
+    config = load_any_config(args.config)
     if args.listen or args.connect:
         zenoh_settings = _replace_checked(
             config.source,
@@ -185,12 +173,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         on_status=_print_status,
         on_event=_print_event,
         zenoh=not args.no_zenoh,
-        notifier=notifier,
+        notifier=SystemdNotifier(),
     )
     return _run_until_signal(service, args)
 
 
-def _run_until_signal(service: Service | ArmService, args: argparse.Namespace) -> int:
+def _run_until_signal(service: Service, args: argparse.Namespace) -> int:
     def stop(signum: int, frame: FrameType | None) -> None:
         del frame
         print(f"nfdrive: {signal.Signals(signum).name}: stopping", file=sys.stderr)
@@ -281,10 +269,9 @@ def _cmd_router(args: argparse.Namespace) -> int:
 def _print_status(status: Status) -> None:
     fault = f" fault: {status.fault}" if status.fault else ""
     print(
-        f"t={status.time_s:7.1f}s pose=({status.x_m:8.2f}, {status.y_m:8.2f}, "
-        f"{math.degrees(status.yaw_rad):6.1f} deg) goal {status.distance_to_goal_m:7.2f} m "
-        f"v={status.linear_mps:5.2f} m/s w={status.angular_radps:+5.2f} rad/s "
-        f"peak={status.peak_activation:+5.2f} {status.mode.value:<9} | {status.state.value}, "
+        f"t={status.time_s:7.1f}s {status.where} goal {status.distance_to_goal_m:7.2f} m "
+        f"{status.motion} "
+        f"peak={status.peak_activation:+5.2f} {status.mode:<9} | {status.state.value}, "
         f"overruns {status.overruns}, p99 {status.period_p99_ms:.1f} ms, "
         f"dropped {status.dropped}{fault}",
         flush=True,
@@ -308,18 +295,8 @@ def _summary_line(result: RunResult) -> str:
 
 # -- sim ------------------------------------------------------------------------------------------
 def _cmd_sim(args: argparse.Namespace) -> int:
-    loaded = load_any_config(args.config)
-    if isinstance(loaded, ArmConfig):
-        for flag, value in (("--arena", args.arena), ("--seed", args.seed)):
-            if value is not None:
-                raise ConfigError(f"{loaded.source}: {flag}: the arm scene has no such option")
-        if args.timeout is not None:
-            loaded = dataclasses.replace(
-                loaded, service=dataclasses.replace(loaded.service, timeout_s=args.timeout)
-            )
-        result = ArmService(loaded, VirtualClock(), log_path=args.log).run()
-    else:
-        result = Service(_sim_config(args, loaded), VirtualClock(), log_path=args.log).run()
+    config = _sim_config(args, load_any_config(args.config))
+    result = Service(config, VirtualClock(), log_path=args.log).run()
     if args.json:
         print(json.dumps(result.to_dict(), sort_keys=True))
     else:
@@ -330,7 +307,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _sim_config(args: argparse.Namespace, config: Config) -> Config:
     from nfdrive.sim.arena import split_arena_ref
 
-    if config.driver != "sim":
+    if isinstance(config, ArmConfig):
+        for flag, value in (("--arena", args.arena), ("--seed", args.seed)):
+            if value is not None:
+                raise ConfigError(f"{config.source}: {flag}: the arm scene has no such option")
+    elif config.driver != "sim":
         raise ConfigError(
             f'{config.source}: driver.name: expected "sim" for nfdrive sim, got {config.driver!r}'
         )
@@ -351,10 +332,8 @@ def _sim_config(args: argparse.Namespace, config: Config) -> Config:
 
 # -- the rest -------------------------------------------------------------------------------------
 def _cmd_check(args: argparse.Namespace) -> int:
-    config = load_any_config(args.config)
-    load_driver(config.driver).check_config(config.driver_options)
-    if isinstance(config, Config) and config.ranges is not None:
-        load_range_source(config.ranges).check_config(config.ranges_options)
+    config = load_any_config(args.config)  # the driver's own checks included
+    assert isinstance(config, PlanarConfig | ArmConfig)
     print(
         f"{config.source}: ok (driver {config.driver}, {config.controller.neurons} neurons, "
         f"{config.service.rate_hz:g} Hz)"

@@ -115,9 +115,13 @@ class Robot:
             self._dropped += 1
 
     # -- commands ------------------------------------------------------------------------------
-    def set_goal(self, x_m: float, y_m: float, tolerance_m: float | None = None) -> dict[str, Any]:
-        """Send a new goal; returns the daemon's reply."""
+    def set_goal(
+        self, x_m: float, y_m: float, tolerance_m: float | None = None, *, z_m: float | None = None
+    ) -> dict[str, Any]:
+        """Send a new goal (an arm's with ``z_m``, base frame); returns the daemon's reply."""
         request: dict[str, float] = {"x_m": x_m, "y_m": y_m}
+        if z_m is not None:
+            request["z_m"] = z_m
         if tolerance_m is not None:
             request["tolerance_m"] = tolerance_m
         return self.query("cmd/goal", request)
@@ -406,7 +410,8 @@ def format_fleet(robots: Sequence[RobotView]) -> str:
     ]
     for view in robots:
         s = view.state
-        pose = s.get("pose", {})
+        # A mobile base's pose, or an arm's flange (which has no speed command).
+        pose = s.get("pose") or s.get("flange") or {}
         command = s.get("command", {})
         lines.append(
             f"{view.robot_id:<12} {'yes' if view.alive else 'GONE':<5} "

@@ -1,18 +1,25 @@
-"""Data that crosses between drivers, controllers and the loop.
+"""Data that crosses between drivers, controllers and the loop, for every robot kind: a mobile
+base's (pose, range scan, velocity command) and a 7-DOF arm's (joint positions, obstacles,
+joint targets).
 
 Drivers produce observations and take commands; controllers turn observations into commands.
-Neither side imports the other: both import this module. Everything here is an immutable value.
-Angles are radians, distances metres (or the arena's units), times integer nanoseconds on the
-loop's clock (monotonic in real time, virtual time from 0 in simulation).
+Neither side imports the other: both import this module. Everything here is an immutable value
+(arrays in these values must not be modified). Angles are radians, distances metres (or the
+arena's units), times integer nanoseconds on the loop's clock (monotonic in real time, virtual
+time from 0 in simulation).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:  # the kinematics import this module: the obstacle model is only a type here
+    from nfdrive.kinematics.geometry import Obstacles
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -151,3 +158,61 @@ class WorldGeometry:
     segments: FloatArray
     start: Pose2D
     goal: Goal2D
+
+
+# --- the 7-DOF arm ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ArmObservation:
+    """What an arm driver reports each tick: joint positions and the obstacle model."""
+
+    stamp_ns: int
+    #: ``(7,)`` measured joint positions, rad.
+    positions_rad: FloatArray
+    positions_stamp_ns: int
+    #: Obstacles in the arm's base frame (from a world model or a simulated scene).
+    obstacles: Obstacles
+    #: Ground-truth contact flag, known only to simulated backends (None on hardware).
+    collided: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ArmGoal:
+    """A target position of the flange in the base frame and how close counts as reached.
+
+    The controller holds the flange's orientation at the one it has on its first tick (after
+    a reset); turning the flange to another orientation is not part of a goal.
+    """
+
+    x_m: float
+    y_m: float
+    z_m: float
+    tolerance_m: float
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "z_m"):
+            value = getattr(self, name)
+            require(math.isfinite(value), name, "a finite number", value)
+        require(self.tolerance_m > 0.0, "tolerance_m", "a positive number", self.tolerance_m)
+
+    @property
+    def position_m(self) -> FloatArray:
+        """``(3,)`` target position."""
+        return np.array([self.x_m, self.y_m, self.z_m])
+
+
+@dataclass(frozen=True, slots=True)
+class JointCommand:
+    """Joint position targets for the next period (CiA 402 cyclic synchronous position)."""
+
+    #: ``(7,)`` target positions, rad.
+    positions_rad: FloatArray
+
+    def __post_init__(self) -> None:
+        require(
+            self.positions_rad.shape == (7,) and bool(np.all(np.isfinite(self.positions_rad))),
+            "positions_rad",
+            "7 finite joint angles",
+            self.positions_rad,
+        )

@@ -7,9 +7,10 @@ time since the previous read, checking the arm's link capsules against the obsta
 way. At the first contact the arm stops there and stays stopped; every later observation
 reports ``collided=True``.
 
-The loop's ``RobotSpec`` describes a mobile base and does not fit an arm: the driver takes it
-(the registry's constructor is ``(config, robot)``) and ignores it; the arm's own model, limits
-and link radii come from ``model`` (a name in :data:`nfdrive.kinematics.ARM_MODELS`).
+The arm's model, limits and link radii come from ``model`` (a name in
+:data:`nfdrive.kinematics.ARM_MODELS`); targets beyond the joint limits are refused by the
+arm drivers' gate (:class:`~nfdrive.drivers.base.ArmDriver`), as a real drive's software limit
+switch would.
 
 Obstacles are flat number lists in the config, since TOML has no arrays of tuples in our schema:
 ``spheres`` in groups of 4 (centre, radius), ``boxes`` in groups of 6 (centre, half extents;
@@ -24,16 +25,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from nfdrive.drivers.base import Driver
-from nfdrive.errors import ConfigError, DriverOperationError
-from nfdrive.interfaces import FloatArray, RobotSpec, require
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
-from nfdrive.kinematics.arm import ARM_MODELS, ArmModel, forward_kinematics
-from nfdrive.kinematics.geometry import Obstacles, min_clearance
+from nfdrive.drivers.base import ArmDriver, ArmScene, DriverContext
+from nfdrive.interfaces import ArmGoal, ArmObservation, FloatArray, JointCommand, require
+from nfdrive.kinematics.arm import forward_kinematics
+from nfdrive.kinematics.geometry import min_clearance
+from nfdrive.sim.driver import elapsed_s
 
 
 @dataclass(frozen=True, slots=True)
-class SimArmConfig:
+class SimArmConfig(ArmScene):
     """Settings of the simulated arm: model, start configuration, obstacles, goal."""
 
     model: str = "iiwa14"
@@ -49,22 +49,11 @@ class SimArmConfig:
     check_step_rad: float = 0.005
 
     def __post_init__(self) -> None:
-        require(self.model in ARM_MODELS, "model", f"one of {sorted(ARM_MODELS)}", self.model)
+        self.check_scene()
         require(len(self.start_deg) == 7, "start_deg", "7 joint angles in degrees", self.start_deg)
         require(len(self.goal_m) == 3, "goal_m", "3 coordinates in metres", self.goal_m)
         require(self.goal_tolerance_m > 0.0, "goal_tolerance_m", "> 0", self.goal_tolerance_m)
         require(self.check_step_rad > 0.0, "check_step_rad", "> 0", self.check_step_rad)
-        Obstacles.from_flat(self.spheres, self.boxes, self.capsules)  # validates the groups
-
-    @property
-    def arm_model(self) -> ArmModel:
-        """The arm's parameter set."""
-        return ARM_MODELS[self.model]
-
-    @property
-    def obstacles(self) -> Obstacles:
-        """The scene's obstacles."""
-        return Obstacles.from_flat(self.spheres, self.boxes, self.capsules)
 
     @property
     def start_rad(self) -> FloatArray:
@@ -72,18 +61,15 @@ class SimArmConfig:
         return np.radians(np.asarray(self.start_deg, dtype=np.float64))
 
 
-class SimArmDriver(Driver[ArmObservation, JointCommand]):
+class SimArmDriver(ArmDriver):
     """A simulated SRS arm (by default the iiwa 14) among static obstacles."""
 
     name = "sim_arm"
-    controller_kind = "arm"
     Config: ClassVar[type[SimArmConfig]] = SimArmConfig
 
-    def __init__(self, config: SimArmConfig, robot: RobotSpec | None = None) -> None:
-        super().__init__()
-        self.config = config
-        self.robot = robot  # unused: see the module docstring
-        self.model = config.arm_model
+    def __init__(self, config: SimArmConfig) -> None:
+        super().__init__(config)
+        self.config: SimArmConfig = config
         self.obstacles = config.obstacles
         self._positions = config.start_rad
         self._target = self._positions.copy()
@@ -91,21 +77,21 @@ class SimArmDriver(Driver[ArmObservation, JointCommand]):
         self._collided = False
 
     @classmethod
-    def check_config(cls, config: Any) -> None:
+    def check_config(cls, options: Any, context: DriverContext) -> None:
         """The start configuration must be inside the limits and free of the obstacles."""
-        model = config.arm_model
-        start = config.start_rad
+        model = options.arm_model
+        start = options.start_rad
         if bool(np.any(np.abs(start) > model.limits)):
-            raise ConfigError(f"start_deg: expected angles inside the limits, got {start}")
+            raise context.refuse("start_deg", "angles inside the limits", str(options.start_deg))
         points = forward_kinematics(model, start).points_m
-        clearance = float(min_clearance(model, points, config.obstacles))
+        clearance = float(min_clearance(model, points, options.obstacles))
         if clearance <= 0.0:
-            raise ConfigError(
-                f"start_deg: expected a start free of obstacles, got clearance {clearance:.3g} m"
+            raise context.refuse(
+                "start_deg", "a start free of obstacles", f"clearance {clearance:.3g} m"
             )
 
     # -- ground truth -------------------------------------------------------------------------
-    def arm_goal(self) -> ArmGoal:
+    def suggested_goal(self) -> ArmGoal:
         """The scene's target."""
         x, y, z = self.config.goal_m
         return ArmGoal(x, y, z, self.config.goal_tolerance_m)
@@ -122,29 +108,17 @@ class SimArmDriver(Driver[ArmObservation, JointCommand]):
 
     # -- hooks --------------------------------------------------------------------------------
     def _configure(self) -> None:
-        self.check_config(self.config)
+        self.check_config(self.config, DriverContext(0, source=self.name, key="driver.sim_arm"))
 
     def _deactivate(self) -> None:
         self._target = self._positions.copy()
 
     def _write(self, command: JointCommand) -> None:
-        target = np.asarray(command.positions_rad, dtype=np.float64)
-        if target.shape != (7,) or not bool(np.all(np.isfinite(target))):
-            raise DriverOperationError(f"driver {self.name!r}: bad joint targets {target}")
-        if bool(np.any(np.abs(target) > self.model.limits + 1e-9)):
-            # A real drive refuses a target beyond its software limit switch: so do we.
-            raise DriverOperationError(
-                f"driver {self.name!r}: joint targets beyond the limits: {np.degrees(target)} deg"
-            )
-        self._target = target.copy()
+        self._target = np.array(command.positions_rad, dtype=np.float64)
 
     def _read(self, now_ns: int) -> ArmObservation:
         if self._last_ns is not None:
-            if now_ns < self._last_ns:
-                raise DriverOperationError(
-                    f"driver {self.name!r}: time went backwards ({now_ns} < {self._last_ns} ns)"
-                )
-            self._advance((now_ns - self._last_ns) * 1e-9)
+            self._advance(elapsed_s(self.name, self._last_ns, now_ns))
         self._last_ns = now_ns
         return ArmObservation(
             stamp_ns=now_ns,

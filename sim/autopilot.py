@@ -141,8 +141,8 @@ from nfdrive.drivers.mavlink.protocol import (
     px4_main_mode,
 )
 from nfdrive.errors import ConfigError
+from nfdrive.geometry import integrate_unicycle, wrap_angle
 from nfdrive.sim.arena import load_arena, split_arena_ref
-from nfdrive.sim.kinematics import integrate_unicycle, wrap_angle
 from nfdrive.sim.sensor import RangeSensor
 
 #: ArduPilot Rover: frames handle_set_position_target_local_ned accepts.

@@ -36,11 +36,11 @@ import can
 import numpy as np
 
 from nfdrive.drivers.can.arm import CanArmConfig
-from nfdrive.drivers.can.master import packaged_config_file
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import FloatArray
 from nfdrive.kinematics.arm import JOINTS, forward_kinematics
 from nfdrive.kinematics.geometry import min_clearance
+from nfdrive.resources import config_file
 from nfdrive.runtime.schema import Where, parse_dataclass
 from nfdrive.sim.arm import FIGURE8
 from nfdrive.sim.can_devices import (
@@ -198,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m nfdrive.sim.can_arm", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--config", type=Path, default=packaged_config_file("can_arm.toml"))
+    parser.add_argument("--config", type=Path, default=config_file("can_arm.toml"))
     add_bus_arguments(parser)
     parser.add_argument(
         "--start-deg",

@@ -60,13 +60,14 @@ from canopen import SdoAbortedError
 
 from nfdrive.drivers.can.bus import open_bus
 from nfdrive.drivers.can.cia402 import DriveUnits
-from nfdrive.drivers.can.diffdrive import CanBaseConfig, packaged_config_file
+from nfdrive.drivers.can.diffdrive import CanBaseConfig
 from nfdrive.drivers.can.ring import ring_layout
 from nfdrive.errors import ConfigError, DriverInitializationError
+from nfdrive.geometry import integrate_unicycle
 from nfdrive.interfaces import Pose2D
+from nfdrive.resources import config_file
 from nfdrive.runtime.schema import Where, parse_dataclass
 from nfdrive.sim.arena import Arena, load_arena
-from nfdrive.sim.kinematics import integrate_unicycle
 from nfdrive.sim.sensor import RangeSensor
 
 #: Statusword bits of each CiA 402 state (bit 4 voltage enabled, bit 9 remote included).
@@ -1033,10 +1034,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m nfdrive.sim.can_devices", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--config", type=Path, default=packaged_config_file("can_base.toml"))
-    parser.add_argument(
-        "--arena", type=Path, default=packaged_config_file("arenas/paper_fig2.toml")
-    )
+    parser.add_argument("--config", type=Path, default=config_file("can_base.toml"))
+    parser.add_argument("--arena", type=Path, default=config_file("arenas/paper_fig2.toml"))
     add_bus_arguments(parser)
     parser.add_argument("--ring-rate", type=float, default=25.0, help="sweeps per second")
     args = parser.parse_args(argv)

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from nfdrive.drivers.base import Driver
+from nfdrive.drivers.base import DriverContext, PlanarDriver
 from nfdrive.errors import ConfigError, DriverOperationError, DriverStateError
+from nfdrive.geometry import integrate_unicycle
 from nfdrive.interfaces import (
     Goal2D,
     PlanarObservation,
@@ -24,8 +25,17 @@ from nfdrive.interfaces import (
     require,
 )
 from nfdrive.sim.arena import Arena, load_arena
-from nfdrive.sim.kinematics import integrate_unicycle
 from nfdrive.sim.sensor import RangeSensor
+
+
+def elapsed_s(name: str, last_ns: int, now_ns: int) -> float:
+    """The loop time from ``last_ns`` to ``now_ns`` that a simulated backend advances by: time
+    going backwards is a fault of its caller."""
+    if now_ns < last_ns:
+        raise DriverOperationError(
+            f"driver {name!r}: time went backwards ({now_ns} < {last_ns} ns)"
+        )
+    return (now_ns - last_ns) * 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,14 +116,14 @@ def arena_geometry(arena: Arena) -> WorldGeometry:
     )
 
 
-class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
+class SimPlanarDriver(PlanarDriver):
     """A simulated differential-drive base with a range sensor, in an arena.
 
-    The pose starts at the arena's start. ``write`` stores the command, saturated to the
-    robot's speed and turn-rate limits; ``read(now_ns)`` drives the stored command from the
-    previous read up to ``now_ns`` (the first read only starts the clock) and returns the pose
-    and a scan taken there. When the robot's disk touches an obstacle it stops at the contact
-    and stays stopped; every later observation reports ``collided=True``.
+    The pose starts at the arena's start. ``write`` stores the command (saturated to the
+    robot's speed and turn-rate limits by the base's gate); ``read(now_ns)`` drives the stored
+    command from the previous read up to ``now_ns`` (the first read only starts the clock) and
+    returns the pose and a scan taken there. When the robot's disk touches an obstacle it stops at
+    the contact and stays stopped; every later observation reports ``collided=True``.
     """
 
     name = "sim"
@@ -123,9 +133,8 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
     CONTACT_TOLERANCE_M: ClassVar[float] = 1e-6
 
     def __init__(self, config: SimConfig, robot: RobotSpec, *, arena: Arena | None = None) -> None:
-        super().__init__()
-        self.config = config
-        self.robot = robot
+        super().__init__(config, robot)
+        self.config: SimConfig = config
         self._arena = arena
         self._pose = arena.start if arena is not None else None
         self._sensor = range_sensor(config)
@@ -134,9 +143,9 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
         self._collided = False
 
     @classmethod
-    def check_config(cls, config: Any) -> None:
-        """Load the arena, so that ``nfdrive check`` finds a missing or broken one."""
-        load_arena(config.arena, config.arena_index)
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """Load the arena, so that a missing or broken one is refused before anything starts."""
+        load_arena(options.arena, options.arena_index)
 
     # -- ground truth -------------------------------------------------------------------------
     def suggested_goal(self) -> Goal2D | None:
@@ -146,6 +155,11 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
     def world_geometry(self) -> WorldGeometry | None:
         """The arena's obstacles, start and goal."""
         return arena_geometry(self.arena)
+
+    @property
+    def seed(self) -> int:
+        """The sensor noise's seed."""
+        return self.config.seed
 
     @property
     def arena(self) -> Arena:
@@ -188,22 +202,11 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
         self._command = VelocityCommand.zero()
 
     def _write(self, command: VelocityCommand) -> None:
-        linear, angular = command.linear_mps, command.angular_radps
-        if not (math.isfinite(linear) and math.isfinite(angular)):
-            raise DriverOperationError(f"driver {self.name!r}: non-finite command {command}")
-        v_max, w_max = self.robot.max_linear_mps, self.robot.max_angular_radps
-        # float() also drops numpy scalars, so observations hold plain floats.
-        self._command = VelocityCommand(
-            float(min(max(linear, -v_max), v_max)), float(min(max(angular, -w_max), w_max))
-        )
+        self._command = command
 
     def _read(self, now_ns: int) -> PlanarObservation:
         if self._last_ns is not None:
-            if now_ns < self._last_ns:
-                raise DriverOperationError(
-                    f"driver {self.name!r}: time went backwards ({now_ns} < {self._last_ns} ns)"
-                )
-            self._advance((now_ns - self._last_ns) * 1e-9)
+            self._advance(elapsed_s(self.name, self._last_ns, now_ns))
         self._last_ns = now_ns
         pose = self.pose
         scan = self._sensor.scan(self.arena.world, pose, now_ns)

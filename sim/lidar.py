@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
+from nfdrive.drivers.base import DriverContext
 from nfdrive.drivers.ranges import RangeSource
 from nfdrive.interfaces import Pose2D, RangeScan, RobotSpec, WorldGeometry
 from nfdrive.sim.arena import Arena, load_arena
@@ -39,9 +40,9 @@ class SimLidar(RangeSource):
         self.scans = 0
 
     @classmethod
-    def check_config(cls, config: Any) -> None:
-        """Load the arena, so that ``nfdrive check`` finds a missing or broken one."""
-        load_arena(config.arena, config.arena_index)
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """Load the arena, so that a missing or broken one is refused before anything starts."""
+        load_arena(options.arena, options.arena_index)
 
     def open(self) -> None:
         """Load the arena."""

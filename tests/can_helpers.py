@@ -35,7 +35,8 @@ import pytest
 from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
 from nfdrive.interfaces import RobotSpec
 from nfdrive.io.messages import EventRecord
-from nfdrive.runtime.config import Config, load_config
+from nfdrive.kinds.planar import PlanarConfig
+from nfdrive.runtime.config import load_config
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.can_devices import EmulatedBase
 
@@ -121,7 +122,7 @@ def no_leaked_buses() -> Iterator[None]:
         pytest.fail(f"test left CAN buses open on {sorted(map(str, leaked))}")
 
 
-def base_config(**changes: Any) -> Config:
+def base_config(**changes: Any) -> PlanarConfig:
     """``configs/can_base.toml`` with driver options replaced."""
     config = load_config(CAN_BASE_CONFIG)
     if changes:
@@ -130,7 +131,7 @@ def base_config(**changes: Any) -> Config:
     return config
 
 
-def fast(config: Config, speed_mps: float = 15.0) -> Config:
+def fast(config: PlanarConfig, speed_mps: float = 15.0) -> PlanarConfig:
     """The same robot three times as fast (the arena unchanged), to keep real-time tests short:
     it accelerates to full speed in a second and brakes from it as fast as the shipped one."""
     factor = speed_mps / config.robot.max_linear_mps
@@ -150,7 +151,7 @@ class Rig:
 
     base: EmulatedBase
     driver: CanBaseDriver
-    config: Config
+    config: PlanarConfig
     driver_bus: can.BusABC | None
     #: The base's true forward speed when a test broke something (see test_can_faults).
     speed_at_break_mps: float = math.nan
@@ -164,7 +165,7 @@ class Rig:
 
 @contextmanager
 def rig(
-    config: Config,
+    config: PlanarConfig,
     interface: str = "virtual",
     *,
     arena: Arena | None = None,
@@ -354,7 +355,7 @@ class FlakyBus(can.BusABC):
         self.inner.shutdown()
 
 
-def robot_spec(config: Config) -> RobotSpec:
+def robot_spec(config: PlanarConfig) -> RobotSpec:
     """The config's robot."""
     return config.robot
 

@@ -27,8 +27,9 @@ from nfdrive.drivers import Driver
 from nfdrive.drivers.mavlink import MavlinkDriver
 from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.io.messages import EventRecord
+from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.clock import MonotonicClock
-from nfdrive.runtime.config import Config, load_config, with_driver_options
+from nfdrive.runtime.config import load_config, with_driver_options
 from nfdrive.runtime.service import RunResult, Service, create_driver
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,7 +134,7 @@ def autopilot(port: int, *args: str, arena: Path = PAPER_ARENA) -> Iterator[Auto
         ap.close()
 
 
-def faster(config: Config) -> Config:
+def faster(config: PlanarConfig) -> PlanarConfig:
     """The robot at 15 units/s (the shipped configs: 5), to keep the tests short."""
     return dataclasses.replace(
         config,
@@ -151,7 +152,7 @@ def rover_config(
     path: Path = ROVER_CONFIG,
     observation_age_s: float = 0.5,
     **driver_options: Any,
-) -> Config:
+) -> PlanarConfig:
     """A shipped MAVLink config on ``port``; ``fast`` triples the speed (15 units/s).
 
     The loop's stale-data limit is 0.5 s here (shipped: 0.25 s): on a loaded 2-core machine
@@ -177,7 +178,7 @@ def open_arena(tmp_path: Path, yaw_rad: float, *, name: str = "open") -> Path:
     return path
 
 
-def with_arena(config: Config, arena: Path) -> Config:
+def with_arena(config: PlanarConfig, arena: Path) -> PlanarConfig:
     """``config`` with its simulated lidar in ``arena``."""
     assert config.ranges == "sim_lidar"
     return dataclasses.replace(
@@ -195,7 +196,7 @@ def mavlink_of(driver: Driver[Any, Any]) -> MavlinkDriver:
 class ServiceThread:
     """The daemon's service on the real-time clock, on a thread of the test process."""
 
-    def __init__(self, config: Config, duration_s: float, *, log_path: Path | None = None):
+    def __init__(self, config: PlanarConfig, duration_s: float, *, log_path: Path | None = None):
         self.events: list[EventRecord] = []
         self._lock = threading.Lock()
         self.service = Service(

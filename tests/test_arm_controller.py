@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from nfdrive.control import ArmController, ArmControlParams, ArmMode, ArmOutput
+from nfdrive.drivers.base import DriverContext
 from nfdrive.errors import ConfigError, DriverOperationError
-from nfdrive.interfaces_arm import ArmGoal, JointCommand
+from nfdrive.interfaces import ArmGoal, JointCommand
 from nfdrive.kinematics import IIWA14, forward_kinematics
 from nfdrive.sim.arm import FIGURE8, SimArmConfig, SimArmDriver
 
@@ -29,9 +30,9 @@ class Run:
 
 def drive(config: SimArmConfig, goal: ArmGoal | None = None, ticks: int = 1500) -> Run:
     """The controller on the simulated arm at 100 Hz until it stops moving."""
-    driver = SimArmDriver(config, None)
+    driver = SimArmDriver(config)
     controller = ArmController(ArmControlParams(), driver.model)
-    goal = goal if goal is not None else driver.arm_goal()
+    goal = goal if goal is not None else driver.suggested_goal()
     joints, clearance = [], []
     with driver:
         driver.configure()
@@ -121,7 +122,7 @@ def test_a_caged_hand_stops_without_contact() -> None:
 
 
 def test_the_simulated_arm_refuses_targets_beyond_its_limits_and_detects_contact() -> None:
-    with SimArmDriver(FIGURE8, None) as driver:
+    with SimArmDriver(FIGURE8) as driver:
         driver.configure()
         driver.activate()
         start = driver.read(0).positions_rad
@@ -129,7 +130,7 @@ def test_the_simulated_arm_refuses_targets_beyond_its_limits_and_detects_contact
         beyond[1] = np.radians(125.0)
         with pytest.raises(DriverOperationError, match="beyond the limits"):
             driver.write(JointCommand(beyond))
-    with SimArmDriver(FIGURE8, None) as driver:
+    with SimArmDriver(FIGURE8) as driver:
         driver.configure()
         driver.activate()
         driver.read(0)
@@ -150,7 +151,7 @@ def test_the_simulated_arm_refuses_targets_beyond_its_limits_and_detects_contact
 def test_a_start_inside_an_obstacle_is_a_config_error() -> None:
     bad = replace(FIGURE8, spheres=(0.0, 0.0, 0.6, 0.2))
     with pytest.raises(ConfigError, match="free of obstacles"):
-        SimArmDriver.check_config(bad)
+        SimArmDriver.check_config(bad, DriverContext(10_000_000))
     with pytest.raises(ValueError, match="groups of 4"):
         replace(FIGURE8, spheres=(1.0, 2.0))
 
@@ -164,13 +165,14 @@ def test_skipping_far_obstacles_changes_nothing(monkeypatch: pytest.MonkeyPatch)
     )
 
     def stimuli() -> list[np.ndarray]:
-        driver = SimArmDriver(scene, None)
+        driver = SimArmDriver(scene)
         controller = ArmController(ArmControlParams(), driver.model)
         out = []
         driver.configure()
         driver.activate()
         for k in range(120):
-            result = controller.update(driver.read(k * PERIOD_NS), driver.arm_goal(), 0, PERIOD_S)
+            goal = driver.suggested_goal()
+            result = controller.update(driver.read(k * PERIOD_NS), goal, 0, PERIOD_S)
             out.append(np.concatenate([result.stimulus, result.arm_angle_stimulus]))
             driver.write(result.command)
         return out

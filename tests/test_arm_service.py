@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 from nfdrive.cli import main
-from nfdrive.interfaces_arm import ArmObservation
+from nfdrive.interfaces import ArmObservation
 from nfdrive.io.arm.log import ArmLogData
-from nfdrive.runtime.arm_service import ArmService
+from nfdrive.kinds.arm import ArmConfig
 from nfdrive.runtime.clock import VirtualClock
-from nfdrive.runtime.config import ArmConfig, load_any_config
-from nfdrive.runtime.service import Outcome
+from nfdrive.runtime.config import load_any_config
+from nfdrive.runtime.service import Outcome, Service
 from nfdrive.sim.arm import SimArmDriver
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def test_a_goal_inside_the_obstacle_is_refused(tmp_path: Path) -> None:
         fig8(),
         driver_options=dataclasses.replace(fig8().driver_options, goal_m=(0.52, -0.18, 0.33)),
     )
-    result = ArmService(config, VirtualClock()).run()
+    result = Service(config, VirtualClock()).run()
     assert result.outcome is Outcome.STOPPED
     assert result.fault is not None
     assert "obstacle" in result.fault
@@ -60,8 +60,8 @@ class FrozenEncoders(SimArmDriver):
 
 def test_stale_joint_positions_hold_the_arm_and_fault() -> None:
     config = fig8()
-    driver = FrozenEncoders(config.driver_options, None)
-    service = ArmService(config, VirtualClock(), driver=driver)
+    driver = FrozenEncoders(config.driver_options)
+    service = Service(config, VirtualClock(), driver=driver)
     result = service.run()
     assert result.outcome is Outcome.FAULT
     assert result.fault is not None

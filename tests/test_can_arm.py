@@ -28,14 +28,13 @@ import pytest
 from nfdrive.drivers import DriverState
 from nfdrive.drivers.can import CanArmConfig, CanArmDriver
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
-from nfdrive.interfaces import FloatArray
-from nfdrive.interfaces_arm import JointCommand
+from nfdrive.interfaces import FloatArray, JointCommand
 from nfdrive.io.messages import EventRecord
+from nfdrive.kinds.arm import ArmConfig
 from nfdrive.kinematics import forward_kinematics
-from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock
-from nfdrive.runtime.config import ArmConfig, load_any_config
-from nfdrive.runtime.service import Outcome, RunResult
+from nfdrive.runtime.config import load_any_config
+from nfdrive.runtime.service import Outcome, RunResult, Service
 from nfdrive.sim.arm import FIGURE8
 from nfdrive.sim.can_arm import EmulatedArm
 
@@ -157,7 +156,7 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
     scale = time_scale(interface)
     config = arm_config(cruise_speed_mps=0.4 / scale)
     with arm_rig(config, interface) as r:
-        service = ArmService(r.config, MonotonicClock(), driver=r.driver)
+        service = Service(r.config, MonotonicClock(), driver=r.driver)
         result = service.run(duration_s=20.0 * scale)
         wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
         truth = r.arm.truth()
@@ -167,7 +166,7 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
         assert {joint.state for joint in r.arm.joints} == {"READY TO SWITCH ON"}
     assert result.outcome is Outcome.REACHED, result
     assert result.fault is None
-    goal = r.driver.arm_goal()
+    goal = r.driver.suggested_goal()
     assert goal is not None
     # The true flange is at the goal: the joint units (gears, a mirrored joint, an offset) and
     # the positions from the TPDOs agree with the emulated encoders.
@@ -209,7 +208,7 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
             if event.kind == "start":
                 timer.start()
 
-        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
         try:
             result = service.run(duration_s=1.0 + 1.0 * scale)
         finally:
@@ -432,7 +431,7 @@ def run_arm(
         events.append((event, len(r.driver.sent)))
 
     with after_loop_start(after_s, at_start, note) as on_event:
-        service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
         result = service.run(duration_s=duration_s * scale)
     return result, events
 
@@ -467,7 +466,7 @@ def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
     interface: str,
 ) -> None:
     with arm_rig(arm_config(), interface) as r:
-        stopping: list[ArmService] = []
+        stopping: list[Service] = []
 
         def stop() -> None:  # what SIGINT / SIGTERM do, while the arm moves
             stopping[0].request_stop()
@@ -475,7 +474,7 @@ def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
         scale = time_scale(interface)
         # a second after the start, not dilated: the arm moves at its real speed (about 4 s)
         with after_loop_start(1.0, stop) as on_event:
-            service = ArmService(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+            service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
             stopping.append(service)
             result = service.run(duration_s=20.0 * scale)
         assert result.outcome is Outcome.INTERRUPTED, result
@@ -588,3 +587,64 @@ def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited(
         and text.endswith("steps are scaled to it")
         for text in warnings
     ), warnings
+
+
+def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
+    """The daemon's loop with its Zenoh link on loopback (in this process: the emulated drives
+    are on python-can's in-process ``virtual`` bus), driven by the client as an operator would:
+    a joint's drive faults on the way, ``cmd/reset`` brings the drives back up (the arm stays
+    where it stopped), ``cmd/resume`` takes it on to the fig. 8 target."""
+    from nfdrive.client import CommandRefusedError, Robot
+
+    from .daemon_helpers import free_port, wait_for, wait_ready
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = arm_config()
+    config = dataclasses.replace(
+        config, zenoh=dataclasses.replace(config.zenoh, listen=(endpoint,))
+    )
+    with arm_rig(config) as r:
+        events: list[EventRecord] = []
+        service = Service(
+            r.config, MonotonicClock(), driver=r.driver, zenoh=True, on_event=events.append
+        )
+        results: list[RunResult] = []
+        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
+        runner.start()
+        robot = Robot(r.config.service.robot_id, connect=[endpoint])
+        try:
+            wait_ready(robot)
+            wait_for(lambda: robot.state()["mode"] == "moving", 10.0, "the arm on its way")
+            r.arm.joints[1].inject_fault()  # joint 2's drive: overcurrent
+            wait_for(lambda: robot.state()["lifecycle"] == "fault", 5.0, "the fault")
+            status = robot.status()
+            assert "node 2" in status["fault"], status
+            with pytest.raises(CommandRefusedError, match="send cmd/reset first"):
+                robot.resume()
+            wait_until("joints at rest", lambda: at_rest(r.arm), 2.0)
+            stopped_at = r.arm.positions_rad()
+            r.arm.joints[1].clear_fault()  # the cause is gone; the fault is still latched
+            reply = robot.reset()
+            assert reply["ok"] is True, reply
+            wait_for(lambda: robot.state()["lifecycle"] == "active", 5.0, "active after reset")
+            assert robot.state()["mode"] == "stopped"
+            # The restart moved nothing: the drives hold where the fault stopped them.
+            threading.Event().wait(0.3)
+            assert np.allclose(r.arm.positions_rad(), stopped_at, atol=1e-3)
+            robot.resume()
+            wait_for(lambda: robot.state()["mode"] == "reached", 30.0, "the fig. 8 target")
+        finally:
+            robot.close()
+            service.request_stop()
+            runner.join(timeout=30.0)
+        assert not runner.is_alive()
+        truth = r.arm.truth()
+    kinds = [event.kind for event in events]
+    assert "driver_restarted" in kinds, kinds
+    assert kinds.index("fault") < kinds.index("reset") < kinds.index("resume")
+    assert results[0].outcome is Outcome.REACHED, results[0]
+    assert not truth.collided
+    goal = r.driver.suggested_goal()
+    assert goal is not None
+    flange = forward_kinematics(r.driver.model, truth.positions_rad).position_m
+    assert float(np.linalg.norm(flange - goal.position_m)) < 2 * goal.tolerance_m

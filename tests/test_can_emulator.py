@@ -15,7 +15,7 @@ from typing import Any
 import canopen
 import pytest
 
-from nfdrive.drivers.can.diffdrive import packaged_config_file
+from nfdrive.resources import config_file
 from nfdrive.sim.can_devices import EMCY_HEARTBEAT, SW_INTERNAL_LIMIT, EmulatedDrive
 
 from .can_helpers import (  # noqa: F401 - fixtures
@@ -31,7 +31,7 @@ from .can_helpers import (  # noqa: F401 - fixtures
 
 pytestmark = [pytest.mark.timeout(60 * TIME_SCALE), pytest.mark.parametrize("interface", BUSES)]
 
-EDS = packaged_config_file("cia402_drive.eds")
+EDS = config_file("cia402_drive.eds")
 MASTER = 127
 #: A wheel speed to run at, increments/s (0.5 m/s on the shipped base's wheel), and a ramp.
 SPEED = 6500

@@ -18,10 +18,11 @@ import pytest
 
 from nfdrive.drivers.can.bus import FrameGate, GatedNetwork
 from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode, DriveUnits, SyncClock
-from nfdrive.drivers.can.diffdrive import integrate_wheels, packaged_config_file
+from nfdrive.drivers.can.diffdrive import integrate_wheels
 from nfdrive.drivers.can.ring import RangeRingDecoder
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Pose2D, VelocityCommand
+from nfdrive.resources import config_file
 from nfdrive.runtime.config import load_config
 
 from .can_helpers import (  # noqa: F401 - fixtures
@@ -35,7 +36,7 @@ from .can_helpers import (  # noqa: F401 - fixtures
     wait_until,
 )
 
-EDS = packaged_config_file("cia402_drive.eds")
+EDS = config_file("cia402_drive.eds")
 
 
 class ScriptedSdoServer:
@@ -182,7 +183,7 @@ def test_cyclic_frames_and_the_emulated_drive_applying_them(interface: str) -> N
 
 
 def test_ring_frames_decode_to_ranges_through_the_dbc() -> None:
-    dbc = packaged_config_file("range_ring.dbc")
+    dbc = config_file("range_ring.dbc")
     decoder = RangeRingDecoder(dbc, "RangeRing", "RingStatus", 50.0, lambda exc: None)
     assert decoder.layout.count == 48
     assert len(decoder.layout.banks) == 12

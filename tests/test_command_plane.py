@@ -24,8 +24,9 @@ from nfdrive.errors import DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import PlanarObservation
 from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.planar.schemas import Mode
+from nfdrive.kinds.planar import PlanarGoals, Workspace
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
-from nfdrive.runtime.commands import CommandDesk, Workspace
+from nfdrive.runtime.commands import CommandDesk
 from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service
 from nfdrive.sim.driver import SimPlanarDriver
@@ -50,8 +51,14 @@ GOAL = orjson.dumps({"x_m": 30.0, "y_m": 5.0})
 # -- the desk, on the caller's side ----------------------------------------------------------
 def desk_of_default_robot() -> CommandDesk:
     """The desk of the default robot (5 m/s, 50 Hz) with a 100 x 100 m workspace."""
-    desk = Service(load_config(DEFAULT_CONFIG), VirtualClock()).desk
-    desk.workspace = Workspace(0.0, 100.0, 0.0, 100.0)
+    config = load_config(DEFAULT_CONFIG)
+    desk = Service(config, VirtualClock()).desk
+    goals = PlanarGoals(
+        Workspace(0.0, 100.0, 0.0, 100.0),
+        config.robot.max_linear_mps,
+        config.service.period_ns / 1e9,
+    )
+    desk.take_goals(goals, None)
     return desk
 
 
@@ -101,7 +108,8 @@ def test_goal_tolerance_is_bounded_by_one_tick_of_travel_and_the_workspace() -> 
             "cmd/goal", orjson.dumps({"x_m": 1.0, "y_m": 1.0, "tolerance_m": tolerance})
         )
         assert ok, reply
-    low, high = desk.tolerance_bounds_m()
+    assert isinstance(desk.goals, PlanarGoals)
+    low, high = desk.goals.tolerance_bounds_m()
     assert low == pytest.approx(0.05)
     assert high == pytest.approx(100.0 * 2**0.5)
 
@@ -198,7 +206,7 @@ def driver_class(service: Service) -> type[ScriptedDriver]:
 
 
 def mode(service: Service) -> Mode | None:
-    last = service._last
+    last = service.last
     return None if last is None else last.mode
 
 

@@ -165,7 +165,7 @@ def test_messages_from_another_system_are_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 15.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert state == "active", run.events
     assert stats.foreign_messages >= 12
@@ -187,7 +187,7 @@ def test_garbage_and_out_of_range_values_are_counted_and_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 20.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert sent == {"random": 5, "truncated": 1, "bad_crc": 1, "out_of_range": 5}
     assert state == "active", run.events

@@ -43,7 +43,8 @@ from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import Goal2D, Pose2D, RangeScan, RobotSpec
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
-from nfdrive.runtime.config import Config, parse_config
+from nfdrive.kinds.planar import PlanarConfig
+from nfdrive.runtime.config import parse_config
 from nfdrive.runtime.service import create_driver
 
 from .mavlink_helpers import (
@@ -341,7 +342,7 @@ def test_a_third_party_range_source_from_the_entry_point_group_joins_the_mavlink
     text = ROVER_CONFIG.read_text().replace('ranges = "sim_lidar"', 'ranges = "wall_ahead"')
     text = text[: text.index("[driver.sim_lidar]")] + text[text.index("[goal]") :]
     config = parse_config(text, name="third.toml", base_dir=ROVER_CONFIG.parent)
-    assert isinstance(config, Config)
+    assert isinstance(config, PlanarConfig)
     assert config.ranges == "wall_ahead"
     driver = create_driver(config)
     assert isinstance(driver, RangeComposedDriver)
@@ -568,7 +569,7 @@ def test_driver_counters_reach_diagnostics_and_the_log(tmp_path: Path) -> None:
             ap.control(cmd="garbage")
             time.sleep(0.2)
         time.sleep(1.2)  # counters go to the log at most once a second
-        diagnostics = run.service.diagnostics(time.monotonic_ns())
+        diagnostics = run.service.telemetry.diagnostics(time.monotonic_ns(), run.service)
         run.stop()
     counters = diagnostics["driver"]["counters"]
     assert counters["bad_packets"] >= 3

@@ -16,8 +16,9 @@ from nfdrive.interfaces import PlanarObservation, Pose2D, RangeScan, RobotSpec, 
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import Lifecycle
 from nfdrive.io.planar.log import LogData
+from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.clock import VirtualClock
-from nfdrive.runtime.config import Config, load_config, with_driver_options
+from nfdrive.runtime.config import load_config, with_driver_options
 from nfdrive.runtime.safety import SafetyFilter
 from nfdrive.runtime.service import Outcome, RunResult, Service
 from nfdrive.sim.driver import SimPlanarDriver
@@ -52,7 +53,7 @@ def boxed_arena(tmp_path: Path) -> Path:
     return path
 
 
-def indoor(arena: Path) -> Config:
+def indoor(arena: Path) -> PlanarConfig:
     return with_driver_options(load_config(INDOOR), arena=arena)
 
 
@@ -150,7 +151,7 @@ def test_a_full_disk_stops_the_log_not_the_robot(tmp_path: Path) -> None:
     )
     result = service.run()
     assert result.outcome is Outcome.REACHED
-    assert service.log_error is not None
+    assert service.telemetry.log_error is not None
     assert "log_failed" in events
 
 
@@ -195,13 +196,13 @@ def test_reset_restarts_a_faulted_driver_and_resume_moves_on() -> None:
         assert service._tally.fault is not None
         assert "heartbeat lost" in service._tally.fault
         time.sleep(0.3)
-        assert service._last is not None
-        assert service._last.command == VelocityCommand.zero()  # stopped while faulted
+        assert service.last is not None
+        assert service.last.command == VelocityCommand.zero()  # stopped while faulted
         ok, reply = service.desk.handle("cmd/reset", None)
         assert ok, reply
         time.sleep(0.5)
         assert lifecycle(service) is Lifecycle.ACTIVE
-        assert service._last.mode.value == "stopped"  # no motion before resume
+        assert service.last.mode.value == "stopped"  # no motion before resume
         ok, reply = service.desk.handle("cmd/resume", None)
         assert ok, reply
     finally:

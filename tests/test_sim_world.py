@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from nfdrive.geometry import integrate_unicycle, wrap_angle
 from nfdrive.interfaces import FloatArray, Pose2D
-from nfdrive.sim.kinematics import integrate_unicycle, wrap_angle
 from nfdrive.sim.world import World
 
 SQUARE = np.array([[4.0, -1.0], [6.0, -1.0], [6.0, 1.0], [4.0, 1.0]])

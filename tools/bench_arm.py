@@ -17,7 +17,7 @@ import numpy as np
 
 from nfdrive.control import ArmController, ArmControlParams
 from nfdrive.field import neural_gas_sphere
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation
+from nfdrive.interfaces import ArmGoal, ArmObservation
 from nfdrive.kinematics import (
     IIWA14,
     Obstacles,

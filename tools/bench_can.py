@@ -132,7 +132,7 @@ def run_base(seconds: float, rate_hz: float, interface: str, channel: str) -> di
 def run_arm(seconds: float, rate_hz: float, interface: str, channel: str) -> dict[str, float]:
     """The arm (seven joint drives in CSP) at ``rate_hz``."""
     from nfdrive.drivers.can import CanArmDriver
-    from nfdrive.interfaces_arm import JointCommand
+    from nfdrive.interfaces import JointCommand
     from nfdrive.sim.arm import FIGURE8
     from nfdrive.sim.can_arm import EmulatedArm, load_arm_config
 

@@ -2,8 +2,10 @@
 
 from nfdrive.drivers.can.arm import ArmCounters, CanArmConfig, CanArmDriver, JointConfig
 from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode, DriveUnits
+from nfdrive.drivers.can.common import CanLinkOptions, DriveConfig
 from nfdrive.drivers.can.diffdrive import CanBaseConfig, CanBaseDriver, RingConfig, WheelConfig
-from nfdrive.drivers.can.master import Cia402Master, DriveConfig
+from nfdrive.drivers.can.driver import CanopenDriver
+from nfdrive.drivers.can.master import Cia402Master
 
 __all__ = [
     "ArmCounters",
@@ -11,6 +13,8 @@ __all__ = [
     "CanArmDriver",
     "CanBaseConfig",
     "CanBaseDriver",
+    "CanLinkOptions",
+    "CanopenDriver",
     "Cia402Drive",
     "Cia402Master",
     "DriveConfig",

@@ -11,7 +11,7 @@ One tick, on the loop's thread::
 
 Start-up, SYNC, faults, the fail-safe guards and recovery are those of the base
 (:mod:`nfdrive.drivers.can.diffdrive`, shared through
-:class:`~nfdrive.drivers.can.master.Cia402Master`): the driver configures every drive itself over
+:class:`~nfdrive.drivers.can.driver.CanopenDriver`): the driver configures every drive itself over
 SDO (heartbeat producer time, the consumer watching the master's heartbeat, the PDO mapping with
 target position 0x607A in RPDO1, RPDO deadline, quick-stop on a lost master, the stop options,
 mode 8), walks it to OPERATION ENABLED holding its actual position, and faults with the cause
@@ -39,29 +39,20 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import can
 import numpy as np
 
-from nfdrive.drivers.base import Driver
+from nfdrive.drivers.base import ArmDriver, ArmScene
 from nfdrive.drivers.can.bus import GateCounters
 from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode
-from nfdrive.drivers.can.master import (
-    CanLinkOptions,
-    Cia402Master,
-    DriveConfig,
-    DriveSpec,
-    load_eds,
-)
-from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
-from nfdrive.interfaces import FloatArray, require
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
-from nfdrive.kinematics.arm import ARM_MODELS, JOINTS, ArmModel
-from nfdrive.kinematics.geometry import Obstacles
-
-#: Slack on the joint limits for targets and readings, rad (rounding to increments).
-LIMIT_SLACK_RAD = 1e-6
+from nfdrive.drivers.can.common import CanLinkOptions, DriveConfig
+from nfdrive.drivers.can.driver import CanopenDriver
+from nfdrive.drivers.can.master import DriveSpec
+from nfdrive.errors import DriverInitializationError, DriverOperationError
+from nfdrive.interfaces import ArmGoal, ArmObservation, FloatArray, JointCommand, require
+from nfdrive.kinematics.arm import JOINTS
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,9 +65,9 @@ def _default_joints() -> tuple[JointConfig, ...]:
 
 
 @dataclass(frozen=True, slots=True)
-class CanArmConfig(CanLinkOptions):
+class CanArmConfig(CanLinkOptions, ArmScene):
     """Options of ``[driver.can_arm]`` (see ``configs/can_arm.toml``); the bus, timing and guard
-    options are :class:`~nfdrive.drivers.can.master.CanLinkOptions`."""
+    options are :class:`~nfdrive.drivers.can.common.CanLinkOptions`."""
 
     channel: str = "nfdrive-arm"
     bitrate: int = 1_000_000
@@ -100,7 +91,7 @@ class CanArmConfig(CanLinkOptions):
 
     def __post_init__(self) -> None:
         CanLinkOptions.__post_init__(self)
-        require(self.model in ARM_MODELS, "model", f"one of {sorted(ARM_MODELS)}", self.model)
+        self.check_scene()
         require(
             len(self.joints) == JOINTS,
             "joints",
@@ -116,17 +107,6 @@ class CanArmConfig(CanLinkOptions):
         for name in ("goal_tolerance_m", "quick_stop_decel_radps2", "standstill_radps"):
             value = getattr(self, name)
             require(0.0 < value < math.inf, name, "a positive number", value)
-        Obstacles.from_flat(self.spheres, self.boxes, self.capsules)  # validates the groups
-
-    @property
-    def arm_model(self) -> ArmModel:
-        """The arm's parameter set."""
-        return ARM_MODELS[self.model]
-
-    @property
-    def obstacles(self) -> Obstacles:
-        """The obstacle model."""
-        return Obstacles.from_flat(self.spheres, self.boxes, self.capsules)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,74 +119,52 @@ class ArmCounters:
     tpdo: tuple[int, ...]
 
 
-class CanArmDriver(Driver[ArmObservation, JointCommand]):
+class CanArmDriver(CanopenDriver, ArmDriver):
     """The arm over CAN (see the module docstring).
 
-    ``robot`` is accepted for the registry's constructor and ignored (an arm is not a mobile
-    base); ``bus``: an open python-can bus to use instead of opening ``interface``/``channel``
+    ``bus``: an open python-can bus to use instead of opening ``interface``/``channel``
     (tests); the driver never shuts down a bus it did not open.
     """
 
     name = "can_arm"
-    controller_kind = "arm"
     Config: ClassVar[type[CanArmConfig]] = CanArmConfig
+    MODE = DriveMode.CYCLIC_SYNCHRONOUS_POSITION
 
-    def __init__(
-        self, config: CanArmConfig, robot: object = None, *, bus: can.BusABC | None = None
-    ) -> None:
-        super().__init__()
-        self.config = config
-        self.robot = robot
-        self.model: ArmModel = config.arm_model
+    def __init__(self, config: CanArmConfig, *, bus: can.BusABC | None = None) -> None:
+        super().__init__(config)
+        self.config: CanArmConfig = config
         self.obstacles = config.obstacles
         units = [joint.units() for joint in config.joints]
         self._rad_per_count = np.array([u.rad_per_count for u in units])
         self._offset_counts = np.array([u.offset_counts for u in units], dtype=np.float64)
         self._units = tuple(units)
         self._limits = self.model.limits
-        self._master = Cia402Master(config, self._report_fault, bus=bus)
+        self._start_master(config, bus)
         #: Per joint, the drive's speed limit in increments/s where it is below the model's
         #: joint limit (then steps are scaled to it), else None.
         self._step_limits: list[float | None] = [None] * JOINTS
 
-    @classmethod
-    def check_config(cls, config: Any) -> None:
-        """Load the EDS, so that ``nfdrive check`` finds a missing or broken one."""
-        load_eds(config.eds_path)
-
     # -- what callers may inspect ----------------------------------------------------------------
-    def arm_goal(self) -> ArmGoal | None:
+    def suggested_goal(self) -> ArmGoal | None:
         """The configured scene's target, if the config has one."""
         if not self.config.goal_m:
             return None
         x, y, z = self.config.goal_m
         return ArmGoal(x, y, z, self.config.goal_tolerance_m)
 
+    def joint_name(self, index: int) -> str:
+        """The joint's drive, as messages name it (``node 2 (joint 2)``)."""
+        return self.drives[index].name
+
     @property
     def drives(self) -> tuple[Cia402Drive, ...]:
         """The seven joint drives, base to flange (once configured)."""
-        try:
-            return self._master.drives
-        except DriverStateError:
-            raise DriverStateError(f"driver {self.name!r}: no drives before configure") from None
+        return self.all_drives
 
     @property
     def counters(self) -> ArmCounters:
         """Frames seen and dropped, SYNCs sent, TPDOs received."""
-        try:
-            tpdo = tuple(drive.tpdo_received for drive in self._master.drives)
-        except DriverStateError:
-            tpdo = (0,) * JOINTS
-        return ArmCounters(self._master.gate_counters, self._master.sync.generation, tpdo)
-
-    @property
-    def warnings(self) -> list[str]:
-        """What start-up and operation warned about (each also logged), oldest first."""
-        return self._master.warnings
-
-    def measure_rx_cpu(self, on: bool = True) -> None:
-        """Count the receive thread's CPU time per frame (for benchmarks)."""
-        self._master.measure_rx_cpu(on)
+        return ArmCounters(self.gate_counters, self._master.sync.generation, self.tpdo_counts)
 
     def counts_of(self, positions_rad: FloatArray) -> list[int]:
         """The target position values (increments) of joint angles."""
@@ -215,48 +173,22 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
             for units, q in zip(self._units, positions_rad, strict=True)
         ]
 
-    # -- faults ----------------------------------------------------------------------------------
-    def _report_fault(self, exc: BaseException) -> None:
-        super()._report_fault(exc)
-        self._master.halt()
-
     # -- lifecycle hooks -------------------------------------------------------------------------
-    def _configure(self) -> None:
-        master = self._master
+    def _drive_specs(self) -> list[DriveSpec]:
         config = self.config
-        master.open(
-            [
-                DriveSpec(
-                    joint.node_id,
-                    f"joint {k}",
-                    units,
-                    f"driver.can_arm.joints.[{k}].counts_per_rev",
-                    stop_decel_counts=config.quick_stop_decel_radps2 / abs(units.rad_per_count),
-                    standstill_counts=config.standstill_radps / abs(units.rad_per_count),
-                )
-                for k, (joint, units) in enumerate(zip(config.joints, self._units, strict=True), 1)
-            ],
-            DriveMode.CYCLIC_SYNCHRONOUS_POSITION,
-        )
-        master.listen()
-        master.startup(self._setup_joints)
+        return [
+            DriveSpec(
+                joint.node_id,
+                f"joint {k}",
+                units,
+                f"driver.can_arm.joints.[{k}].counts_per_rev",
+                stop_decel_counts=config.quick_stop_decel_radps2 / abs(units.rad_per_count),
+                standstill_counts=config.standstill_radps / abs(units.rad_per_count),
+            )
+            for k, (joint, units) in enumerate(zip(config.joints, self._units, strict=True), 1)
+        ]
 
-    def _activate(self) -> None:
-        self._master.enable()
-
-    def _deactivate(self) -> None:
-        self._master.stop()
-
-    def _close(self) -> None:
-        self._master.close()
-
-    def _reset(self) -> None:
-        """After a fault: the whole start-up again (fault reset included), drives left disabled
-        until ``activate()``, which enables them holding their actual positions. Never moves the
-        arm; raises :class:`DriverInitializationError` when a drive still cannot be brought up."""
-        self._master.restart(self._setup_joints)
-
-    def _setup_joints(self) -> None:
+    def _after_startup(self) -> None:
         """After the drives' start-up: the quick stop deceleration in joint units, the drives'
         speed limits against the model's, and a check of the encoders: a reading beyond the
         joint limits refuses to start (over SDO)."""
@@ -278,7 +210,7 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
             counts = drive.hold_target()
             angle = self._units[k].position_rad(counts)
             limit = float(self._limits[k])
-            if abs(angle) > limit + LIMIT_SLACK_RAD:
+            if abs(angle) > limit + self.LIMIT_SLACK_RAD:
                 raise DriverInitializationError(
                     f"{drive.name}: position actual value {counts} is "
                     f"{math.degrees(angle):.2f} deg, beyond the {self.model.name} joint limit of "
@@ -307,22 +239,7 @@ class CanArmDriver(Driver[ArmObservation, JointCommand]):
         )
 
     def _write(self, command: JointCommand) -> None:
-        target = np.asarray(command.positions_rad, dtype=np.float64)
-        if target.shape != (JOINTS,) or not bool(np.all(np.isfinite(target))):
-            raise DriverOperationError(f"driver {self.name!r}: bad joint targets {target}")
-        beyond = np.flatnonzero(np.abs(target) > self._limits + LIMIT_SLACK_RAD)
-        if beyond.size:
-            # A drive's software limit refuses such a target; the driver does so before sending.
-            drives = self.drives
-            what = ", ".join(
-                f"{drives[k].name} {math.degrees(target[k]):.2f} deg "
-                f"(limit +-{math.degrees(self._limits[k]):.1f})"
-                for k in beyond
-            )
-            raise DriverOperationError(
-                f"driver {self.name!r}: target beyond the joint limits refused: {what}"
-            )
-        self._master.cycle(self._within_drive_limits(self.counts_of(target)))
+        self._master.cycle(self._within_drive_limits(self.counts_of(command.positions_rad)))
 
     #: The share of a drive's speed limit a scaled step may ask for: the rest lets a drive that
     #: fell behind by a late SYNC catch up without reaching its limit.

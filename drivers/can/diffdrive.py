@@ -39,7 +39,10 @@ Recovery is explicit: :meth:`CanBaseDriver.reset` (for the service's ``cmd/reset
 start-up again, fault reset included, and leaves the drives enabled with zero targets.
 
 The drive handling (bus, start-up, SYNC, quick stop, heartbeats and EMCY) is
-:class:`~nfdrive.drivers.can.master.Cia402Master`, shared with the arm (``can_arm``).
+:class:`~nfdrive.drivers.can.master.Cia402Master`, owned through the base shared with the arm
+(``can_arm``), :class:`~nfdrive.drivers.can.driver.CanopenDriver`; speed and turn rate are
+clamped to the robot's limits by the mobile base's gate
+(:class:`~nfdrive.drivers.base.PlanarDriver`).
 """
 
 from __future__ import annotations
@@ -54,19 +57,15 @@ from typing import Any, ClassVar
 
 import can
 
-from nfdrive.drivers.base import Driver
-from nfdrive.drivers.can.bus import GateCounters
+from nfdrive.drivers.base import DriverContext, PlanarDriver
+from nfdrive.drivers.can.bus import FrameGate, GateCounters
 from nfdrive.drivers.can.cia402 import Cia402Drive, DriveMode, saturate_int32, wrap_delta_int32
-from nfdrive.drivers.can.master import (
-    CanLinkOptions,
-    Cia402Master,
-    DriveConfig,
-    DriveSpec,
-    load_eds,
-    packaged_config_file,
-)
+from nfdrive.drivers.can.common import CanLinkOptions, DriveConfig
+from nfdrive.drivers.can.driver import CanopenDriver
+from nfdrive.drivers.can.master import DriveSpec
 from nfdrive.drivers.can.ring import RangeRingDecoder, load_ring_layout, ring_angles
-from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
+from nfdrive.errors import DriverInitializationError, DriverOperationError
+from nfdrive.geometry import integrate_unicycle
 from nfdrive.interfaces import (
     PlanarObservation,
     Pose2D,
@@ -75,6 +74,7 @@ from nfdrive.interfaces import (
     VelocityCommand,
     require,
 )
+from nfdrive.resources import config_file
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,13 +107,13 @@ class RingConfig:
     @property
     def dbc_path(self) -> Path:
         """The DBC file in use."""
-        return self.dbc if self.dbc is not None else packaged_config_file("range_ring.dbc")
+        return self.dbc if self.dbc is not None else config_file("range_ring.dbc")
 
 
 @dataclass(frozen=True, slots=True)
 class CanBaseConfig(CanLinkOptions):
     """Options of ``[driver.can_base]`` (see ``configs/can_base.toml``); the bus, timing and
-    guard options are :class:`~nfdrive.drivers.can.master.CanLinkOptions`."""
+    guard options are :class:`~nfdrive.drivers.can.common.CanLinkOptions`."""
 
     wheel_radius_m: float = 0.1
     track_m: float = 0.5
@@ -165,20 +165,11 @@ class CanCounters:
 
 def integrate_wheels(pose: Pose2D, left_m: float, right_m: float, track_m: float) -> Pose2D:
     """The pose after the wheels rolled ``left_m`` and ``right_m`` (an arc between samples)."""
-    ds = 0.5 * (left_m + right_m)
-    dyaw = (right_m - left_m) / track_m
-    yaw = pose.yaw_rad
-    if abs(dyaw) < 1e-9:
-        x = pose.x_m + ds * math.cos(yaw + 0.5 * dyaw)
-        y = pose.y_m + ds * math.sin(yaw + 0.5 * dyaw)
-    else:
-        radius = ds / dyaw
-        x = pose.x_m + radius * (math.sin(yaw + dyaw) - math.sin(yaw))
-        y = pose.y_m - radius * (math.cos(yaw + dyaw) - math.cos(yaw))
-    return Pose2D(x, y, math.remainder(yaw + dyaw, 2.0 * math.pi))
+    # The unicycle over one unit of time: forward the mean distance, turning by the difference.
+    return integrate_unicycle(pose, 0.5 * (left_m + right_m), (right_m - left_m) / track_m, 1.0)
 
 
-class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
+class CanBaseDriver(CanopenDriver, PlanarDriver):
     """The differential base over CAN (see the module docstring).
 
     ``bus``: an open python-can bus to use instead of opening ``interface``/``channel`` (tests);
@@ -187,14 +178,14 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
 
     name = "can_base"
     Config: ClassVar[type[CanBaseConfig]] = CanBaseConfig
+    MODE = DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY
 
     def __init__(
         self, config: CanBaseConfig, robot: RobotSpec, *, bus: can.BusABC | None = None
     ) -> None:
-        super().__init__()
-        self.config = config
-        self.robot = robot
-        self._master = Cia402Master(config, self._report_fault, bus=bus)
+        super().__init__(config, robot)
+        self.config: CanBaseConfig = config
+        self._start_master(config, bus)
         self._ring: RangeRingDecoder | None = None
         self._units = (config.left.units(), config.right.units())
         #: The braking limits: linear (m/s^2) and angular (rad/s^2, the robot's, scaled alike).
@@ -224,19 +215,17 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         return self.config.ring.status_message or None
 
     @classmethod
-    def check_config(cls, config: Any) -> None:
-        """Load the EDS and the DBC, so that ``nfdrive check`` finds a missing or broken one."""
-        load_ring_layout(config.ring.dbc_path, config.ring.message, config.ring.status_message)
-        load_eds(config.eds_path)
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """The drives' checks (:class:`CanopenDriver`), and the DBC loads."""
+        super().check_config(options, context)
+        ring = options.ring
+        load_ring_layout(ring.dbc_path, ring.message, ring.status_message)
 
     # -- what callers may inspect --------------------------------------------------------------
     @property
     def drives(self) -> tuple[Cia402Drive, Cia402Drive]:
         """The left and the right wheel drive (once configured)."""
-        try:
-            left, right = self._master.drives
-        except DriverStateError:
-            raise DriverStateError(f"driver {self.name!r}: no drives before configure") from None
+        left, right = self.all_drives
         return left, right
 
     @property
@@ -248,14 +237,9 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
     def counters(self) -> CanCounters:
         """Frames seen, dropped and decoded."""
         ring = self._ring
-        try:
-            left, right = self.drives
-        except DriverStateError:
-            tpdo_left = tpdo_right = 0
-        else:
-            tpdo_left, tpdo_right = left.tpdo_received, right.tpdo_received
+        tpdo_left, tpdo_right = self.tpdo_counts
         return CanCounters(
-            gate=self._master.gate_counters,
+            gate=self.gate_counters,
             syncs=self._master.sync.generation,
             tpdo_left=tpdo_left,
             tpdo_right=tpdo_right,
@@ -263,58 +247,38 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
             incomplete_sweeps=0 if ring is None else ring.incomplete,
         )
 
-    @property
-    def warnings(self) -> list[str]:
-        """What start-up and operation warned about (each also logged), oldest first."""
-        return self._master.warnings
-
-    def measure_rx_cpu(self, on: bool = True) -> None:
-        """Count the receive thread's CPU time per frame (for benchmarks)."""
-        self._master.measure_rx_cpu(on)
-
-    # -- faults ----------------------------------------------------------------------------------
-    def _report_fault(self, exc: BaseException) -> None:
-        super()._report_fault(exc)
-        self._master.halt()
-
     # -- lifecycle hooks ---------------------------------------------------------------------------
-    def _configure(self) -> None:
+    def _drive_specs(self) -> list[DriveSpec]:
         config = self.config
-        master = self._master
         r = config.wheel_radius_m
-        gate = master.open(
-            [
-                DriveSpec(
-                    wheel.node_id,
-                    f"{side} wheel",
-                    units,
-                    f"driver.can_base.{side}.counts_per_rev",
-                    stop_decel_counts=self.stop_decel_mps2 / r / abs(units.rad_per_count),
-                    standstill_counts=config.standstill_mps / r / abs(units.rad_per_count),
-                )
-                for side, wheel, units in (
-                    ("left", config.left, self._units[0]),
-                    ("right", config.right, self._units[1]),
-                )
-            ],
-            DriveMode.CYCLIC_SYNCHRONOUS_VELOCITY,
-        )
-        ring = RangeRingDecoder(
-            config.ring.dbc_path,
-            config.ring.message,
-            self._status_name,
-            config.ring.range_max_m,
-            self._report_fault,
-        )
-        self._ring = ring
-        layout = ring.layout
-        gate.expect(layout.frame_id, layout.length, ring.on_frame)
-        if layout.status_id is not None:
-            gate.expect(layout.status_id, layout.status_length, ring.on_status)
-        master.listen()
-        master.startup(self._read_limits)
+        return [
+            DriveSpec(
+                wheel.node_id,
+                f"{side} wheel",
+                units,
+                f"driver.can_base.{side}.counts_per_rev",
+                stop_decel_counts=self.stop_decel_mps2 / r / abs(units.rad_per_count),
+                standstill_counts=config.standstill_mps / r / abs(units.rad_per_count),
+            )
+            for side, wheel, units in (
+                ("left", config.left, self._units[0]),
+                ("right", config.right, self._units[1]),
+            )
+        ]
 
-    def _read_limits(self) -> None:
+    def _admit(self, gate: FrameGate) -> None:
+        """The range ring's frames."""
+        ring = self.config.ring
+        decoder = RangeRingDecoder(
+            ring.dbc_path, ring.message, self._status_name, ring.range_max_m, self._report_fault
+        )
+        self._ring = decoder
+        layout = decoder.layout
+        gate.expect(layout.frame_id, layout.length, decoder.on_frame)
+        if layout.status_id is not None:
+            gate.expect(layout.status_id, layout.status_length, decoder.on_status)
+
+    def _after_startup(self) -> None:
         """The wheels' speed limits from the drives; a warning where one is below what the
         robot's limits ask of that wheel (commands are clamped to it)."""
         self._wheel_limits = (
@@ -338,7 +302,7 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
     def _activate(self) -> None:
         config = self.config
         self._sent, self._sent_ns = (0.0, 0.0), time.monotonic_ns()
-        self._master.enable()
+        super()._activate()
         deadline = time.monotonic() + config.first_data_timeout_s
         while self._ring is not None and self._ring.latest() is None:
             if time.monotonic() > deadline:
@@ -352,9 +316,6 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         self._odo_generation = min(left.generation, right.generation)
         self._odo_sync_ns = min(left.sync_ns, right.sync_ns)
 
-    def _deactivate(self) -> None:
-        self._master.stop(self._stop_ramp())
-
     def _stop_ramp(self) -> Iterator[tuple[int, int]]:
         """The wheels' targets of a stop, one per loop period, down to zero within the braking
         limits (bounded by twice the time that takes, and a second)."""
@@ -363,15 +324,6 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
         give_up = time.monotonic() + 2.0 * ramp_s + 1.0
         while self._sent != (0.0, 0.0) and time.monotonic() < give_up:
             yield self._targets(0.0, 0.0)
-
-    def _close(self) -> None:
-        self._master.close()
-
-    def _reset(self) -> None:
-        """After a fault: the whole start-up again (fault reset included), drives left disabled
-        until ``activate()``, which enables them with zero targets. Never moves the robot; raises
-        :class:`DriverInitializationError` when a drive still cannot be brought up."""
-        self._master.restart(self._read_limits)
 
     # -- cyclic I/O --------------------------------------------------------------------------------
     def _read(self, now_ns: int) -> PlanarObservation:
@@ -416,21 +368,17 @@ class CanBaseDriver(Driver[PlanarObservation, VelocityCommand]):
     MAX_BRAKE_STEP_S = 0.05
 
     def _write(self, command: VelocityCommand) -> None:
-        linear, angular = command.linear_mps, command.angular_radps
-        if not (math.isfinite(linear) and math.isfinite(angular)):
-            raise DriverOperationError(f"driver {self.name!r}: non-finite command {command}")
-        self._master.cycle(self._targets(linear, angular))
+        self._master.cycle(self._targets(command.linear_mps, command.angular_radps))
 
     def _targets(self, linear: float, angular: float) -> tuple[int, int]:
-        """The wheels' velocity targets for a command: within the robot's speed limits, braking
-        no harder than the deceleration limits since the last write, both wheels scaled alike
-        to the drives' speed limits. Records what is sent."""
-        v_max, w_max = self.robot.max_linear_mps, self.robot.max_angular_radps
+        """The wheels' velocity targets for a command (within the robot's limits: the gate saw
+        to it): braking no harder than the deceleration limits since the last write, both
+        wheels scaled alike to the drives' speed limits. Records what is sent."""
         now = time.monotonic_ns()
         dt_s = min(max(now - self._sent_ns, 0) / 1e9, self.MAX_BRAKE_STEP_S)
         sent_linear, sent_angular = self._sent
-        linear = _braked(min(max(linear, -v_max), v_max), sent_linear, self.stop_decel_mps2, dt_s)
-        angular = _braked(min(max(angular, -w_max), w_max), sent_angular, self._brake_radps2, dt_s)
+        linear = _braked(linear, sent_linear, self.stop_decel_mps2, dt_s)
+        angular = _braked(angular, sent_angular, self._brake_radps2, dt_s)
         half_track = 0.5 * self.config.track_m
         r = self.config.wheel_radius_m
         ul, ur = self._units
@@ -471,5 +419,4 @@ __all__ = [
     "RingConfig",
     "WheelConfig",
     "integrate_wheels",
-    "packaged_config_file",
 ]

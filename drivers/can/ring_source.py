@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 import can
 import canopen
 
+from nfdrive.drivers.base import DriverContext
 from nfdrive.drivers.can.bus import FrameGate, open_bus
 from nfdrive.drivers.can.diffdrive import RingConfig
 from nfdrive.drivers.can.ring import RangeRingDecoder, load_ring_layout, ring_angles
@@ -77,9 +78,9 @@ class CanRingSource(RangeSource):
         self._fault: BaseException | None = None
 
     @classmethod
-    def check_config(cls, config: Any) -> None:
-        """Load the DBC, so that ``nfdrive check`` finds a missing or broken one."""
-        ring = config.ring
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """Load the DBC, so that a missing or broken one is refused before anything starts."""
+        ring = options.ring
         load_ring_layout(ring.dbc_path, ring.message, ring.status_message or None)
 
     def _on_fault(self, exc: BaseException) -> None:

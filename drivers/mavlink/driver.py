@@ -85,7 +85,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from nfdrive.drivers.base import Driver
+from nfdrive.drivers.base import DriverContext, PlanarDriver
 from nfdrive.drivers.mavlink._pymavlink import DIALECT_NAME, mavlink, mavutil
 from nfdrive.drivers.mavlink.protocol import (
     MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -422,7 +422,7 @@ def _open_connection(cfg: MavlinkConfig) -> Any:
     )
 
 
-class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
+class MavlinkDriver(PlanarDriver):
     """nfdrive as a MAVLink onboard controller of an ArduPilot Rover or PX4 rover."""
 
     name = "mavlink"
@@ -445,9 +445,8 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
     ORIGIN_RATE_HZ: ClassVar[float] = 1.0
 
     def __init__(self, config: MavlinkConfig, robot: RobotSpec) -> None:
-        super().__init__()
-        self.config = config
-        self.robot = robot
+        super().__init__(config, robot)
+        self.config: MavlinkConfig = config
         #: Set by :class:`~nfdrive.drivers.ranges.RangeComposedDriver`: a range source beside
         #: this driver provides the scan.
         self.external_ranges = False
@@ -477,6 +476,33 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
         self._obey_sums = [0.0, 0.0]
         self._last_linear = 0.0
         self._start_ns = time.monotonic_ns()
+
+    #: ArduPilot Rover stops 3 s after the last set-point (``Rover/mode_guided.cpp``); PX4 leaves
+    #: OFFBOARD when set-points come at 2 Hz or less (PX4's Offboard mode documentation, and
+    #: COM_OF_LOSS_T): one set-point goes out per loop tick.
+    ARDUPILOT_SETPOINT_TIMEOUT_S: ClassVar[float] = 3.0
+    PX4_MIN_SETPOINT_HZ: ClassVar[float] = 2.0
+
+    @classmethod
+    def check_config(cls, options: Any, context: DriverContext) -> None:
+        """The loop, which sends one set-point per tick, must be fast enough for the autopilot:
+        above 2 Hz and faster than ``px4_offboard_loss_s`` for PX4, faster than 3 s for
+        ArduPilot (``auto``: both)."""
+        period_s = context.period_s
+        px4 = options.autopilot in (AutopilotKind.PX4, AutopilotKind.AUTO)
+        if period_s >= cls.ARDUPILOT_SETPOINT_TIMEOUT_S:
+            raise context.refuse(
+                "connection",
+                "a loop faster than ArduPilot's 3 s set-point timeout (service.rate_hz)",
+                f"a period of {period_s:g} s",
+            )
+        if px4 and period_s >= min(1.0 / cls.PX4_MIN_SETPOINT_HZ, options.px4_offboard_loss_s):
+            raise context.refuse(
+                "px4_offboard_loss_s",
+                "set-points faster than 2 Hz and than COM_OF_LOSS_T for PX4 (one per loop "
+                "tick: raise service.rate_hz)",
+                f"a loop period of {period_s:g} s against {options.px4_offboard_loss_s:g} s",
+            )
 
     # -- what the link knows ------------------------------------------------------------------
     @property
@@ -771,11 +797,6 @@ class MavlinkDriver(Driver[PlanarObservation, VelocityCommand]):
     # -- cyclic I/O ---------------------------------------------------------------------------
     def _write(self, command: VelocityCommand) -> None:
         linear, angular = command.linear_mps, command.angular_radps
-        if not (math.isfinite(linear) and math.isfinite(angular)):
-            raise DriverOperationError(f"driver {self.name!r}: non-finite command {command}")
-        v_max, w_max = self.robot.max_linear_mps, self.robot.max_angular_radps
-        linear = min(max(linear, -v_max), v_max)
-        angular = min(max(angular, -w_max), w_max)
         with self._data_lock:
             if not (self._active and self._withdrawn is None):
                 # A fault or a loss of authority stopped us between the base's check and here.

@@ -43,8 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nfdrive.geometry import wrap_angle
 from nfdrive.interfaces import FloatArray, Pose2D
-from nfdrive.sim.kinematics import wrap_angle
 
 #: OBSTACLE_DISTANCE: a value meaning "unknown / not used" in ``distances``.
 UINT16_MAX = 65535

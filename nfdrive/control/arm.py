@@ -55,8 +55,7 @@ from nfdrive.field import (
 )
 from nfdrive.field.sphere import SPHERE_AREA, SPHERE_NEURONS, sphere_codebook
 from nfdrive.field.ttc import PAIR_SHARE, contact_blocked, pair_codebook, time_to_contact
-from nfdrive.interfaces import FloatArray, require
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
+from nfdrive.interfaces import ArmGoal, ArmObservation, FloatArray, JointCommand, require
 from nfdrive.kinematics.arm import (
     ArmModel,
     BoolArray,

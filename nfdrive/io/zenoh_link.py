@@ -4,11 +4,12 @@ Every key lives under ``nfdrive/<robot_id>/`` (the key space and the roles are i
 :mod:`nfdrive.io.zenoh_access`):
 
 ============================  ============  ====================================================
-key                           kind          payload (JSON, the same messages as the MCAP log)
+key                           kind          payload (JSON, the robot kind's messages)
 ============================  ============  ====================================================
-``state``                     publisher     ``nfdrive.State``
-``field``                     publisher     ``nfdrive.Field``
-``scan``                      publisher     ``foxglove.LaserScan``
+``state``                     publisher     ``nfdrive.State`` (an arm: ``nfdrive.ArmState`` with
+                                            its joints and flange)
+``field``                     publisher     ``nfdrive.Field`` (an arm: ``nfdrive.ArmField``)
+``scan``                      publisher     ``foxglove.LaserScan`` (a mobile base only)
 ``diagnostics``               publisher     ``nfdrive.Diagnostics``
 ``event``                     publisher     ``nfdrive.Event``
 ``alive/<zid>``               liveliness    (token; vanishes when the daemon does; ``<zid>`` is
@@ -20,8 +21,9 @@ key                           kind          payload (JSON, the same messages as 
 ============================  ============  ====================================================
 
 The control loop never waits on Zenoh: it hands the newest tick to :meth:`ZenohLink.offer`
-(a lock and an assignment); a publisher thread encodes and puts at the configured rates with
-congestion control DROP. A tick the thread had no time to publish is counted as dropped.
+(a lock and an assignment); a publisher thread builds the kind's messages of it (``messages``,
+by key), encodes and puts them at the configured rates with congestion control DROP. A tick the
+thread had no time to publish is counted as dropped.
 
 Queries are answered on Zenoh's own threads, before anything is parsed: a query whose key
 expression is not exactly the queryable's key (a wildcard reaches every queryable it
@@ -41,7 +43,7 @@ import queue
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,7 +54,6 @@ import zenoh
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import require
 from nfdrive.io.messages import EventRecord, Message, encode, event_message
-from nfdrive.io.planar.records import TickRecord, field_message, scan_message, state_message
 from nfdrive.io.zenoh_access import QUERIES, TELEMETRY, alive_key, daemon_acl, robot_prefix
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[^\s/]+:\d{1,5}$")
@@ -214,7 +215,13 @@ class _Rate:
 class ZenohLink:
     """The daemon's Zenoh session; a context manager, ``close()`` idempotent and time-bounded."""
 
-    def __init__(self, settings: ZenohSettings, robot_id: str, handler: QueryHandler) -> None:
+    def __init__(
+        self,
+        settings: ZenohSettings,
+        robot_id: str,
+        handler: QueryHandler,
+        messages: Mapping[str, Callable[[Any], Message]],
+    ) -> None:
         self.settings = settings
         self.robot_id = robot_id
         self.prefix = robot_prefix(robot_id)
@@ -231,7 +238,8 @@ class ZenohLink:
         #: The session's id once open, the last part of the ``alive`` token's key.
         self.zid: str | None = None
         self._lock = threading.Condition()
-        self._latest: TickRecord | None = None
+        self._latest: Any = None
+        self._messages = dict(messages)
         self._latest_taken = True
         self._diagnostics: Message | None = None
         self._events: list[EventRecord] = []
@@ -241,11 +249,8 @@ class ZenohLink:
         self.dropped = 0
         self.published = 0
         self._closed = False
-        self._rates = {
-            "state": _Rate(round(1e9 / settings.state_hz)),
-            "field": _Rate(round(1e9 / settings.field_hz)),
-            "scan": _Rate(round(1e9 / settings.scan_hz)),
-        }
+        hz = {"state": settings.state_hz, "field": settings.field_hz, "scan": settings.scan_hz}
+        self._rates = {name: _Rate(round(1e9 / hz[name])) for name in self._messages}
         self._diag_rate = _Rate(round(1e9 / settings.diagnostics_hz))
         try:
             self._open()
@@ -300,7 +305,7 @@ class ZenohLink:
         return self._session is not None
 
     # -- the loop's side (never blocks on the network) ---------------------------------------
-    def offer(self, tick: TickRecord) -> None:
+    def offer(self, tick: Any) -> None:
         """Hand over the newest tick; the publisher thread sends what its rates call for."""
         with self._lock:
             if not self._latest_taken:
@@ -387,12 +392,9 @@ class ZenohLink:
                 self._put("diagnostics", diagnostics)
             if tick is None:
                 continue
-            if self._rates["state"].due(now_ns):
-                self._put("state", state_message(tick))
-            if self._rates["field"].due(now_ns):
-                self._put("field", field_message(tick))
-            if self._rates["scan"].due(now_ns):
-                self._put("scan", scan_message(tick))
+            for name, message in self._messages.items():
+                if self._rates[name].due(now_ns):
+                    self._put(name, message(tick))
 
     def _put(self, name: str, message: Message) -> None:
         sent = False

@@ -27,7 +27,6 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -35,11 +34,13 @@ from nfdrive.control import PlanarController
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import PlanarObservation, RobotSpec
+from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
 from nfdrive.navbench.metrics import aggregate, barn_score
 from nfdrive.navbench.worlds import generate_set
+from nfdrive.resources import config_file
 from nfdrive.runtime.clock import VirtualClock
-from nfdrive.runtime.config import Config, load_config
+from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.driver import SimConfig, SimPlanarDriver
@@ -56,7 +57,7 @@ PLANNERS = ("paper", "plus", "dwa", "vfh", "apf")
 
 def default_robot_path() -> Path:
     """The packaged BARN robot config."""
-    return Path(str(resources.files("nfdrive") / "configs" / DEFAULT_ROBOT))
+    return config_file(DEFAULT_ROBOT)
 
 
 # -- arenas -----------------------------------------------------------------------------------
@@ -146,7 +147,7 @@ def _plus_params(overrides: str) -> PlusParams:
         raise ConfigError(f"planner plus: {exc}") from None
 
 
-def make_controller(name: str, config: Config, speed_mps: float) -> Any:
+def make_controller(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     """A fresh controller for planner ``name`` (one of :data:`PLANNERS`; ``plus`` takes
     overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``)."""
     params = dataclasses.replace(config.controller, cruise_speed_mps=speed_mps)
@@ -207,7 +208,7 @@ class Job:
 
 
 @functools.lru_cache(maxsize=4)
-def _config(path: Path) -> Config:
+def _config(path: Path) -> PlanarConfig:
     return load_config(path)
 
 
@@ -231,8 +232,10 @@ def run_job(job: Job) -> dict[str, Any]:
         log_path = job.log_dir / (
             f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}-r{job.run}.mcap"
         )
-    service = Service(config, VirtualClock(), log_path=log_path, driver=driver)
-    service.controller = make_controller(case.planner, config, case.speed_mps)
+    controller = make_controller(case.planner, config, case.speed_mps)
+    service = Service(
+        config, VirtualClock(), log_path=log_path, driver=driver, controller=controller
+    )
     result = service.run()
     success = result.reached and result.outcome.value == "reached"
     time_s = result.reach_time_s if result.reach_time_s is not None else result.time_s

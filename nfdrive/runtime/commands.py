@@ -7,8 +7,8 @@ command never changes anything in the middle of one. A malformed command changes
 =============  ===========================================  =====================================
 name           payload                                      effect
 =============  ===========================================  =====================================
-``cmd/goal``   ``{"x_m": X, "y_m": Y, "tolerance_m": T}``   new goal (tolerance optional); the
-                                                            field re-settles; resumes motion;
+``cmd/goal``   the kind's goal: ``{"x_m": X, "y_m": Y,     new goal (tolerance optional); the
+               "tolerance_m": T}``, an arm's with ``z_m``   field re-settles; resumes motion;
                                                             refused while the e-stop is latched
 ``cmd/stop``   none                                         ramp to zero and hold (mode stopped)
 ``cmd/resume`` none                                         move again after ``cmd/stop``/reset;
@@ -20,13 +20,14 @@ name           payload                                      effect
                                                             robot stays stopped until resume;
                                                             answered with the restart's result
 ``status``     none                                         the newest state, lifecycle, health
-``params``     none, or ``{"set": {NAME: VALUE, ...}}``     get, or set within ``TUNABLE`` bounds
+``params``     none, or ``{"set": {NAME: VALUE, ...}}``     get, or set within the kind's bounds
 =============  ===========================================  =====================================
 
 The e-stop never waits in the queue: it latches here, on the caller's thread, at once, and can
 never be refused for load; the loop reads the latch at the start of its next tick, before
 anything queued. ``cmd/stop`` is never refused for load either (it holds one slot of its own).
-A payload where none is expected is ignored.
+A payload where none is expected is ignored. What a goal is, and which controller parameters
+may be set within which bounds, is the robot kind's (:mod:`nfdrive.runtime.kind`).
 """
 
 from __future__ import annotations
@@ -40,10 +41,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from nfdrive.control import PlanarParams
-from nfdrive.interfaces import Goal2D, require
 from nfdrive.io.messages import Message
 from nfdrive.io.zenoh_link import Responder, clipped, error_message, parse_json_object, shown
+from nfdrive.runtime.kind import GoalParser, Tunable
 
 
 class CommandKind(enum.Enum):
@@ -63,7 +63,8 @@ class Command:
     kind: CommandKind
     #: Order of arrival.
     seq: int
-    goal: Goal2D | None = None
+    #: The kind's goal (for a goal command).
+    goal: Any = None
     params: tuple[tuple[str, float], ...] = ()
     #: The answer, for a command answered once the loop has applied it (resume, reset).
     reply: Responder | None = None
@@ -71,44 +72,6 @@ class Command:
     estops: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class Workspace:
-    """``[workspace]``: where a goal may be set, world frame."""
-
-    x_min_m: float
-    x_max_m: float
-    y_min_m: float
-    y_max_m: float
-
-    def __post_init__(self) -> None:
-        require(self.x_max_m > self.x_min_m, "x_max_m", "a value above x_min_m", self.x_max_m)
-        require(self.y_max_m > self.y_min_m, "y_max_m", "a value above y_min_m", self.y_max_m)
-
-    def contains(self, x_m: float, y_m: float) -> bool:
-        """Whether a point lies inside (edges included)."""
-        return self.x_min_m <= x_m <= self.x_max_m and self.y_min_m <= y_m <= self.y_max_m
-
-    @property
-    def diagonal_m(self) -> float:
-        """The longest distance between two points inside."""
-        return math.hypot(self.x_max_m - self.x_min_m, self.y_max_m - self.y_min_m)
-
-
-#: Controller parameters settable at run time: name -> (low, low included, high).
-#: ``cruise_speed_mps`` is further capped by the robot's speed limit.
-TUNABLE: dict[str, tuple[float, bool, float]] = {
-    "cruise_speed_mps": (0.0, False, math.inf),
-    "speed_beta": (0.0, False, 20.0),
-    "inflation_m": (0.0, True, 10.0),
-    "heading_gain_per_s": (0.0, False, 20.0),
-    "turn_in_place_rad": (0.0, False, math.pi),
-    "target_gain": (0.0, False, 10.0),
-    "obstacle_level": (-100.0, True, 0.0),
-}
-
-#: The largest goal tolerance where no workspace bounds the goals (no known world): beyond any
-#: local goal of a field or indoor robot; with a workspace its diagonal is the bound.
-MAX_TOLERANCE_UNBOUNDED_M = 1000.0
 #: Commands the queue holds; past this a goal, params, resume or reset is refused for load.
 QUEUE_SIZE = 256
 #: How long :meth:`CommandDesk.handle` waits for an answer the loop gives.
@@ -120,24 +83,23 @@ class CommandError(ValueError):
 
 
 class CommandDesk:
-    """Validates commands on the caller's thread and queues them for the loop."""
+    """Validates commands on the caller's thread and queues them for the loop.
 
-    def __init__(
-        self,
-        workspace: Workspace | None,
-        max_speed_mps: float,
-        params: PlanarParams,
-        period_s: float,
-    ):
-        self.workspace = workspace
-        self.max_speed_mps = max_speed_mps
-        self.period_s = period_s
+    ``tunables``: the controller parameters ``params`` may set, with their bounds; ``params``
+    the controller's parameters now. Goals are refused until the loop hands the desk its
+    kind's goal parser (:meth:`take_goals`, once the driver's world is known).
+    """
+
+    def __init__(self, tunables: dict[str, Tunable], params: Any) -> None:
+        self.tunables = tunables
+        self.goals: GoalParser | None = None
         self._lock = threading.Lock()
         self._queue: deque[Command] = deque()
         self._stop: Command | None = None
         self._seq = 0
         self._status: Message = {"lifecycle": "unconfigured"}
         self._params = params
+        self._goal: Any = None
         self._estops = 0
         self._estop_latched = False
         self._closed = False
@@ -174,11 +136,19 @@ class CommandDesk:
             bisect.insort(commands, stop, key=lambda c: c.seq)
         return commands
 
-    def update(self, status: Message, params: PlanarParams) -> None:
-        """The loop's newest status, for ``status`` and ``params`` queries."""
+    def take_goals(self, goals: GoalParser, goal: Any) -> None:
+        """Accept goals from now on, parsed by ``goals``; ``goal`` is the one the loop aims at."""
+        with self._lock:
+            self.goals = goals
+            self._goal = goal
+
+    def update(self, status: Message, params: Any, goal: Any) -> None:
+        """The loop's newest status, parameters and goal, for ``status``, ``params`` and the
+        defaults of ``cmd/goal``."""
         with self._lock:
             self._status = status
             self._params = params
+            self._goal = goal
 
     def close(self) -> None:
         """Refuse what is still queued (the loop has ended) and everything from now on."""
@@ -233,12 +203,17 @@ class CommandDesk:
             with self._lock:
                 return {"status": self._status}
         if name == "cmd/goal":
-            goal = self._goal(parse_json_object(payload))
+            request = parse_json_object(payload)
+            with self._lock:
+                goals, current = self.goals, self._goal
+            if goals is None:
+                raise CommandError("no goals before the robot is configured; try again")
+            goal, echo = goals.parse(request, current)
             with self._lock:
                 if self._estop_latched:
                     raise CommandError("e-stop is latched: no goal until cmd/reset")
                 self._put(CommandKind.GOAL, goal=goal)
-            return {"goal": {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m}}
+            return {"goal": echo}
         if name == "params":
             return self._params_query(parse_json_object(payload))
         if name == "cmd/resume":
@@ -252,48 +227,6 @@ class CommandDesk:
                 self._put(CommandKind.RESET, reply=respond, estops=self._estops)
             return None
         raise CommandError(f"unknown command {shown(name)}")
-
-    def _goal(self, request: dict[str, Any]) -> Goal2D:
-        unknown = sorted(set(request) - {"x_m", "y_m", "tolerance_m"})
-        if unknown:
-            raise CommandError(
-                f"{clipped(unknown[0])}: unknown key (expected x_m, y_m, tolerance_m)"
-            )
-        for key in ("x_m", "y_m"):
-            if key not in request:
-                raise CommandError(f"{key}: missing key")
-        x = _number(request, "x_m")
-        y = _number(request, "y_m")
-        with self._lock:
-            default_tolerance = self._status.get("goal", {}).get("tolerance_m", 0.5)
-        tolerance = _number(request, "tolerance_m") if "tolerance_m" in request else None
-        if tolerance is not None:
-            low, high = self.tolerance_bounds_m()
-            if not low <= tolerance <= high:
-                bounds = f"[{low:g}, {high:g}] m"
-                raise CommandError(
-                    f"tolerance_m: expected a positive value in {bounds}, got {tolerance!r}"
-                )
-        if self.workspace is not None and not self.workspace.contains(x, y):
-            w = self.workspace
-            raise CommandError(
-                f"goal ({x}, {y}) is outside the workspace "
-                f"x [{w.x_min_m}, {w.x_max_m}], y [{w.y_min_m}, {w.y_max_m}]"
-            )
-        return Goal2D(x, y, float(tolerance if tolerance is not None else default_tolerance))
-
-    def tolerance_bounds_m(self) -> tuple[float, float]:
-        """The goal tolerances ``cmd/goal`` accepts.
-
-        Low: half the distance the robot covers in one tick at its top speed, so that the goal
-        disk is at least one tick's travel across and the robot cannot step over it (the
-        controller does not slow down near the goal). High: the workspace's diagonal (a larger
-        disk holds every point of it: reached at once from anywhere), or
-        :data:`MAX_TOLERANCE_UNBOUNDED_M` without one.
-        """
-        low = 0.5 * self.max_speed_mps * self.period_s
-        high = MAX_TOLERANCE_UNBOUNDED_M if self.workspace is None else self.workspace.diagonal_m
-        return low, max(low, high)
 
     def _params_query(self, request: dict[str, Any]) -> Message:
         unknown = sorted(set(request) - {"set"})
@@ -316,24 +249,20 @@ class CommandDesk:
         with self._lock:
             params = self._params
         return {
-            "params": {key: getattr(params, key) for key in TUNABLE},
+            "params": {key: getattr(params, key) for key in self.tunables},
             "bounds": {
-                key: {"low": lo, "low_included": inc, "high": self._high(key)}
-                for key, (lo, inc, _) in TUNABLE.items()
+                key: {"low": lo, "low_included": inc, "high": hi}
+                for key, (lo, inc, hi) in self.tunables.items()
             },
         }
 
-    def _high(self, key: str) -> float:
-        return self.max_speed_mps if key == "cruise_speed_mps" else TUNABLE[key][2]
-
     def _tunable(self, key: str, changes: dict[str, Any]) -> float:
-        if key not in TUNABLE:
+        if key not in self.tunables:
             raise CommandError(
-                f"set.{clipped(key)}: not a tunable parameter (one of {', '.join(TUNABLE)})"
+                f"set.{clipped(key)}: not a tunable parameter (one of {', '.join(self.tunables)})"
             )
-        value = _number(changes, key, f"set.{key}")
-        lo, included, _ = TUNABLE[key]
-        hi = self._high(key)
+        value = number(changes, key, f"set.{key}")
+        lo, included, hi = self.tunables[key]
         if not ((value >= lo if included else value > lo) and value <= hi):
             bracket = "[" if included else "("
             raise CommandError(f"set.{key}: expected a value in {bracket}{lo}, {hi}], got {value}")
@@ -349,7 +278,8 @@ class CommandDesk:
         self._queue.append(Command(kind, self._seq, **fields))
 
 
-def _number(table: dict[str, Any], key: str, label: str | None = None) -> float:
+def number(table: dict[str, Any], key: str, label: str | None = None) -> float:
+    """``table[key]`` as a finite number, or CommandError naming ``label`` (default ``key``)."""
     value = table[key]
     name = label or key
     if isinstance(value, bool) or not isinstance(value, int | float):

@@ -1,23 +1,21 @@
 """The service config: one TOML file parsed once, at start-up, into frozen dataclasses.
 
-Tables (see ``configs/default.toml`` for every key with its default)::
+Tables every config has (see ``configs/default.toml`` for every key with its default)::
 
     [service]      robot_id, rate_hz, status_period_s, timeout_s, stall_timeout_s,
                    max_observation_age_s
-    [robot]        radius_m and the speed, turn-rate and acceleration limits (RobotSpec)
-    [controller]   PlanarParams; [controller.field] FieldParams; [controller.field.kernel]
-    [plus]         PlusParams: opt in to the ``plus`` mode (default: the paper's controller)
-    [driver]       name = "<registered driver>", and a table [driver.<name>] of its options;
-                   optionally ranges = "<range source>" and [driver.<ranges>] (the scan from a
-                   sensor beside the driver, e.g. a lidar beside a MAVLink base)
-    [goal]         x_m, y_m, tolerance_m (optional: a simulated arena brings its own)
+    [controller]   the kind's controller parameters
+    [driver]       name = "<registered driver>", and a table [driver.<name>] of its options
+    [goal]         the kind's goal (optional where the driver's world brings one)
     [log]          path of an MCAP log (optional), queue_size
     [zenoh]        session mode, endpoints, publish rates, payload limit, authentication, ACL
-    [workspace]    x_min_m, x_max_m, y_min_m, y_max_m: where cmd/goal may aim (optional)
 
-Any problem is a :class:`ConfigError` naming the file, the key and what was expected.
-``nfdrive router`` reads a file of one ``[zenoh]`` table, the same keys
-(:func:`load_router_settings`).
+The driver's class says the robot kind (a mobile base, an arm), and the kind parses the rest:
+a mobile base's ``[robot]``, ``[plus]``, ``[workspace]`` and range source
+(:mod:`nfdrive.kinds.planar`), an arm's goal and controller (:mod:`nfdrive.kinds.arm`). Then
+the driver checks its options against the loop (``check_config``). Any problem is a
+:class:`ConfigError` naming the file, the key and what was expected. ``nfdrive router`` reads a
+file of one ``[zenoh]`` table, the same keys (:func:`load_router_settings`).
 """
 
 from __future__ import annotations
@@ -26,19 +24,19 @@ import dataclasses
 import re
 import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from nfdrive.control import ArmControlParams, PlanarParams
-from nfdrive.control.planar_plus import PlusParams
+from nfdrive.drivers.base import Driver, DriverContext
 from nfdrive.drivers.registry import load_driver, load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError
-from nfdrive.interfaces import Goal2D, RobotSpec, require
-from nfdrive.interfaces_arm import ArmGoal
+from nfdrive.interfaces import RobotSpec, require
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
-from nfdrive.runtime.commands import Workspace
+from nfdrive.resources import config_file
 from nfdrive.runtime.schema import Where, parse_dataclass
+
+if TYPE_CHECKING:
+    from nfdrive.kinds.planar import PlanarConfig
 
 DEFAULT_CONFIG_NAME = "default.toml"
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -90,73 +88,60 @@ class LogConfig:
         require(self.queue_size >= 16, "queue_size", "an integer >= 16", self.queue_size)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Config:
-    """A whole, validated service config."""
+    """A whole, validated config: what every robot kind's has (each kind's config adds its own
+    tables: :class:`~nfdrive.kinds.planar.PlanarConfig`, :class:`~nfdrive.kinds.arm.ArmConfig`).
+    """
 
     #: The file it came from (for messages), or ``<embedded default>``.
     source: str
     #: The TOML text as given, recorded in the log.
     text: str
     service: ServiceConfig
-    robot: RobotSpec
-    controller: PlanarParams
     driver: str
     #: The driver's own options, parsed into its ``Config`` dataclass (None if it has none).
     driver_options: Any
-    goal: Goal2D | None
     log: LogConfig
     zenoh: ZenohSettings
-    #: Where ``cmd/goal`` may put a goal (None: the known world's extent, else unbounded).
-    workspace: Workspace | None
-    #: ``[plus]``: run the opt-in ``plus`` mode of the planar controller with these extensions
-    #: (None: the paper's controller exactly as written, the default).
-    plus: PlusParams | None = None
-    #: ``[driver] ranges``: the range source whose scan joins the driver's (None: the driver's
-    #: own scan only), and its options from ``[driver.<ranges>]``.
-    ranges: str | None = None
-    ranges_options: Any = None
+
+    @property
+    def driven_robot(self) -> RobotSpec | None:
+        """The robot a mobile base's driver is built with (its ``[robot]``); None here."""
+        return None
+
+    @property
+    def range_source(self) -> tuple[str, Any] | None:
+        """``[driver] ranges``: the range source joined to the driver and its options, if any
+        (only a mobile base takes one)."""
+        return None
+
+    def driver_context(self, name: str | None = None) -> DriverContext:
+        """What the driver (or the range source ``name``) is built and checked with: the
+        loop's period and the driven robot, and the key that names its options."""
+        return DriverContext(
+            period_ns=self.service.period_ns,
+            robot=self.driven_robot,
+            source=self.source,
+            key=f"driver.{name or self.driver}",
+        )
 
 
-@dataclass(frozen=True)
-class ArmConfig:
-    """A whole, validated config of an arm service (a driver whose ``controller_kind`` is
-    ``"arm"``): no ``[robot]`` (the arm model comes with the driver), ``[controller]`` holds
-    ``ArmControlParams``, ``[goal]`` is ``x_m, y_m, z_m, tolerance_m`` in the base frame."""
-
-    source: str
-    text: str
-    service: ServiceConfig
-    controller: ArmControlParams
-    driver: str
-    driver_options: Any
-    goal: ArmGoal | None
-    log: LogConfig
-
-
-_TOP_KEYS = (
-    "service",
-    "robot",
-    "controller",
-    "plus",
-    "driver",
-    "goal",
-    "log",
-    "zenoh",
-    "workspace",
-)
-_ARM_TOP_KEYS = ("service", "controller", "driver", "goal", "log")
+#: The tables every config may have; each kind adds its own (``robot``, ``workspace``, ...).
+COMMON_TABLES = ("service", "controller", "driver", "goal", "log", "zenoh")
 
 
 def default_config_path() -> Path:
     """The embedded default config: the simulated robot in the paper's arena."""
-    return Path(str(resources.files("nfdrive") / "configs" / DEFAULT_CONFIG_NAME))
+    return config_file(DEFAULT_CONFIG_NAME)
 
 
-def load_config(path: Path | None = None) -> Config:
+def load_config(path: Path | None = None) -> PlanarConfig:
     """Read and validate a mobile-base config (the embedded default when ``path`` is None)."""
+    from nfdrive.kinds.planar import PlanarConfig
+
     config = load_any_config(path)
-    if not isinstance(config, Config):
+    if not isinstance(config, PlanarConfig):
         raise ConfigError(
             f"{config.source}: driver.name: expected a mobile-base driver here, "
             f"got the arm driver {config.driver!r}"
@@ -164,8 +149,8 @@ def load_config(path: Path | None = None) -> Config:
     return config
 
 
-def load_any_config(path: Path | None = None) -> Config | ArmConfig:
-    """Read and validate a config of either kind, as its driver says."""
+def load_any_config(path: Path | None = None) -> Config:
+    """Read and validate a config of any kind, as its driver says."""
     source = path if path is not None else default_config_path()
     name = str(path) if path is not None else f"<embedded default> {source}"
     text = _read_text(source, name)
@@ -181,74 +166,67 @@ def _read_text(path: Path, name: str) -> str:
         raise ConfigError(f"{name}: cannot read: {exc}") from None
 
 
-def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
-    """Validate config text; ``name`` appears in messages, ``base_dir`` anchors relative paths."""
+def parse_toml(text: str, name: str) -> dict[str, Any]:
+    """The tables of TOML text; ConfigError naming the file if it is not valid TOML."""
     try:
-        table = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+
+
+def parse_config(text: str, *, name: str, base_dir: Path) -> Config:
+    """Validate config text; ``name`` appears in messages, ``base_dir`` anchors relative paths.
+
+    The driver's class says the kind (:func:`nfdrive.kinds.kind_for_driver`), and the kind
+    parses the rest; then the driver checks its options against the loop.
+    """
+    from nfdrive.kinds import kind_for_driver
+    from nfdrive.runtime.kind import ConfigTables
+
+    table = parse_toml(text, name)
     where = Where(name, base_dir)
     if "driver" not in table:
         raise ConfigError(f'{name}: driver: missing key (a table with name = "sim" or another)')
-    driver_name, driver_options, kind, ranges = _parse_driver(
+    driver_name, driver_cls, driver_options, ranges = _parse_driver(
         table["driver"], where.child("driver")
     )
-    keys = _ARM_TOP_KEYS if kind == "arm" else _TOP_KEYS
+    kind = kind_for_driver(driver_cls)
+    keys = (*COMMON_TABLES, *kind.tables)
     unknown = sorted(set(table) - set(keys))
     if unknown:
         raise ConfigError(f"{name}: {unknown[0]}: unknown key (expected one of: {', '.join(keys)})")
-    goal = table.get("goal")
-    if kind == "arm":
-        if ranges is not None:
-            raise ConfigError(f"{name}: driver.ranges: an arm driver takes no range source")
-        return ArmConfig(
-            source=name,
-            text=text,
-            service=parse_dataclass(
-                ServiceConfig, table.get("service", {}), where.child("service")
-            ),
-            controller=parse_dataclass(
-                ArmControlParams, table.get("controller", {}), where.child("controller")
-            ),
-            driver=driver_name,
-            driver_options=driver_options,
-            goal=None if goal is None else parse_dataclass(ArmGoal, goal, where.child("goal")),
-            log=parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
-        )
-    if "robot" not in table:
-        raise ConfigError(f"{name}: robot: missing key (the robot's radius and limits)")
-    workspace = table.get("workspace")
     zenoh = parse_dataclass(ZenohSettings, table.get("zenoh", {}), where.child("zenoh"))
     if zenoh.daemons:
         raise ConfigError(
             f"{name}: zenoh.daemons: only for nfdrive router (the users that are daemons)"
         )
-    return Config(
-        source=name,
-        text=text,
-        service=parse_dataclass(ServiceConfig, table.get("service", {}), where.child("service")),
-        robot=parse_dataclass(RobotSpec, table["robot"], where.child("robot")),
-        controller=parse_dataclass(
-            PlanarParams, table.get("controller", {}), where.child("controller")
-        ),
-        driver=driver_name,
-        driver_options=driver_options,
-        goal=None if goal is None else parse_dataclass(Goal2D, goal, where.child("goal")),
-        log=parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
-        zenoh=zenoh,
-        workspace=None
-        if workspace is None
-        else parse_dataclass(Workspace, workspace, where.child("workspace")),
-        plus=None
-        if "plus" not in table
-        else parse_dataclass(PlusParams, table["plus"], where.child("plus")),
-        ranges=None if ranges is None else ranges[0],
-        ranges_options=None if ranges is None else ranges[1],
-    )
+    common: dict[str, Any] = {
+        "source": name,
+        "text": text,
+        "service": parse_dataclass(ServiceConfig, table.get("service", {}), where.child("service")),
+        "driver": driver_name,
+        "driver_options": driver_options,
+        "log": parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
+        "zenoh": zenoh,
+    }
+    config: Config = kind.parse_config(ConfigTables(table, where, common, ranges))
+    check_driver(config)
+    return config
 
 
-def _parse_driver(table: object, where: Where) -> tuple[str, Any, str, tuple[str, Any] | None]:
-    """The driver's name, options and kind, and the range source's name and options."""
+def check_driver(config: Config) -> None:
+    """The driver's (and range source's) own checks of their options against the loop:
+    ConfigError naming the file and the key."""
+    load_driver(config.driver).check_config(config.driver_options, config.driver_context())
+    if config.range_source is not None:
+        name, options = config.range_source
+        load_range_source(name).check_config(options, config.driver_context(name))
+
+
+def _parse_driver(
+    table: object, where: Where
+) -> tuple[str, type[Driver[Any, Any]], Any, tuple[str, Any] | None]:
+    """The driver's name, class and options, and the range source's name and options."""
     if not isinstance(table, dict):
         raise where.error("a table with a name key", table)
     name = table.get("name")
@@ -267,8 +245,7 @@ def _parse_driver(table: object, where: Where) -> tuple[str, Any, str, tuple[str
         cls = load_driver(name)
     except DriverInitializationError as exc:
         raise ConfigError(f"{where.file}: {where.child('name').key}: {exc}") from None
-    kind = str(getattr(cls, "controller_kind", "planar"))
-    options = _parse_options(getattr(cls, "Config", None), table, name, where)
+    options = _parse_options(cls.Config, table, name, where)
     source = None
     if ranges is not None:
         try:
@@ -276,7 +253,7 @@ def _parse_driver(table: object, where: Where) -> tuple[str, Any, str, tuple[str
         except DriverInitializationError as exc:
             raise ConfigError(f"{where.file}: {where.child('ranges').key}: {exc}") from None
         source = (ranges, _parse_options(source_cls.Config, table, ranges, where))
-    return name, options, kind, source
+    return name, cls, options, source
 
 
 def _parse_options(options_cls: Any, table: dict[str, Any], name: str, where: Where) -> Any:
@@ -287,7 +264,10 @@ def _parse_options(options_cls: Any, table: dict[str, Any], name: str, where: Wh
     return parse_dataclass(options_cls, table.get(name, {}), where.child(name))
 
 
-def with_driver_options(config: Config, **changes: Any) -> Config:
+AnyConfig = TypeVar("AnyConfig", bound=Config)
+
+
+def with_driver_options(config: AnyConfig, **changes: Any) -> AnyConfig:
     """A copy of ``config`` with some driver options replaced (command-line overrides)."""
     if config.driver_options is None:
         raise ConfigError(f"{config.source}: driver.{config.driver}: driver takes no options")
@@ -307,10 +287,7 @@ def load_router_settings(path: Path | None) -> ZenohSettings:
     if path is None:
         return base
     name = str(path)
-    try:
-        table = tomllib.loads(_read_text(path, name))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+    table = parse_toml(_read_text(path, name), name)
     unknown = sorted(set(table) - {"zenoh"})
     if unknown:
         raise ConfigError(f"{name}: {unknown[0]}: unknown key (a router's config has [zenoh] only)")

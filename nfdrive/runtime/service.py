@@ -1,128 +1,58 @@
-"""The service: drivers, controller, safety filter and recorder on one loop.
+"""The service: one loop for every robot kind (ros2_control's controller manager).
 
 One tick, in this order, owned by the loop::
 
     driver.read(now)                      -> observation
-    controller.update(obs, goal, now, dt) -> command        (stimulus -> field -> readout)
-    safety.filter(command, obs, now, dt)  -> command        (stale data, limits)
-    driver.write(command)
-    recorder.record(tick)                 -> queue; encoded and written on another thread
+    kind.update(obs, goal, now, dt)       -> the controller's output  (stimulus -> field -> readout)
+    kind.gate(out, obs, now, dt)          -> command                  (stale data, limits)
+    driver.write(command)                 (the driver's own gate: finite, within the limits)
+    telemetry.tick(record)                -> log queue and Zenoh publisher, off this thread
 
-The loop runs on absolute deadlines (``next += period``) on a :class:`MonotonicClock`, counting
-overruns, or on a :class:`VirtualClock` as fast as the CPU goes, deterministic for a seed.
+What differs between a mobile base and an arm is the robot kind's (:mod:`nfdrive.runtime.kind`);
+where the results go is the telemetry's (:mod:`nfdrive.runtime.telemetry`). The loop runs on
+absolute deadlines on a :class:`MonotonicClock`, counting overruns, or on a
+:class:`VirtualClock` as fast as the CPU goes, deterministic for a seed.
 
 Lifecycle: UNCONFIGURED -> INACTIVE (driver configured) -> ACTIVE (commanding) -> STOPPED at
-the end; FAULT when a driver fails or data goes stale: the command is zero at once and stays
-zero. Recovery is explicit and never moves the robot by itself: ``cmd/reset`` clears the fault
-(and the e-stop latch), starting a faulted driver again, and leaves the robot stopped; it is
-answered once that has been tried. ``cmd/resume`` (or a new goal) moves it; a resume while
+the end; FAULT when a driver fails or data goes stale: the kind's stop command at once, and
+from then on. Recovery is explicit and never moves the robot by itself: ``cmd/reset`` clears
+the fault (and the e-stop latch), starting a faulted driver again, and leaves the robot stopped;
+it is answered once that has been tried. ``cmd/resume`` (or a new goal) moves it; a resume while
 latched or faulted is refused with the reason. A fault whose cause persists (data still stale)
 comes back on the next tick. The e-stop is latched by the desk on the caller's thread and
 applied at the start of the next tick, before any queued command.
-
-With Zenoh on (``nfdrive run``), state and telemetry go out through :class:`ZenohLink` and
-commands come in through :class:`CommandDesk`, both off the control thread.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
-import math
-import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from nfdrive.control import PlanarController, PlanarMode, PlanarOutput
-from nfdrive.control.planar_plus import PlanarPlusController
-from nfdrive.drivers import Driver, DriverState, load_driver
-from nfdrive.drivers.ranges import RangeComposedDriver
-from nfdrive.drivers.registry import load_range_source
-from nfdrive.errors import ConfigError, DriverError, LogError
-from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, WorldGeometry
-from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
-from nfdrive.io.planar.log import PlanarLayout
-from nfdrive.io.planar.records import RunHeader, TickRecord
-from nfdrive.io.planar.schemas import Mode
-from nfdrive.io.zenoh_link import ZenohLink, error_message
+from nfdrive.drivers import Driver, DriverState
+from nfdrive.errors import ConfigError, DriverError
+from nfdrive.io.messages import EventRecord, Lifecycle
+from nfdrive.io.zenoh_link import error_message
+from nfdrive.kinds import create_driver, kind_for_config
 from nfdrive.runtime.clock import Clock, VirtualClock
-from nfdrive.runtime.commands import Command, CommandDesk, CommandKind, Workspace
+from nfdrive.runtime.commands import Command, CommandDesk, CommandKind
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.core import Outcome, RunResult, ServiceCore
-from nfdrive.runtime.loop import ControlLoop
-from nfdrive.runtime.safety import SafetyFilter
+from nfdrive.runtime.kind import Controller, RobotKind, ServiceMode
+from nfdrive.runtime.loop import ControlLoop, LoopEnd
+from nfdrive.runtime.result import Outcome, RunResult, RunTally
 from nfdrive.runtime.sdnotify import SystemdNotifier
-from nfdrive.runtime.timing import Deadlines, PeriodStats
-
-
-@dataclass(frozen=True, slots=True)
-class Status:
-    """A snapshot for status lines and monitors."""
-
-    tick: int
-    time_s: float
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    distance_to_goal_m: float
-    linear_mps: float
-    angular_radps: float
-    peak_activation: float
-    mode: Mode
-    state: Lifecycle
-    overruns: int
-    period_p99_ms: float
-    dropped: int
-    fault: str | None
-
-
-@dataclass(slots=True)
-class _Tally:
-    path_length_m: float = 0.0
-    min_clearance_m: float = math.inf
-    last_xy: tuple[float, float] | None = None
-    stalled_since_ns: int | None = None
-    reach_time_ns: int | None = None
-    mode: Mode = Mode.MOVING
-    fault: str | None = None
-    outcome: Outcome | None = None
-    events: list[EventRecord] = field(default_factory=list)
-
-
-_CONTROLLER_MODE = {
-    PlanarMode.MOVING: Mode.MOVING,
-    PlanarMode.COLLAPSED: Mode.COLLAPSED,
-    PlanarMode.REACHED: Mode.REACHED,
-}
-
-
-def create_driver(config: Config) -> Driver[Any, Any]:
-    """Instantiate the configured driver (not yet configured), joined with its range source
-    when ``[driver] ranges`` names one."""
-    cls = load_driver(config.driver)
-
-    def make() -> Driver[Any, Any]:
-        driver: Driver[Any, Any] = cls(config.driver_options, config.robot)  # type: ignore[call-arg]
-        return driver
-
-    if config.ranges is None:
-        return make()
-    source = load_range_source(config.ranges)(config.ranges_options, config.robot)
-    return RangeComposedDriver(make(), source, make)
-
+from nfdrive.runtime.telemetry import Status, Telemetry
+from nfdrive.runtime.timing import Deadlines
 
 __all__ = ["Outcome", "RunResult", "Service", "Status", "create_driver"]
 
 
-class Service(ServiceCore):
-    """Runs the loop; ``request_stop`` (signal-safe) ends it cleanly: zero command, log closed."""
+class Service:
+    """Runs the loop; ``request_stop`` (signal-safe) ends it cleanly: the stop command, the
+    driver closed, the log closed. ``controller`` replaces the kind's own (benchmarks)."""
 
     def __init__(
         self,
@@ -133,55 +63,55 @@ class Service(ServiceCore):
         on_status: Callable[[Status], None] | None = None,
         on_event: Callable[[EventRecord], None] | None = None,
         driver: Driver[Any, Any] | None = None,
+        controller: Controller | None = None,
         zenoh: bool = False,
         notifier: SystemdNotifier | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
         self.virtual = isinstance(clock, VirtualClock)
-        self.log_path = log_path if log_path is not None else config.log.path
-        if self.log_path is not None:
-            folder = self.log_path.parent
-            if not (folder.is_dir() and os.access(folder, os.W_OK)):
-                raise ConfigError(
-                    f"log: cannot write {self.log_path}: {folder} is not a writable folder"
-                )
-        self.on_status = on_status
-        self.on_event = on_event
-        self.driver = driver if driver is not None else create_driver(config)
-        self.driver_name = config.driver
-        self.source = config.source
-        self.controller = (
-            PlanarController(config.controller, config.robot)
-            if config.plus is None
-            else PlanarPlusController(config.controller, config.robot, config.plus)
+        self.telemetry = Telemetry(
+            config, clock, virtual=self.virtual, log_path=log_path, on_event=on_event
         )
-        self.safety = SafetyFilter(config.robot, round(config.service.max_observation_age_s * 1e9))
-        self.state = Lifecycle.UNCONFIGURED
-        self.stats = PeriodStats()
-        self.recorder: McapRecorder | None = None
-        self.link: ZenohLink | None = None
+        self.on_status = on_status
+        self.driver = driver if driver is not None else create_driver(config)
+        self.kind: RobotKind[Any, Any, Any, Any, Any] = kind_for_config(config)(
+            config, self.driver, controller
+        )
         self.use_zenoh = zenoh and config.zenoh.enabled
         self.notifier = notifier
-        self.desk = CommandDesk(
-            config.workspace,
-            config.robot.max_linear_mps,
-            config.controller,
-            config.service.period_ns / 1e9,
-        )
-        self.goal: Goal2D | None = None
+        self.desk = CommandDesk(self.kind.tunables(), self.controller.params)
+        self.state = Lifecycle.UNCONFIGURED
+        self.goal: Any = None
         self.paused = False
         self.estop = False
+        #: The newest tick record and observation.
+        self.last: Any = None
+        self._observation: Any = None
         self._loop: ControlLoop | None = None
         self._stop_early = False
-        self._tally = _Tally()
-        self._last: TickRecord | None = None
-        self._deadlines: Deadlines | None = None
-        self._next_diagnostics_ns = 0
-        self._next_counters_ns = 0
-        self._counters: dict[str, int | float | str] = {}
-        #: Why recording stopped, if it failed (the run goes on without a log).
-        self.log_error: str | None = None
+        stall_ns = config.service.stall_timeout_s * 1e9 if self.virtual else None
+        self._tally = RunTally(self._event, stall_ns)
+
+    @property
+    def controller(self) -> Controller:
+        """The controller the kind drives (its own, or the one passed in)."""
+        return self.kind.controller
+
+    @property
+    def fault_reason(self) -> str | None:
+        """Why the service is in fault, if it is."""
+        return self._tally.fault
+
+    @property
+    def mode(self) -> str:
+        """The service's mode now (the kind's, or the service's own: stopped, fault, ...)."""
+        return str(self._tally.mode)
+
+    @property
+    def deadlines(self) -> Deadlines | None:
+        """The loop's deadlines (None before the loop starts)."""
+        return None if self._loop is None else self._loop.deadlines
 
     def request_stop(self) -> None:
         """Ask the loop to end after the current tick (safe from a signal handler)."""
@@ -189,59 +119,59 @@ class Service(ServiceCore):
         if self._loop is not None:
             self._loop.request_stop()
 
-    # -- the loop -----------------------------------------------------------------------------
+    # -- the run -------------------------------------------------------------------------------
     def run(
         self, duration_s: float | None = None, *, hold_at_goal: bool | None = None
     ) -> RunResult:
         """Run until the outcome is decided (virtual clock), or until stopped (real time).
 
-        ``hold_at_goal``: keep the loop running (zero command) after the goal is reached, as
-        the daemon does; default True in real time, False on the virtual clock.
+        ``hold_at_goal``: keep the loop running (the stop command) after the goal is reached,
+        as the daemon does; default True in real time, False on the virtual clock.
         """
         hold = (not self.virtual) if hold_at_goal is None else hold_at_goal
         wall_start = time.perf_counter_ns()
         cfg = self.config.service
-        driver = self.driver
         tally = self._tally
-        start_ns = self.clock.now_ns()
-        next_status_ns = start_ns
-        loop: ControlLoop | None = None
+        status_period_ns = round(cfg.status_period_s * 1e9)
 
         def step(tick: int, now_ns: int, period_ns: int, work_start: int) -> bool:
-            assert loop is not None
             self._apply_commands(now_ns)
-            self._tick(tick, now_ns, period_ns, loop.deadlines.overruns, work_start)
+            self._tick(tick, now_ns, period_ns, work_start)
             outcome = tally.outcome
             return outcome is None or (outcome is Outcome.REACHED and hold)
 
         def after(ticks: int, now_ns: int) -> None:
-            nonlocal next_status_ns
-            self._share(now_ns)
-            if self.on_status is not None and now_ns >= next_status_ns:
-                next_status_ns += round(cfg.status_period_s * 1e9)
-                self.on_status(self.status(ticks, now_ns - start_ns))
+            status = self.telemetry.share(now_ns, self)
+            if status is not None:
+                self.desk.update(status, self.controller.params, self.goal)
+            if self.on_status is not None and now_ns >= next_status[0]:
+                next_status[0] += status_period_ns
+                self.on_status(self.telemetry.status_line(self, ticks, now_ns - start_ns))
 
-        end = None
+        end: LoopEnd | None = None
         try:
-            driver.configure()
+            self.driver.configure()
             self.state = Lifecycle.INACTIVE
-            self.goal = self._initial_goal()
-            if self.desk.workspace is None:
-                self.desk.workspace = self._default_workspace(self.goal)
+            self.goal = self.kind.initial_goal()
+            if self.goal is None:
+                raise ConfigError(
+                    f"{self.config.source}: goal: missing key (driver {self.config.driver!r} "
+                    "brings no goal of its own)"
+                )
+            self.desk.take_goals(self.kind.goals(self.goal), self.goal)
             if self.use_zenoh:
-                self.link = ZenohLink(self.config.zenoh, cfg.robot_id, self.desk.submit)
-            driver.activate()
+                self.telemetry.open_link(self.desk.submit, dict(self.kind.telemetry))
+            self.driver.activate()
             self.state = Lifecycle.ACTIVE
-            self._driver_notes(self.clock.now_ns())
+            self.telemetry.driver_notes(self.clock.now_ns(), self.driver)
             # The grid starts once the devices are up: a slow start-up is not an overrun.
-            loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
-            self._loop = loop
-            self._deadlines = loop.deadlines
-            start_ns = next_status_ns = self.clock.now_ns()
+            self._loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
+            start_ns = self._loop.deadlines.next_ns - cfg.period_ns
+            next_status = [start_ns]
             self._event(start_ns, "start", f"driver {self.config.driver}, goal {self.goal}")
             if self._stop_early:
-                loop.request_stop()
-            end = loop.run(
+                self._loop.request_stop()
+            end = self._loop.run(
                 step,
                 after=after,
                 duration_s=duration_s,
@@ -249,48 +179,30 @@ class Service(ServiceCore):
             )
         finally:
             self._shutdown()
-        if end.timed_out and tally.outcome is None:
-            tally.outcome = Outcome.TIMEOUT
+        return self._result(end, wall_start)
+
+    def _result(self, end: LoopEnd | None, wall_start: int) -> RunResult:
         assert end is not None
-        assert loop is not None
-        tick = end.ticks
-        end_stamp = end.end_ns
-        deadlines = loop.deadlines
-        if tally.outcome is None:
-            tally.outcome = Outcome.INTERRUPTED
+        assert self._loop is not None
         wall_s = (time.perf_counter_ns() - wall_start) / 1e9
-        pose_xy = tally.last_xy or (math.nan, math.nan)
-        options = self.config.driver_options
-        world = driver.world_geometry()
-        return RunResult(
-            outcome=tally.outcome,
-            reached=tally.reach_time_ns is not None,
-            time_s=(end_stamp - start_ns) / 1e9,
-            reach_time_s=None
-            if tally.reach_time_ns is None
-            else (tally.reach_time_ns - start_ns) / 1e9,
-            ticks=tick,
-            path_length_m=tally.path_length_m,
-            min_clearance_m=tally.min_clearance_m,
-            final_x_m=pose_xy[0],
-            final_y_m=pose_xy[1],
-            overruns=deadlines.overruns,
-            skipped_ticks=deadlines.skipped,
-            dropped_records=0 if self.recorder is None else self.recorder.dropped,
-            wall_time_s=wall_s,
-            ticks_per_s=tick / wall_s if wall_s > 0 else 0.0,
-            loop=self.stats.summary(),
-            fault=tally.fault,
-            arena=None if world is None else world.name,
-            seed=getattr(options, "seed", None),
+        arena, seed = self.kind.arena_and_seed()
+        return self._tally.result(
+            end,
+            self._loop.deadlines,
+            wall_s,
+            dropped_records=self.telemetry.dropped,
+            loop=self.telemetry.stats.summary(),
+            arena=arena,
+            seed=seed,
         )
 
+    # -- commands, between ticks -----------------------------------------------------------------
     def _apply_commands(self, now_ns: int) -> None:
         # The e-stop first: latched by the caller on Zenoh's thread, applied before anything
         # queued (a reset queued before it is outranked, see _reset).
         if self.desk.estop_latched and not self.estop:
             self.estop = True
-            self._write(self.safety.stop())
+            self._write(self.kind.stop(self._observation))
             self._event(now_ns, "estop", "emergency stop latched until cmd/reset")
         for command in self.desk.drain():
             self._apply(command, now_ns)
@@ -309,22 +221,24 @@ class Service(ServiceCore):
             elif self.state is Lifecycle.FAULT:
                 refusal = f"faulted ({self._tally.fault}): send cmd/reset first"
             else:
-                self.paused = False
+                self._move_on()
                 self._event(now_ns, "resume", "moving again")
             self._answer(command, now_ns, refusal)
         elif kind is CommandKind.GOAL and command.goal is not None:
             self.goal = command.goal
             self.controller.reset()
-            self.paused = False
-            tally = self._tally
-            tally.reach_time_ns = None
-            if tally.outcome is Outcome.REACHED:
-                tally.outcome = None
+            self._move_on()
+            self._tally.new_goal()
             self._event(now_ns, "goal", f"new goal {command.goal}")
         elif kind is CommandKind.SET_PARAMS:
             changes: dict[str, Any] = dict(command.params)
             self.controller.params = dataclasses.replace(self.controller.params, **changes)
             self._event(now_ns, "params", ", ".join(f"{k}={v}" for k, v in command.params))
+
+    def _move_on(self) -> None:
+        if self.paused:
+            self.kind.resumed()
+        self.paused = False
 
     def _answer(self, command: Command, now_ns: int, refusal: str | None) -> None:
         """Answer a command the loop applied: ok, or refused with the reason (an event too)."""
@@ -364,371 +278,113 @@ class Service(ServiceCore):
 
         The loop waits for it: nothing is commanded meanwhile, and the overrun is counted.
         """
-        driver = self.driver
+        name = self.config.driver
         try:
-            if driver.can_reset:
-                driver.reset()
+            if self.driver.can_reset:
+                self.driver.reset()
             else:
                 with contextlib.suppress(DriverError):
-                    driver.close()
-                driver = type(driver)(  # type: ignore[call-arg]
-                    self.config.driver_options, self.config.robot
+                    self.driver.close()
+                self.driver = self.kind.driver = type(self.driver).create(
+                    self.config.driver_options, self.config.driver_context()
                 )
-                self.driver = driver
-                driver.configure()
-            driver.activate()
+                self.driver.configure()
+            self.driver.activate()
         except DriverError as exc:
-            failure = f"driver {self.config.driver}: restart failed: {exc}"
+            failure = f"driver {name}: restart failed: {exc}"
             self._tally.fault = failure
             self._event(now_ns, "reset_failed", failure)
             return failure
-        self.safety.stop()
-        self.controller.reset()
-        self._event(now_ns, "driver_restarted", f"driver {self.config.driver} configured again")
+        self.kind.restarted()
+        self._event(now_ns, "driver_restarted", f"driver {name} configured again")
         return None
 
-    def _tick(self, tick: int, now_ns: int, period_ns: int, overruns: int, work_start: int) -> None:
-        assert self.goal is not None
-        goal = self.goal
+    # -- one tick --------------------------------------------------------------------------------
+    def _tick(self, tick: int, now_ns: int, period_ns: int, work_start: int) -> None:
+        kind, goal, name = self.kind, self.goal, self.config.driver
         period_s = period_ns / 1e9
         try:
-            observation: PlanarObservation = self.driver.read(now_ns)
+            observation = self.driver.read(now_ns)
         except DriverError as exc:
-            self._fault(now_ns, f"driver {self.config.driver}: {exc}")
-            self._record_fault_tick(tick, now_ns, period_ns, work_start)
+            self._fault(now_ns, f"driver {name}: {exc}")
+            if self.last is not None:
+                # The last known state, held (a faulted driver takes no commands).
+                health = self.telemetry.health(self, period_ns, work_start)
+                self._record(
+                    kind.fault_record(self.last, tick, self.telemetry.stamp(now_ns), health)
+                )
             return
+        self._observation = observation
         lost = self.driver.authority_lost()
         if lost is not None:
-            # Someone else commands the device: zero now, and only cmd/reset + cmd/resume move it.
-            self._fault(now_ns, f"driver {self.config.driver}: {lost}")
-        self._driver_notes(now_ns)
-        out = self.controller.update(observation, goal, now_ns, period_s)
-        # One pass through the filter per tick: a stop ramps down within the limits.
-        wanted = VelocityCommand.zero() if self.paused else out.command
-        verdict = self.safety.filter(wanted, observation, now_ns, period_s)
-        if verdict.fault is not None:
-            self._fault(now_ns, verdict.fault)
+            # Someone else commands the device: stop now; only cmd/reset + cmd/resume move it.
+            self._fault(now_ns, f"driver {name}: {lost}")
+        self.telemetry.driver_notes(now_ns, self.driver)
+        out = kind.update(observation, goal, now_ns, period_s)
+        # One pass through the gate per tick: a stop ramps down within the limits.
+        command, fault = kind.gate(out, observation, now_ns, period_s, self.paused)
+        if fault is not None:
+            self._fault(now_ns, fault)
+        mode: str
         if observation.collided:
-            command = self.safety.stop()
-            self._set_outcome(now_ns, Outcome.COLLISION, "collision with an obstacle")
-            mode = Mode.COLLIDED
+            command, mode = kind.stop(observation), ServiceMode.COLLIDED
+            self._tally.decide(now_ns, Outcome.COLLISION, kind.collision_detail)
         elif self.estop:
-            command, mode = self.safety.stop(), Mode.ESTOP
+            command, mode = kind.stop(observation), ServiceMode.ESTOP
         elif self.state is Lifecycle.FAULT:
-            command, mode = self.safety.stop(), Mode.FAULT
+            command, mode = kind.stop(observation), ServiceMode.FAULT
         elif self.paused:
-            command, mode = verdict.command, Mode.STOPPED
+            mode = ServiceMode.STOPPED
         else:
-            command, mode = verdict.command, _CONTROLLER_MODE[out.mode]
+            mode = kind.mode(out)
         self._write(command)
-        self._account(tick, now_ns, observation, out, mode, command)
-        compute_ns = time.perf_counter_ns() - work_start
-        self.stats.add(period_ns, compute_ns)
-        record = TickRecord(
-            tick=tick,
-            stamp_ns=now_ns + self.clock.log_offset_ns,
-            pose=observation.pose,
-            scan=observation.scan,
-            goal=goal,
-            activation=out.activation.copy(),
-            stimulus=out.stimulus.copy(),
-            selected_index=out.selected_index,
-            selected_rad=None if out.selected_index < 0 else out.selected_rad,
-            peak_activation=out.peak_activation,
-            speed_factor=out.speed_factor,
-            mode=mode,
-            command=command,
-            controller_command=out.command,
-            distance_to_goal_m=out.distance_to_goal_m,
-            period_ns=period_ns,
-            compute_ns=compute_ns,
-            overruns=overruns,
-            lifecycle=self.state,
-            fault=self._tally.fault if not self.estop else "e-stop latched",
-        )
-        self._last = record
-        if self.recorder is None and self.log_path is not None:
-            try:
-                self.recorder = self._open_recorder(observation, goal, now_ns)
-            except LogError as exc:
-                self._log_failed(exc)
-        self._to_log(lambda recorder: recorder.record(record))
-        if self.link is not None:
-            self.link.offer(record)
+        self._tally.account(now_ns, kind.judge(tick, observation, out, mode, command), mode)
+        health = self.telemetry.health(self, period_ns, work_start)
+        stamp = self.telemetry.stamp(now_ns)
+        self._record(kind.record(tick, stamp, observation, goal, out, mode, command, health))
 
-    def _record_fault_tick(self, tick: int, now_ns: int, period_ns: int, work_start: int) -> None:
-        """No observation this tick: publish and log the fault with the last known pose and the
-        zero command the driver is held at (a faulted driver takes no commands)."""
-        last = self._last
-        if last is None:
-            return
-        compute_ns = time.perf_counter_ns() - work_start
-        self.stats.add(period_ns, compute_ns)
-        record = dataclasses.replace(
-            last,
-            tick=tick,
-            stamp_ns=now_ns + self.clock.log_offset_ns,
-            mode=Mode.FAULT,
-            command=VelocityCommand.zero(),
-            controller_command=VelocityCommand.zero(),
-            period_ns=period_ns,
-            compute_ns=compute_ns,
-            lifecycle=self.state,
-            fault=self._tally.fault,
-        )
-        self._last = record
-        self._to_log(lambda recorder: recorder.record(record))
-        if self.link is not None:
-            self.link.offer(record)
+    def _record(self, record: Any) -> None:
+        self.last = record
+        self.telemetry.tick(record, self.kind, self._observation, self.goal)
 
-    def _share(self, now_ns: int) -> None:
-        """Status for queries, diagnostics for Zenoh: cheap, off the network. Without Zenoh
-        nobody can ask, so nothing is built."""
-        if self.link is None:
-            return
-        last = self._last
-        status: Message = {
-            "robot_id": self.config.service.robot_id,
-            "lifecycle": self.state.value,
-            "mode": self._tally.mode.value,
-            "fault": self._tally.fault,
-            "estop_latched": self.estop,
-            "paused": self.paused,
-        }
-        if last is not None:
-            status.update(
-                stamp_ns=last.stamp_ns,
-                pose={"x_m": last.pose.x_m, "y_m": last.pose.y_m, "yaw_rad": last.pose.yaw_rad},
-                goal={
-                    "x_m": last.goal.x_m,
-                    "y_m": last.goal.y_m,
-                    "tolerance_m": last.goal.tolerance_m,
-                },
-                distance_to_goal_m=last.distance_to_goal_m,
-                peak_activation=last.peak_activation,
-                command={
-                    "linear_mps": last.command.linear_mps,
-                    "angular_radps": last.command.angular_radps,
-                },
-            )
-        self.desk.update(status, self.controller.params)
-        if now_ns >= self._next_diagnostics_ns:
-            # Period statistics sort thousands of samples: build them at the publish rate only.
-            self._next_diagnostics_ns = now_ns + round(1e9 / self.config.zenoh.diagnostics_hz)
-            self.link.offer_diagnostics(self.diagnostics(now_ns))
-
-    def diagnostics(self, now_ns: int) -> Message:
-        """Loop health, driver state and dropped messages (``nfdrive.Diagnostics``)."""
-        deadlines = self._deadlines
-        return {
-            "stamp_ns": now_ns + self.clock.log_offset_ns,
-            "robot_id": self.config.service.robot_id,
-            "lifecycle": self.state.value,
-            "fault": self._tally.fault,
-            "loop": self.stats.summary(),
-            "rate_hz": self.config.service.rate_hz,
-            "overruns": 0 if deadlines is None else deadlines.overruns,
-            "skipped_ticks": 0 if deadlines is None else deadlines.skipped,
-            "driver": {
-                "name": self.config.driver,
-                "state": self.driver.state.value,
-                "counters": self.driver.diagnostics(),
-            },
-            "log_error": self.log_error,
-            "dropped": {
-                "log": 0 if self.recorder is None else self.recorder.dropped,
-                "zenoh": 0 if self.link is None else self.link.dropped,
-            },
-        }
-
-    def _driver_notes(self, now_ns: int, *, final: bool = False) -> None:
-        """The driver's warnings as events, and its counters as an event when they changed (at
-        most once a second, and once more at the end), so that the log holds them."""
-        for text in self.driver.take_warnings():
-            self._event(now_ns, "driver_warning", text)
-        if not final and now_ns < self._next_counters_ns:
-            return
-        self._next_counters_ns = now_ns + 1_000_000_000
-        counters = self.driver.diagnostics()
-        if counters and counters != self._counters:
-            self._counters = counters
-            self._event(now_ns, "driver_counters", json.dumps(counters, sort_keys=True))
-
-    def _account(
-        self,
-        tick: int,
-        now_ns: int,
-        obs: PlanarObservation,
-        out: PlanarOutput,
-        mode: Mode,
-        command: VelocityCommand,
-    ) -> None:
-        tally = self._tally
-        xy = (obs.pose.x_m, obs.pose.y_m)
-        if tally.last_xy is not None:
-            tally.path_length_m += math.hypot(xy[0] - tally.last_xy[0], xy[1] - tally.last_xy[1])
-        tally.last_xy = xy
-        ranges = obs.scan.ranges_m
-        if ranges.size:
-            nearest = float(np.min(ranges))
-            if math.isfinite(nearest):
-                tally.min_clearance_m = min(
-                    tally.min_clearance_m, nearest - self.config.robot.radius_m
-                )
-        if mode is not tally.mode:
-            if mode in (Mode.COLLAPSED, Mode.REACHED, Mode.MOVING):
-                self._event(now_ns, mode.value, f"tick {tick}, peak {out.peak_activation:.3f}")
-            tally.mode = mode
-        if mode is Mode.REACHED and tally.reach_time_ns is None:
-            tally.reach_time_ns = now_ns
-            self._set_outcome(now_ns, Outcome.REACHED, f"goal reached at tick {tick}")
-        standing = abs(command.linear_mps) < 1e-6 and abs(command.angular_radps) < 1e-6
-        if mode is Mode.COLLAPSED and standing:
-            if tally.stalled_since_ns is None:
-                tally.stalled_since_ns = now_ns
-            elif self.virtual and (
-                now_ns - tally.stalled_since_ns >= self.config.service.stall_timeout_s * 1e9
-            ):
-                self._set_outcome(now_ns, Outcome.STOPPED, "no free direction: peak collapsed")
-        else:
-            tally.stalled_since_ns = None
-
-    # -- helpers ------------------------------------------------------------------------------
-    def status(self, tick: int, elapsed_ns: int) -> Status:
-        """The current state for a status line."""
-        last = self._last
-        pose = last.pose if last is not None else None
-        return Status(
-            tick=tick,
-            time_s=elapsed_ns / 1e9,
-            x_m=math.nan if pose is None else pose.x_m,
-            y_m=math.nan if pose is None else pose.y_m,
-            yaw_rad=math.nan if pose is None else pose.yaw_rad,
-            distance_to_goal_m=math.nan if last is None else last.distance_to_goal_m,
-            linear_mps=0.0 if last is None else last.command.linear_mps,
-            angular_radps=0.0 if last is None else last.command.angular_radps,
-            peak_activation=math.nan if last is None else last.peak_activation,
-            mode=self._tally.mode,
-            state=self.state,
-            overruns=0 if last is None else last.overruns,
-            period_p99_ms=self.stats.summary()["period_p99_ms"],
-            dropped=0 if self.recorder is None else self.recorder.dropped,
-            fault=self._tally.fault,
-        )
-
-    def _default_workspace(self, goal: Goal2D) -> Workspace | None:
-        """Without ``[workspace]``: the known world's extent (and start and goal) plus a margin
-        of a tenth of its size; with no known world, goals are not bounded."""
-        world = self.driver.world_geometry()
-        if world is None:
-            return None
-        xs = [world.start.x_m, goal.x_m]
-        ys = [world.start.y_m, goal.y_m]
-        if world.circles.size:
-            xs += [
-                float(np.min(world.circles[:, 0] - world.circles[:, 2])),
-                float(np.max(world.circles[:, 0] + world.circles[:, 2])),
-            ]
-            ys += [
-                float(np.min(world.circles[:, 1] - world.circles[:, 2])),
-                float(np.max(world.circles[:, 1] + world.circles[:, 2])),
-            ]
-        for points in (*world.polygons, world.segments.reshape(-1, 2)):
-            if points.size:
-                xs += [float(np.min(points[:, 0])), float(np.max(points[:, 0]))]
-                ys += [float(np.min(points[:, 1])), float(np.max(points[:, 1]))]
-        margin = 0.1 * max(max(xs) - min(xs), max(ys) - min(ys), 1.0)
-        return Workspace(min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin)
-
-    def _initial_goal(self) -> Goal2D:
-        goal = self.config.goal or self.driver.suggested_goal()
-        if goal is None:
-            raise self._missing_goal()
-        return goal
-
-    def _on_fault(self) -> None:
-        self._tally.mode = Mode.FAULT
-
-    def _event(self, now_ns: int, kind: str, detail: str) -> None:
-        record = EventRecord(now_ns + self.clock.log_offset_ns, kind, detail)
-        if self.recorder is not None:
-            self._to_log(lambda recorder: recorder.event(record))
-        elif self.log_path is not None:
-            self._tally.events.append(record)
-        if self.link is not None:
-            self.link.offer_event(record)
-        if self.on_event is not None:
-            self.on_event(record)
-
-    def _to_log(self, put: Callable[[McapRecorder], None]) -> None:
-        """Hand something to the recorder; a failed log (disk full) never stops the robot."""
-        recorder = self.recorder
-        if recorder is None:
+    def _write(self, command: Any) -> None:
+        if command is None:
             return
         try:
-            put(recorder)
-        except LogError as exc:
-            self.recorder = None
-            with contextlib.suppress(LogError):  # the failure being handled, reported below
-                recorder.close()
-            self._log_failed(exc)
+            self.driver.write(command)
+        except DriverError as exc:
+            self._fault(self.clock.now_ns(), f"driver {self.config.driver}: {exc}")
+        else:
+            self.kind.sent(command)
 
-    def _log_failed(self, exc: LogError) -> None:
-        self.log_path = None  # do not reopen: the disk is not going to empty by itself
-        self.log_error = str(exc)
-        self._event(self.clock.now_ns(), "log_failed", f"recording stopped: {exc}")
+    def _fault(self, now_ns: int, reason: str) -> None:
+        if self.state is Lifecycle.FAULT:
+            return
+        self.state = Lifecycle.FAULT
+        self._tally.fault = reason
+        self._tally.mode = ServiceMode.FAULT
+        self._event(now_ns, "fault", reason)
+        if self.virtual:
+            self._tally.decide(now_ns, Outcome.FAULT, reason)
 
-    def _open_recorder(self, obs: PlanarObservation, goal: Goal2D, now_ns: int) -> McapRecorder:
-        assert self.log_path is not None
-        world = self.driver.world_geometry()
-        header = RunHeader(
-            robot_id=self.config.service.robot_id,
-            rate_hz=self.config.service.rate_hz,
-            clock=ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME,
-            seed=getattr(self.config.driver_options, "seed", None),
-            config_toml=self.config.text,
-            robot_radius_m=self.config.robot.radius_m,
-            range_max_m=obs.scan.range_max_m,
-            range_min_m=obs.scan.range_min_m,
-            directions_rad=self.controller.directions_rad.copy(),
-            arena=world
-            if world is not None
-            else WorldGeometry("unknown", np.zeros((0, 3)), (), np.zeros((0, 4)), obs.pose, goal),
-            start_stamp_ns=now_ns + self.clock.log_offset_ns,
-        )
-        recorder = McapRecorder(
-            self.log_path,
-            PlanarLayout(header),
-            block_when_full=self.virtual,
-            queue_size=self.config.log.queue_size,
-        )
-        for event in self._tally.events:
-            recorder.event(event)
-        self._tally.events.clear()
-        return recorder
+    def _event(self, now_ns: int, kind: str, detail: str) -> None:
+        self.telemetry.event(now_ns, kind, detail)
 
+    # -- the end -------------------------------------------------------------------------------
     def _shutdown(self) -> None:
-        """Zero command, driver closed, log and Zenoh closed: on every exit path."""
+        """The stop command, the driver closed, the log and Zenoh closed: on every exit path."""
         if self.notifier is not None:
             self.notifier.notify("STOPPING=1")
         try:
             if self.driver.state is DriverState.ACTIVE:
-                self._write(self.safety.stop())
-                last = self._last
-                moving = last is not None and (
-                    last.command.linear_mps != 0.0 or last.command.angular_radps != 0.0
-                )
-                if moving and last is not None and self.recorder is not None:
+                self._write(self.kind.stop(self._observation))
+                if self.last is not None and self.telemetry.recorder is not None:
                     # The stop is a command sent like any other: the log shows it.
-                    stop = dataclasses.replace(
-                        last,
-                        tick=last.tick + 1,
-                        stamp_ns=self.clock.now_ns() + self.clock.log_offset_ns,
-                        mode=Mode.STOPPED,
-                        command=VelocityCommand.zero(),
-                    )
-                    self._to_log(lambda recorder: recorder.record(stop))
-            self._driver_notes(self.clock.now_ns(), final=True)
+                    stamp = self.telemetry.stamp(self.clock.now_ns())
+                    stop = self.kind.stop_record(self.last, self.last.tick + 1, stamp)
+                    if stop is not None:
+                        self.telemetry.log(stop)
+            self.telemetry.driver_notes(self.clock.now_ns(), self.driver, final=True)
             self._event(self.clock.now_ns(), "shutdown", "")
         finally:
             try:
@@ -737,14 +393,4 @@ class Service(ServiceCore):
                 if self.state is not Lifecycle.FAULT:
                     self.state = Lifecycle.STOPPED
                 self.desk.close()  # what is still waiting is refused, before the link goes
-                try:
-                    if self.link is not None:
-                        self.link.close()
-                finally:
-                    if self.recorder is not None:
-                        try:
-                            self.recorder.close()
-                        except LogError as exc:
-                            self.log_error = str(exc)
-                            if self.on_event is not None:
-                                self.on_event(EventRecord(0, "log_failed", str(exc)))
+                self.telemetry.close()

@@ -1,4 +1,6 @@
-"""Exact differential-drive (unicycle) motion under a constant command."""
+"""Planar geometry every layer shares: angles wrapped to one turn, and the exact motion of a
+differential drive (a unicycle) under a constant command: for the simulated bases, the
+emulated devices and the odometry of a real one."""
 
 from __future__ import annotations
 
@@ -6,14 +8,15 @@ import math
 
 from nfdrive.interfaces import Pose2D
 
+__all__ = ["integrate_unicycle", "wrap_angle"]
+
 #: Below this yaw change (rad) over a step the arc formula loses precision to cancellation; the
 #: midpoint-heading chord used instead differs from the arc by O(dyaw^2), far below float noise.
 _STRAIGHT_DYAW_RAD = 1e-9
 
 
 def wrap_angle(angle_rad: float) -> float:
-    """``angle_rad`` wrapped to (-pi, pi]."""
-    # IEEE remainder is exact and lands in [-pi, pi]; only -pi needs moving to the other end.
+    """``angle_rad`` wrapped to (-pi, pi], exactly (the IEEE remainder)."""
     wrapped = math.remainder(angle_rad, 2.0 * math.pi)
     return math.pi if wrapped <= -math.pi else wrapped
 
@@ -24,7 +27,8 @@ def integrate_unicycle(
     """The pose after driving ``linear_mps`` and turning ``angular_radps`` for ``dt_s``.
 
     Exact for a constant command: an arc of radius ``linear/angular``, or a straight line when
-    the robot does not turn. The yaw is wrapped to (-pi, pi].
+    the robot does not turn. The yaw is wrapped to (-pi, pi]. Wheel odometry is this over one
+    unit of time: the mean of the wheels' distances, their difference over the track.
     """
     dyaw = angular_radps * dt_s
     yaw = pose.yaw_rad
