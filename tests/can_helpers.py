@@ -38,7 +38,7 @@ from nfdrive.io.messages import EventRecord
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.config import load_config
 from nfdrive.sim.arena import Arena, load_arena
-from nfdrive.sim.can_devices import EmulatedBase
+from nfdrive.sim.emulators.can_devices import EmulatedBase
 
 REPO = Path(__file__).resolve().parents[1]
 CAN_BASE_CONFIG = REPO / "configs" / "can_base.toml"

@@ -104,12 +104,13 @@ class Autopilot:
 
 @contextmanager
 def autopilot(port: int, *args: str, arena: Path = PAPER_ARENA) -> Iterator[Autopilot]:
-    """Start ``python -m nfdrive.sim.autopilot`` sending to ``port``; quit it afterwards."""
+    """Start ``python -m nfdrive.sim.emulators.autopilot`` sending to ``port``; quit it
+    afterwards."""
     control_port = free_udp_port()
     cmd = [
         sys.executable,
         "-m",
-        "nfdrive.sim.autopilot",
+        "nfdrive.sim.emulators.autopilot",
         "--port",
         str(port),
         "--control-port",

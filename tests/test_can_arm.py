@@ -1,6 +1,6 @@
 """Hardware in the loop for the arm: the arm service drives seven emulated CiA 402 joint drives
-(``nfdrive.sim.can_arm``) in cyclic synchronous position over a CAN bus, in real time, through
-the paper's fig. 8 scene; a joint that stops heartbeating; the SDO configuration the driver
+(``nfdrive.sim.emulators.can_arm``) in cyclic synchronous position over a CAN bus, in real time,
+through the paper's fig. 8 scene; a joint that stops heartbeating; the SDO configuration the driver
 writes for CSP; targets beyond a joint limit; encoders that read beyond the limits.
 
 The controller's cruise speed is doubled (0.4 m/s; the shipped config: 0.2) to keep the run near
@@ -36,7 +36,7 @@ from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import load_any_config
 from nfdrive.runtime.service import Outcome, RunResult, Service
 from nfdrive.sim.arm import FIGURE8
-from nfdrive.sim.can_arm import EmulatedArm
+from nfdrive.sim.emulators.can_arm import EmulatedArm
 
 from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,

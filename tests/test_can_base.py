@@ -1,5 +1,5 @@
 """Hardware in the loop: the service drives the emulated CAN base (two CiA 402 drives and a range
-ring, ``nfdrive.sim.can_devices``) through the paper's arena over a CAN bus, in real time.
+ring, ``nfdrive.sim.emulators.can_devices``) through the paper's arena over a CAN bus, in real time.
 
 The robot runs at 15 units/s (the shipped config: 5) to keep the test near 25 s; the arena is the
 paper's, unchanged. It runs on python-can's ``virtual`` bus always, and on ``vcan0`` too when
@@ -16,7 +16,7 @@ from nfdrive.drivers import DriverState
 from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Outcome, Service
-from nfdrive.sim.can_devices import BaseTruth
+from nfdrive.sim.emulators.can_devices import BaseTruth
 
 from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,

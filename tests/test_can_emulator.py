@@ -1,5 +1,5 @@
-"""The emulated CiA 402 drive (``nfdrive.sim.can_devices``) acts on the master-loss, stop and
-limit objects as a standard drive does, seen through the protocol alone: a bare canopen master
+"""The emulated CiA 402 drive (``nfdrive.sim.emulators.can_devices``) acts on the master-loss, stop
+and limit objects as a standard drive does, seen through the protocol alone: a bare canopen master
 (SDO, NMT, its own heartbeat), no nfdrive driver. Each rule's source is named where the
 emulator implements it. On python-can's ``virtual`` bus and, with
 ``NFDRIVE_TEST_CAN_CHANNEL=vcan0``, on SocketCAN (time dilated in an emulated machine).
@@ -16,7 +16,7 @@ import canopen
 import pytest
 
 from nfdrive.resources import config_file
-from nfdrive.sim.can_devices import EMCY_HEARTBEAT, SW_INTERNAL_LIMIT, EmulatedDrive
+from nfdrive.sim.emulators.can_devices import EMCY_HEARTBEAT, SW_INTERNAL_LIMIT, EmulatedDrive
 
 from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,

@@ -30,7 +30,7 @@ from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import VelocityCommand
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Service
-from nfdrive.sim.can_devices import EmulatedBase, EmulatedDrive
+from nfdrive.sim.emulators.can_devices import EmulatedBase, EmulatedDrive
 
 from .can_helpers import (  # noqa: F401 - fixtures
     BUSES,

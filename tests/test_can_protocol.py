@@ -189,7 +189,7 @@ def test_ring_frames_decode_to_ranges_through_the_dbc() -> None:
     assert len(decoder.layout.banks) == 12
     ranges = [math.inf] * 48
     ranges[0], ranges[24], ranges[47] = 1.25, 49.99, 0.0
-    from nfdrive.sim.can_devices import EmulatedRangeRing
+    from nfdrive.sim.emulators.can_devices import EmulatedRangeRing
 
     class Sink:
         def send_message(self, can_id: int, data: bytes) -> None:

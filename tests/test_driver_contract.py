@@ -113,7 +113,7 @@ def _mavlink() -> Iterator[DriverRig]:
 
 @contextmanager
 def _can_base() -> Iterator[DriverRig]:
-    from nfdrive.sim.can_devices import EmulatedBase
+    from nfdrive.sim.emulators.can_devices import EmulatedBase
 
     config = load_config(CAN_BASE_CONFIG)
     options = dataclasses.replace(config.driver_options, channel=fresh_channel("virtual"))
@@ -126,7 +126,7 @@ def _can_base() -> Iterator[DriverRig]:
 @contextmanager
 def _can_arm() -> Iterator[DriverRig]:
     from nfdrive.sim.arm import FIGURE8
-    from nfdrive.sim.can_arm import EmulatedArm
+    from nfdrive.sim.emulators.can_arm import EmulatedArm
 
     config = load_any_config(CAN_ARM_CONFIG)
     options = dataclasses.replace(config.driver_options, channel=fresh_channel("virtual"))

@@ -1,9 +1,9 @@
 """Hardware in the loop: the daemon's service and MavlinkDriver against the emulated autopilot
-(``python -m nfdrive.sim.autopilot``) in another process, over UDP on 127.0.0.1.
+(``python -m nfdrive.sim.emulators.autopilot``) in another process, over UDP on 127.0.0.1.
 
 The arena-crossing tests run the robot at 15 units/s (the shipped configs: 5) to stay well under
 a minute; the arena is the paper's, unchanged. The emulator follows ArduPilot's and PX4's rules
-(see ``sim/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
+(see ``sim/emulators/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
 ``tests/test_mavlink_rules.py``.
 """
 

@@ -1,9 +1,9 @@
 """The MAVLink driver against the autopilots' own rules (issue 12), one or more tests per defect.
 
 Two kinds of test: the emulator's rules themselves, driven by a bare MAVLink peer (each rule as
-read in ArduPilot's or PX4's source, see ``sim/autopilot.py``), and the daemon's behaviour a user
-would notice against that emulator. Every test here failed on the driver or the emulator before
-issue 12 (see the issue's report for how that was checked).
+read in ArduPilot's or PX4's source, see ``sim/emulators/autopilot.py``), and the daemon's
+behaviour a user would notice against that emulator. Every test here failed on the driver or the
+emulator before issue 12 (see the issue's report for how that was checked).
 """
 
 from __future__ import annotations
@@ -263,7 +263,7 @@ def test_can_ring_as_a_range_source_reads_the_emulated_ring(ring_bus: can.BusABC
     """The CAN ring beside a base that is not on CAN: its frames decoded by the ring's own code."""
     from nfdrive.drivers.can.diffdrive import RingConfig
     from nfdrive.drivers.can.ring_source import CanRingSource, CanRingSourceConfig
-    from nfdrive.sim.can_devices import EmulatedRangeRing
+    from nfdrive.sim.emulators.can_devices import EmulatedRangeRing
     from nfdrive.sim.sensor import RangeSensor
     from nfdrive.sim.world import World
 

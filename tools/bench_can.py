@@ -97,7 +97,7 @@ def run_base(seconds: float, rate_hz: float, interface: str, channel: str) -> di
     from nfdrive.interfaces import VelocityCommand
     from nfdrive.runtime.config import load_config
     from nfdrive.sim.arena import load_arena
-    from nfdrive.sim.can_devices import EmulatedBase
+    from nfdrive.sim.emulators.can_devices import EmulatedBase
 
     config = load_config(REPO / "configs" / "can_base.toml")
     options = dataclasses.replace(
@@ -134,7 +134,7 @@ def run_arm(seconds: float, rate_hz: float, interface: str, channel: str) -> dic
     from nfdrive.drivers.can import CanArmDriver
     from nfdrive.interfaces import JointCommand
     from nfdrive.sim.arm import FIGURE8
-    from nfdrive.sim.can_arm import EmulatedArm, load_arm_config
+    from nfdrive.sim.emulators.can_arm import EmulatedArm, load_arm_config
 
     options = dataclasses.replace(
         load_arm_config(REPO / "configs" / "can_arm.toml"),
@@ -173,7 +173,7 @@ def run_failsafe(runs: int, rate_hz: float, interface: str, channel: str) -> dic
     from nfdrive.interfaces import VelocityCommand
     from nfdrive.runtime.config import load_config
     from nfdrive.sim.arena import load_arena
-    from nfdrive.sim.can_devices import EmulatedBase
+    from nfdrive.sim.emulators.can_devices import EmulatedBase
 
     config = load_config(REPO / "configs" / "can_base.toml")
     robot = config.robot

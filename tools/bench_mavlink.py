@@ -52,7 +52,7 @@ def main() -> None:
         [
             sys.executable,
             "-m",
-            "nfdrive.sim.autopilot",
+            "nfdrive.sim.emulators.autopilot",
             "--port",
             str(port),
             "--control-port",

@@ -4,7 +4,7 @@ Speaks MAVLink 2 through pymavlink (see :mod:`nfdrive.drivers.mavlink._pymavlink
 process-wide settings that implies) to ArduPilot Rover (GUIDED) or PX4 (OFFBOARD). What each
 autopilot does with what we send was read in its source; the rules and where they come from are
 in :mod:`nfdrive.drivers.mavlink.protocol` and in the emulator that follows them,
-:mod:`nfdrive.sim.autopilot`.
+:mod:`nfdrive.sim.emulators.autopilot`.
 
 Lifecycle, on top of :class:`~nfdrive.drivers.base.Driver`:
 

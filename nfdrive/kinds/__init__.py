@@ -17,10 +17,10 @@ from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.drivers.registry import load_driver, load_range_source
 from nfdrive.errors import ConfigError
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.kind import RobotKind
+from nfdrive.runtime.kind import AnyKind
 
 #: A robot kind's class.
-Kind = type[RobotKind[Any, Any, Any, Any, Any]]
+Kind = type[AnyKind]
 
 __all__ = ["Kind", "create_driver", "kind_for_config", "kind_for_driver", "kinds"]
 

@@ -12,7 +12,6 @@ Its records and log are :mod:`nfdrive.io.arm`.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.layouts import LogLayout
 from nfdrive.io.messages import ClockKind, Message
 from nfdrive.kinematics import ArmModel, ArmPose, forward_kinematics
-from nfdrive.runtime.commands import CommandError, number
+from nfdrive.runtime.commands import CommandError, goal_request
 from nfdrive.runtime.config import Config
 from nfdrive.runtime.kind import ConfigTables, Controller, Judgement, RobotKind, Tunable
 
@@ -92,22 +91,9 @@ class ArmGoals:
 
     def parse(self, request: dict[str, Any], current: Any) -> tuple[ArmGoal, Message]:
         """The goal of ``request``; CommandError naming the key that is wrong."""
-        keys = ("x_m", "y_m", "z_m", "tolerance_m")
-        unknown = sorted(set(request) - set(keys))
-        if unknown:
-            raise CommandError(f"{unknown[0][:48]}: unknown key (expected {', '.join(keys)})")
-        for key in keys[:3]:
-            if key not in request:
-                raise CommandError(f"{key}: missing key")
-        x, y, z = (number(request, key) for key in keys[:3])
-        tolerance = number(request, "tolerance_m") if "tolerance_m" in request else None
-        if tolerance is not None:
-            low, high = self.tolerance_bounds_m()
-            if not low <= tolerance <= high:
-                raise CommandError(
-                    f"tolerance_m: expected a positive value in [{low:g}, {high:g}] m, "
-                    f"got {tolerance!r}"
-                )
+        (x, y, z), tolerance = goal_request(
+            request, ("x_m", "y_m", "z_m"), self.tolerance_bounds_m()
+        )
         distance = math.dist((x, y, z), (0.0, 0.0, self.model.d_bs_m))
         if distance > self.reach_m:
             raise CommandError(
@@ -128,7 +114,9 @@ class Reacher(Controller, Protocol):
     codebook: Any
 
 
-class ArmKind(RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTickRecord]):
+class ArmKind(
+    RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTickRecord, ArmDriver]
+):
     """The 7-DOF arm (see the module docstring)."""
 
     name = "arm"
@@ -153,12 +141,6 @@ class ArmKind(RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTic
         self._last_flange: Any = None
         self._pose: ArmPose | None = None
 
-    @property
-    def arm(self) -> ArmDriver:
-        """The driver now (a restart may have replaced the one built with)."""
-        assert isinstance(self.driver, ArmDriver)
-        return self.driver
-
     @classmethod
     def parse_config(cls, tables: ConfigTables) -> ArmConfig:
         """``[controller]`` (the arm controller's) and ``[goal]`` (with ``z_m``)."""
@@ -179,7 +161,7 @@ class ArmKind(RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTic
     # -- goals and commands ------------------------------------------------------------------
     def initial_goal(self) -> ArmGoal | None:
         """``[goal]``, or the scene's."""
-        return self.config.goal or self.arm.suggested_goal()
+        return self.config.goal or self.driver.suggested_goal()
 
     def goals(self, goal: ArmGoal) -> ArmGoals:
         """Goals within the arm's reach."""
@@ -295,13 +277,9 @@ class ArmKind(RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTic
             **health,
         )
 
-    def fault_record(
-        self, last: ArmTickRecord, tick: int, stamp_ns: int, health: dict[str, Any]
-    ) -> ArmTickRecord:
-        """The last joints and links, holding the last commanded targets."""
-        return dataclasses.replace(
-            last, tick=tick, stamp_ns=stamp_ns, mode=ArmLogMode.FAULT, **health
-        )
+    def held_in_fault(self, last: ArmTickRecord) -> dict[str, Any]:
+        """Holding the last commanded targets (the record's own)."""
+        return {"mode": ArmLogMode.FAULT}
 
     def stop_record(self, last: ArmTickRecord, tick: int, stamp_ns: int) -> None:
         """None: the stop holds the last command, which the log already shows."""
@@ -347,10 +325,6 @@ class ArmKind(RobotKind[ArmConfig, ArmObservation, JointCommand, ArmGoal, ArmTic
             f"flange=({x:6.3f}, {y:6.3f}, {z:6.3f} m)",
             f"arm angle {math.degrees(last.arm_angle_rad):+6.1f} deg",
         )
-
-    def distance_and_peak(self, last: ArmTickRecord) -> tuple[float, float]:
-        """From the record."""
-        return last.distance_to_goal_m, last.peak_activation
 
     # -- the run -----------------------------------------------------------------------------
     def restarted(self) -> None:

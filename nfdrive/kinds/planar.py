@@ -42,7 +42,7 @@ from nfdrive.io.planar.records import (
     status_message,
 )
 from nfdrive.io.planar.schemas import Mode
-from nfdrive.runtime.commands import CommandError, number
+from nfdrive.runtime.commands import CommandError, goal_request
 from nfdrive.runtime.config import Config
 from nfdrive.runtime.kind import ConfigTables, Controller, Judgement, RobotKind, Tunable
 from nfdrive.runtime.safety import SafetyFilter
@@ -131,22 +131,7 @@ class PlanarGoals:
 
     def parse(self, request: dict[str, Any], current: Any) -> tuple[Goal2D, Message]:
         """The goal of ``request``; CommandError naming the key that is wrong."""
-        unknown = sorted(set(request) - {"x_m", "y_m", "tolerance_m"})
-        if unknown:
-            raise CommandError(f"{unknown[0][:48]}: unknown key (expected x_m, y_m, tolerance_m)")
-        for key in ("x_m", "y_m"):
-            if key not in request:
-                raise CommandError(f"{key}: missing key")
-        x = number(request, "x_m")
-        y = number(request, "y_m")
-        tolerance = number(request, "tolerance_m") if "tolerance_m" in request else None
-        if tolerance is not None:
-            low, high = self.tolerance_bounds_m()
-            if not low <= tolerance <= high:
-                raise CommandError(
-                    f"tolerance_m: expected a positive value in [{low:g}, {high:g}] m, "
-                    f"got {tolerance!r}"
-                )
+        (x, y), tolerance = goal_request(request, ("x_m", "y_m"), self.tolerance_bounds_m())
         w = self.workspace
         if w is not None and not w.contains(x, y):
             raise CommandError(
@@ -189,7 +174,9 @@ _CONTROLLER_MODE = {
 _ANNOUNCED = (Mode.COLLAPSED, Mode.REACHED, Mode.MOVING)
 
 
-class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goal2D, TickRecord]):
+class PlanarKind(
+    RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goal2D, TickRecord, PlanarDriver]
+):
     """The mobile base (see the module docstring)."""
 
     name = "planar"
@@ -211,12 +198,6 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
         self.planner: Planner = self.controller
         self.safety = SafetyFilter(config.robot, round(config.service.max_observation_age_s * 1e9))
         self._last_xy: tuple[float, float] | None = None
-
-    @property
-    def base(self) -> PlanarDriver:
-        """The driver now (a restart may have replaced the one built with)."""
-        assert isinstance(self.driver, PlanarDriver)
-        return self.driver
 
     @classmethod
     def parse_config(cls, tables: ConfigTables) -> PlanarConfig:
@@ -248,7 +229,7 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
     # -- goals and commands ------------------------------------------------------------------
     def initial_goal(self) -> Goal2D | None:
         """``[goal]``, or the arena's."""
-        return self.config.goal or self.base.suggested_goal()
+        return self.config.goal or self.driver.suggested_goal()
 
     def goals(self, goal: Goal2D) -> PlanarGoals:
         """Goals inside ``[workspace]``, or the known world's extent (see :meth:`workspace`)."""
@@ -260,7 +241,7 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
     def default_workspace(self, goal: Goal2D) -> Workspace | None:
         """Without ``[workspace]``: the known world's extent (and start and goal) plus a margin
         of a tenth of its size; with no known world, goals are not bounded."""
-        world = self.base.world_geometry()
+        world = self.driver.world_geometry()
         if world is None:
             return None
         xs = [world.start.x_m, goal.x_m]
@@ -375,19 +356,10 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
             **health,
         )
 
-    def fault_record(
-        self, last: TickRecord, tick: int, stamp_ns: int, health: dict[str, Any]
-    ) -> TickRecord:
-        """The last pose and scan, held at zero (a faulted driver takes no commands)."""
-        return dataclasses.replace(
-            last,
-            tick=tick,
-            stamp_ns=stamp_ns,
-            mode=Mode.FAULT,
-            command=VelocityCommand.zero(),
-            controller_command=VelocityCommand.zero(),
-            **health,
-        )
+    def held_in_fault(self, last: TickRecord) -> dict[str, Any]:
+        """Held at zero (a faulted driver takes no commands)."""
+        zero = VelocityCommand.zero()
+        return {"mode": Mode.FAULT, "command": zero, "controller_command": zero}
 
     def stop_record(self, last: TickRecord, tick: int, stamp_ns: int) -> TickRecord | None:
         """The zero command, when the robot was moving."""
@@ -404,7 +376,7 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
     ) -> LogLayout[Any, Any]:
         """The run header: the robot, the sensor, the field's directions, the arena."""
         config = self.config
-        world = self.base.world_geometry()
+        world = self.driver.world_geometry()
         scan = observation.scan
         if world is None:
             world = WorldGeometry(
@@ -415,7 +387,7 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
                 robot_id=config.service.robot_id,
                 rate_hz=config.service.rate_hz,
                 clock=clock,
-                seed=self.base.seed,
+                seed=self.driver.seed,
                 config_toml=config.text,
                 robot_radius_m=config.robot.radius_m,
                 range_max_m=scan.range_max_m,
@@ -442,10 +414,6 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
             f"v={command.linear_mps:5.2f} m/s w={command.angular_radps:+5.2f} rad/s",
         )
 
-    def distance_and_peak(self, last: TickRecord) -> tuple[float, float]:
-        """From the record."""
-        return last.distance_to_goal_m, last.peak_activation
-
     # -- the run -----------------------------------------------------------------------------
     def restarted(self) -> None:
         """The controller and the filter's limiter start again from standing."""
@@ -454,5 +422,5 @@ class PlanarKind(RobotKind[PlanarConfig, PlanarObservation, VelocityCommand, Goa
 
     def arena_and_seed(self) -> tuple[str | None, int | None]:
         """The arena the driver knows, and the simulation's seed."""
-        world = self.base.world_geometry()
-        return (None if world is None else world.name), self.base.seed
+        world = self.driver.world_geometry()
+        return (None if world is None else world.name), self.driver.seed

@@ -287,3 +287,25 @@ def number(table: dict[str, Any], key: str, label: str | None = None) -> float:
     if not math.isfinite(value):
         raise CommandError(f"{name}: expected a finite number, got {value!r}")
     return float(value)
+
+
+def goal_request(
+    request: dict[str, Any], keys: tuple[str, ...], bounds_m: tuple[float, float]
+) -> tuple[list[float], float | None]:
+    """The coordinates ``keys`` of a ``cmd/goal`` request (each required) and its optional
+    ``tolerance_m`` within ``bounds_m``; CommandError naming the key that is wrong."""
+    allowed = (*keys, "tolerance_m")
+    unknown = sorted(set(request) - set(allowed))
+    if unknown:
+        raise CommandError(f"{unknown[0][:48]}: unknown key (expected {', '.join(allowed)})")
+    for key in keys:
+        if key not in request:
+            raise CommandError(f"{key}: missing key")
+    coordinates = [number(request, key) for key in keys]
+    tolerance = number(request, "tolerance_m") if "tolerance_m" in request else None
+    low, high = bounds_m
+    if tolerance is not None and not low <= tolerance <= high:
+        raise CommandError(
+            f"tolerance_m: expected a positive value in [{low:g}, {high:g}] m, got {tolerance!r}"
+        )
+    return coordinates, tolerance

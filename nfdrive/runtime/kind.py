@@ -22,6 +22,7 @@ A kind holds no driver state and no clock: it sees an observation, a command and
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
@@ -34,6 +35,7 @@ from nfdrive.runtime.config import Config
 from nfdrive.runtime.schema import Where, parse_dataclass
 
 __all__ = [
+    "AnyKind",
     "ConfigTables",
     "Controller",
     "GoalParser",
@@ -47,7 +49,36 @@ C = TypeVar("C", bound=Config)
 O = TypeVar("O")  # noqa: E741 - the observation
 K = TypeVar("K")  # the command
 G = TypeVar("G")  # the goal
-R = TypeVar("R")  # the tick record
+
+
+class TickView(Protocol):
+    """What the service reads of every kind's tick record (a dataclass)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+    @property
+    def tick(self) -> int:
+        """The loop's tick number."""
+        ...
+
+    @property
+    def overruns(self) -> int:
+        """Overruns counted so far."""
+        ...
+
+    @property
+    def distance_to_goal_m(self) -> float:
+        """How far the robot (an arm's flange) is from the goal."""
+        ...
+
+    @property
+    def peak_activation(self) -> float:
+        """The field's peak."""
+        ...
+
+
+R = TypeVar("R", bound=TickView)  # the tick record
+D = TypeVar("D", bound=Driver[Any, Any])  # the driver
 T = TypeVar("T")
 
 
@@ -132,7 +163,7 @@ class Judgement:
     hold_reason: str | None = None
 
 
-class RobotKind(abc.ABC, Generic[C, O, K, G, R]):
+class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
     """One robot kind for one service: config ``C``, observations ``O``, commands ``K``, goals
     ``G``, tick records ``R`` (see the module docstring for what it supplies)."""
 
@@ -148,7 +179,7 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R]):
     #: The outcome's detail when the robot touches an obstacle.
     collision_detail: ClassVar[str] = "collision with an obstacle"
 
-    def __init__(self, config: C, driver: Driver[O, K], controller: Controller | None) -> None:
+    def __init__(self, config: C, driver: D, controller: Controller | None) -> None:
         self.config = config
         self.driver = driver
         self.controller: Controller = (
@@ -218,9 +249,14 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R]):
     ) -> R:
         """The tick record (``health``: the loop's, keyword arguments of the record)."""
 
-    @abc.abstractmethod
     def fault_record(self, last: R, tick: int, stamp_ns: int, health: dict[str, Any]) -> R:
-        """A tick without an observation: the last record, in fault, with the stop command."""
+        """A tick without an observation: the last record, in fault (:meth:`held_in_fault`)."""
+        changes = self.held_in_fault(last)
+        return dataclasses.replace(last, tick=tick, stamp_ns=stamp_ns, **changes, **health)
+
+    @abc.abstractmethod
+    def held_in_fault(self, last: R) -> dict[str, Any]:
+        """What a tick in fault changes of the last record: the mode, and the stop command."""
 
     @abc.abstractmethod
     def stop_record(self, last: R, tick: int, stamp_ns: int) -> R | None:
@@ -241,9 +277,10 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R]):
     def describe(self, last: R) -> tuple[str, str]:
         """The status line's where and how fast: ``("pose=(...)", "v=... w=...")``."""
 
-    @abc.abstractmethod
     def distance_and_peak(self, last: R) -> tuple[float, float]:
-        """The distance to the goal and the peak activation of a tick."""
+        """The distance to the goal and the peak activation of a tick (every kind's record has
+        ``distance_to_goal_m`` and ``peak_activation``)."""
+        return last.distance_to_goal_m, last.peak_activation
 
     # -- the run -----------------------------------------------------------------------------
     def restarted(self) -> None:
@@ -256,3 +293,7 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R]):
     def arena_and_seed(self) -> tuple[str | None, int | None]:
         """The run's arena name and seed, for its result (None: none known)."""
         return None, None
+
+
+#: A kind of any types (what the service holds).
+AnyKind = RobotKind[Any, Any, Any, Any, Any, Any]

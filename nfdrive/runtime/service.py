@@ -40,7 +40,7 @@ from nfdrive.kinds import create_driver, kind_for_config
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.commands import Command, CommandDesk, CommandKind
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.kind import Controller, RobotKind, ServiceMode
+from nfdrive.runtime.kind import AnyKind, Controller, ServiceMode
 from nfdrive.runtime.loop import ControlLoop, LoopEnd
 from nfdrive.runtime.result import Outcome, RunResult, RunTally
 from nfdrive.runtime.sdnotify import SystemdNotifier
@@ -75,9 +75,7 @@ class Service:
         )
         self.on_status = on_status
         self.driver = driver if driver is not None else create_driver(config)
-        self.kind: RobotKind[Any, Any, Any, Any, Any] = kind_for_config(config)(
-            config, self.driver, controller
-        )
+        self.kind: AnyKind = kind_for_config(config)(config, self.driver, controller)
         self.use_zenoh = zenoh and config.zenoh.enabled
         self.notifier = notifier
         self.desk = CommandDesk(self.kind.tunables(), self.controller.params)

@@ -35,7 +35,7 @@ from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
 from nfdrive.io.zenoh_link import QueryHandler, ZenohLink
 from nfdrive.runtime.clock import Clock
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.kind import RobotKind
+from nfdrive.runtime.kind import AnyKind
 from nfdrive.runtime.timing import Deadlines, PeriodStats
 
 __all__ = ["ServiceView", "Status", "Telemetry"]
@@ -51,7 +51,7 @@ class ServiceView(Protocol):
     #: The newest tick record (None before the first tick) and the goal aimed at.
     last: Any
     goal: Any
-    kind: RobotKind[Any, Any, Any, Any, Any]
+    kind: AnyKind
     driver: Driver[Any, Any]
 
     @property
@@ -161,7 +161,11 @@ class Telemetry:
         }
 
     def tick(
-        self, record: Any, kind: RobotKind[Any, Any, Any, Any, Any], observation: Any, goal: Any
+        self,
+        record: Any,
+        kind: AnyKind,
+        observation: Any,
+        goal: Any,
     ) -> None:
         """A tick record: into the log (opened now, on the kind's layout with the run header,
         at the first one) and to Zenoh's publisher."""

@@ -25,14 +25,14 @@ follows the standard, not our driver; each rule names its source where it is imp
 :class:`EmulatedRangeRing` -- casts the simulator's beams from the base's true pose and sends
 one sweep of multiplexed DBC frames at its own rate.
 
-(The arm of seven emulated joints is in :mod:`nfdrive.sim.can_arm`.)
+(The arm of seven emulated joints is in :mod:`nfdrive.sim.emulators.can_arm`.)
 
 :class:`EmulatedBase` -- two drives and a ring on one bus, a unicycle world model driven by the
 wheels' actual motion (physics on its own thread at ``physics_hz``, independent of SYNC, so a
 robot whose master goes quiet keeps rolling until a drive stops it). Runs in-process (threads,
 for python-can's ``virtual`` bus) or as its own process::
 
-    python -m nfdrive.sim.can_devices --interface socketcan --channel vcan0 \\
+    python -m nfdrive.sim.emulators.can_devices --interface socketcan --channel vcan0 \\
         --config configs/can_base.toml --arena configs/arenas/paper_fig2.toml
 """
 
@@ -46,7 +46,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,7 +65,7 @@ from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.geometry import integrate_unicycle
 from nfdrive.interfaces import Pose2D
 from nfdrive.resources import config_file
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.runtime.config import load_config
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.sensor import RangeSensor
 
@@ -1013,26 +1012,19 @@ class EmulatedBase(EmulatedBus):
 
 
 def load_base_config(path: Path) -> tuple[CanBaseConfig, float]:
-    """``[driver.can_base]`` and ``robot.radius_m`` of a service config file."""
-    try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    where = Where(str(path), path.resolve().parent)
-    driver = table.get("driver", {})
-    options = parse_dataclass(
-        CanBaseConfig, driver.get("can_base", {}), where.child("driver").child("can_base")
-    )
-    radius = table.get("robot", {}).get("radius_m")
-    if not isinstance(radius, int | float) or radius <= 0:
-        raise ConfigError(f"{path}: robot.radius_m: expected a positive number, got {radius!r}")
-    return options, float(radius)
+    """``[driver.can_base]`` and ``robot.radius_m`` of a service config file, read by the one
+    config loader (the daemon's checks, errors naming the file and the key)."""
+    config = load_config(path)
+    options = config.driver_options
+    if not isinstance(options, CanBaseConfig):
+        raise ConfigError(f'{path}: driver.name: expected "can_base", got {config.driver!r}')
+    return options, config.robot.radius_m
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the emulated base as its own process until SIGINT/SIGTERM."""
     parser = argparse.ArgumentParser(
-        prog="python -m nfdrive.sim.can_devices", description=__doc__.splitlines()[0]
+        prog="python -m nfdrive.sim.emulators.can_devices", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--config", type=Path, default=config_file("can_base.toml"))
     parser.add_argument("--arena", type=Path, default=config_file("arenas/paper_fig2.toml"))

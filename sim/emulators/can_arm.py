@@ -1,6 +1,6 @@
 """An emulated 7-DOF arm on a CAN bus: seven emulated CiA 402 drives
-(:class:`~nfdrive.sim.can_devices.EmulatedDrive`, canopen ``LocalNode``\\ s with the shipped EDS)
-moving the joints of an arm model among static obstacles.
+(:class:`~nfdrive.sim.emulators.can_devices.EmulatedDrive`, canopen ``LocalNode``\\ s with the
+shipped EDS) moving the joints of an arm model among static obstacles.
 
 Each joint drive runs cyclic synchronous position with the joint's velocity limit from the arm
 model, plus 10 % headroom, as its max profile velocity (0x607F): a target further than the
@@ -16,7 +16,7 @@ The drives' node ids and units come from the same ``[driver.can_arm]`` table the
 so both sides match by construction; the start configuration is the emulator's (the driver reads
 it from the encoders). In-process (threads, python-can's ``virtual`` bus) or as its own process::
 
-    python -m nfdrive.sim.can_arm --interface socketcan --channel vcan0 \\
+    python -m nfdrive.sim.emulators.can_arm --interface socketcan --channel vcan0 \\
         --config configs/can_arm.toml [--start-deg -18.68 56.24 115.05 72.48 49.83 -80.3 -79.89]
 """
 
@@ -27,7 +27,6 @@ import dataclasses
 import math
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,9 +40,9 @@ from nfdrive.interfaces import FloatArray
 from nfdrive.kinematics.arm import JOINTS, forward_kinematics
 from nfdrive.kinematics.geometry import min_clearance
 from nfdrive.resources import config_file
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.runtime.config import load_any_config
 from nfdrive.sim.arm import FIGURE8
-from nfdrive.sim.can_devices import (
+from nfdrive.sim.emulators.can_devices import (
     EmulatedBus,
     EmulatedDrive,
     add_bus_arguments,
@@ -181,22 +180,19 @@ class EmulatedArm(EmulatedBus):
 
 
 def load_arm_config(path: Path) -> CanArmConfig:
-    """``[driver.can_arm]`` of a service config file."""
-    try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    where = Where(str(path), path.resolve().parent)
-    driver = table.get("driver", {})
-    return parse_dataclass(
-        CanArmConfig, driver.get("can_arm", {}), where.child("driver").child("can_arm")
-    )
+    """``[driver.can_arm]`` of a service config file, read by the one config loader (the
+    daemon's checks, errors naming the file and the key)."""
+    config = load_any_config(path)
+    options = config.driver_options
+    if not isinstance(options, CanArmConfig):
+        raise ConfigError(f'{path}: driver.name: expected "can_arm", got {config.driver!r}')
+    return options
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the emulated arm as its own process until SIGINT/SIGTERM."""
     parser = argparse.ArgumentParser(
-        prog="python -m nfdrive.sim.can_arm", description=__doc__.splitlines()[0]
+        prog="python -m nfdrive.sim.emulators.can_arm", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--config", type=Path, default=config_file("can_arm.toml"))
     add_bus_arguments(parser)

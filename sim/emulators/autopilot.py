@@ -2,7 +2,7 @@
 
 Run it as its own process::
 
-    python -m nfdrive.sim.autopilot --port 14550 --arena configs/arenas/paper_fig2.toml \
+    python -m nfdrive.sim.emulators.autopilot --port 14550 --arena configs/arenas/paper_fig2.toml \
         [--identity ardupilot|px4] [--control-port N] [--radius 2.0] [--range 50.0] ...
 
 It sends to ``udpout:127.0.0.1:PORT`` (the companion listens there with ``udpin``, as with
@@ -894,7 +894,9 @@ def _to_cm(ranges_m: Any, max_cm: int) -> list[int]:
 
 def parse_args(argv: list[str] | None = None) -> Options:
     """Command-line options."""
-    p = argparse.ArgumentParser(prog="python -m nfdrive.sim.autopilot", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="python -m nfdrive.sim.emulators.autopilot", description=__doc__
+    )
     p.add_argument("--port", type=int, required=True, help="the companion's UDP port")
     p.add_argument("--arena", required=True, help="arena file, FILE or FILE#INDEX")
     p.add_argument("--control-port", type=int, default=0, help="JSON test hooks (0: none)")
