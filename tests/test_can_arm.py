@@ -157,7 +157,8 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
     config = arm_config(cruise_speed_mps=0.4 / scale)
     with arm_rig(config, interface) as r:
         service = Service(r.config, MonotonicClock(), driver=r.driver)
-        result = service.run(duration_s=20.0 * scale)
+        # The run ends at its outcome (a daemon would hold the arm at the goal: hold_at_goal).
+        result = service.run(duration_s=20.0 * scale, hold_at_goal=False)
         wait_until("joints at rest", lambda: at_rest(r.arm), 1.0)
         truth = r.arm.truth()
         counters = r.driver.counters
