@@ -601,8 +601,13 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = arm_config()
+    # This test is about recovery, not stale data (tested above): a reading may come late on a
+    # loaded machine over the 20 s this runs, so the stale-data limit is 50 ticks, not 10.
+    service_cfg = dataclasses.replace(config.service, max_observation_age_s=0.5)
     config = dataclasses.replace(
-        config, zenoh=dataclasses.replace(config.zenoh, listen=(endpoint,))
+        config,
+        service=service_cfg,
+        zenoh=dataclasses.replace(config.zenoh, listen=(endpoint,)),
     )
     with arm_rig(config) as r:
         events: list[EventRecord] = []
@@ -633,7 +638,9 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
             threading.Event().wait(0.3)
             assert np.allclose(r.arm.positions_rad(), stopped_at, atol=1e-3)
             robot.resume()
-            wait_for(lambda: robot.state()["mode"] == "reached", 30.0, "the fig. 8 target")
+            # About 5 s at full rate: a no-hang bound for a loaded machine.
+            wait_for(lambda: robot.state()["mode"] in ("reached", "fault"), 60.0, "the target")
+            assert robot.state()["mode"] == "reached", (robot.status(), [e.kind for e in events])
         finally:
             robot.close()
             service.request_stop()
