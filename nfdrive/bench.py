@@ -33,8 +33,7 @@ from nfdrive.field import (
     target_stimulus,
 )
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
-from nfdrive.interfaces import Goal2D, PlanarObservation, Pose2D, RangeScan
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation
+from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
 from nfdrive.io.benchmark import benchmark_recorder
 from nfdrive.kinematics import (
     IIWA14,

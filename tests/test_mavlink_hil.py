@@ -1,9 +1,9 @@
 """Hardware in the loop: the daemon's service and MavlinkDriver against the emulated autopilot
-(``python -m nfdrive.sim.autopilot``) in another process, over UDP on 127.0.0.1.
+(``python -m nfdrive.sim.emulators.autopilot``) in another process, over UDP on 127.0.0.1.
 
 The arena-crossing tests run the robot at 15 units/s (the shipped configs: 5) to stay well under
 a minute; the arena is the paper's, unchanged. The emulator follows ArduPilot's and PX4's rules
-(see ``sim/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
+(see ``sim/emulators/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
 ``tests/test_mavlink_rules.py``.
 """
 
@@ -165,7 +165,7 @@ def test_messages_from_another_system_are_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 15.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert state == "active", run.events
     assert stats.foreign_messages >= 12
@@ -187,7 +187,7 @@ def test_garbage_and_out_of_range_values_are_counted_and_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 20.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert sent == {"random": 5, "truncated": 1, "bad_crc": 1, "out_of_range": 5}
     assert state == "active", run.events

@@ -1,9 +1,9 @@
 """The MAVLink driver against the autopilots' own rules (issue 12), one or more tests per defect.
 
 Two kinds of test: the emulator's rules themselves, driven by a bare MAVLink peer (each rule as
-read in ArduPilot's or PX4's source, see ``sim/autopilot.py``), and the daemon's behaviour a user
-would notice against that emulator. Every test here failed on the driver or the emulator before
-issue 12 (see the issue's report for how that was checked).
+read in ArduPilot's or PX4's source, see ``sim/emulators/autopilot.py``), and the daemon's
+behaviour a user would notice against that emulator. Every test here failed on the driver or the
+emulator before issue 12 (see the issue's report for how that was checked).
 """
 
 from __future__ import annotations
@@ -42,7 +42,9 @@ from nfdrive.drivers.ranges import RangeComposedDriver, RangeSource
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import Goal2D, Pose2D, RangeScan, RobotSpec
 from nfdrive.io.mcap_read import read_log
-from nfdrive.runtime.config import Config, parse_config
+from nfdrive.io.planar.log import LogData
+from nfdrive.kinds.planar import PlanarConfig
+from nfdrive.runtime.config import parse_config
 from nfdrive.runtime.service import create_driver
 
 from .mavlink_helpers import (
@@ -261,7 +263,7 @@ def test_can_ring_as_a_range_source_reads_the_emulated_ring(ring_bus: can.BusABC
     """The CAN ring beside a base that is not on CAN: its frames decoded by the ring's own code."""
     from nfdrive.drivers.can.diffdrive import RingConfig
     from nfdrive.drivers.can.ring_source import CanRingSource, CanRingSourceConfig
-    from nfdrive.sim.can_devices import EmulatedRangeRing
+    from nfdrive.sim.emulators.can_devices import EmulatedRangeRing
     from nfdrive.sim.sensor import RangeSensor
     from nfdrive.sim.world import World
 
@@ -340,7 +342,7 @@ def test_a_third_party_range_source_from_the_entry_point_group_joins_the_mavlink
     text = ROVER_CONFIG.read_text().replace('ranges = "sim_lidar"', 'ranges = "wall_ahead"')
     text = text[: text.index("[driver.sim_lidar]")] + text[text.index("[goal]") :]
     config = parse_config(text, name="third.toml", base_dir=ROVER_CONFIG.parent)
-    assert isinstance(config, Config)
+    assert isinstance(config, PlanarConfig)
     assert config.ranges == "wall_ahead"
     driver = create_driver(config)
     assert isinstance(driver, RangeComposedDriver)
@@ -567,14 +569,16 @@ def test_driver_counters_reach_diagnostics_and_the_log(tmp_path: Path) -> None:
             ap.control(cmd="garbage")
             time.sleep(0.2)
         time.sleep(1.2)  # counters go to the log at most once a second
-        diagnostics = run.service.diagnostics(time.monotonic_ns())
+        diagnostics = run.service.telemetry.diagnostics(time.monotonic_ns(), run.service)
         run.stop()
     counters = diagnostics["driver"]["counters"]
     assert counters["bad_packets"] >= 3
     assert counters["malformed_messages"] >= 3
     assert counters["setpoints_sent"] > 0
     assert counters["mode"] == "GUIDED"
-    logged = [json.loads(e.detail) for e in read_log(log).events if e.kind == "driver_counters"]
+    logged = [
+        json.loads(e.detail) for e in read_log(log, LogData).events if e.kind == "driver_counters"
+    ]
     assert logged, "no driver counters in the log"
     assert logged[-1]["bad_packets"] >= 3
     assert logged[-1]["setpoints_sent"] >= counters["setpoints_sent"]

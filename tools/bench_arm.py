@@ -19,7 +19,7 @@ import numpy as np
 from nfdrive.bench import Comparison, arm_comparisons, arm_scene, compare, reference_kinematics
 from nfdrive.control import ArmController, ArmControlParams
 from nfdrive.field import neural_gas_sphere
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation
+from nfdrive.interfaces import ArmGoal, ArmObservation
 from nfdrive.kinematics import (
     IIWA14,
     branch_of,
