@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 import subprocess
 import sys
 import time
@@ -292,7 +293,10 @@ def test_the_shipped_rover_configs_check(capsys: pytest.CaptureFixture[str]) -> 
 def mavproxy(master_port: int, out_port: int, state_dir: Path) -> Iterator[subprocess.Popen[str]]:
     """MAVProxy as a router: the autopilot's link in, the daemon's link out, no modules."""
     if importlib.util.find_spec("MAVProxy") is None:
-        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+        missing = "MAVProxy is not installed (the heavy extra: pip install -e '.[mavproxy]')"
+        if os.environ.get("NFDRIVE_REQUIRE_MAVPROXY") == "1":  # .ci/run: a failure, not a skip
+            pytest.fail(missing)
+        pytest.skip(missing)
     # As a module of this interpreter: a mavproxy.py on PATH may belong to another Python.
     proc = subprocess.Popen(
         [
