@@ -1,7 +1,9 @@
 """The ``nfdrive`` command line.
 
 Exit codes: 0 success (``sim``: goal reached), 1 the run did not reach its goal (timeout,
-collision, stopped, fault), 2 bad input (config, arena, log, arguments).
+collision, stopped, fault), 2 bad input (config, arena, log, arguments). The operator's
+commands (``goal``, ``stop``, ``resume``, ``estop``, ``reset``, ``status``, ``params``;
+:mod:`nfdrive.operate`): 0 done, 1 refused by the daemon, 2 bad input, 3 no daemon answered.
 """
 
 from __future__ import annotations
@@ -9,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import signal
 import sys
 import threading
@@ -20,10 +21,17 @@ from types import FrameType
 from typing import TypeVar
 
 from nfdrive import __version__
+from nfdrive.console import Console, banner, setup_logging
 from nfdrive.drivers import load_driver
 from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError, LogError
-from nfdrive.io.records import EventRecord
+from nfdrive.operate import (
+    PASSWORD_ENV,
+    add_connection_options,
+    open_client_session,
+    positive_float,
+    register,
+)
 from nfdrive.runtime.arm_service import ArmService
 from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.config import (
@@ -34,7 +42,7 @@ from nfdrive.runtime.config import (
     with_driver_options,
 )
 from nfdrive.runtime.sdnotify import SystemdNotifier
-from nfdrive.runtime.service import Outcome, RunResult, Service, Status
+from nfdrive.runtime.service import Outcome, RunResult, Service
 
 T = TypeVar("T")
 
@@ -53,6 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return nav_main(words[2:])
     parser = _parser()
     args = parser.parse_args(words)
+    if argv is None:  # the console script: the library's log records on stderr
+        setup_logging()
     try:
         code: int = args.func(args)
     except (ConfigError, LogError, DriverInitializationError) as exc:
@@ -70,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run the daemon in real time")
     run.add_argument("config", nargs="?", type=Path, help="service config (default: embedded)")
-    run.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds")
+    run.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds")
     run.add_argument("--log", type=Path, metavar="PATH", help="record an MCAP log")
     run.add_argument(
         "--listen", action="append", metavar="ENDPOINT", help="Zenoh listen endpoint (repeat)"
@@ -84,14 +94,12 @@ def _parser() -> argparse.ArgumentParser:
 
     monitor = sub.add_parser("monitor", help="live view of every robot reachable over Zenoh")
     monitor.add_argument("robots", nargs="*", metavar="ROBOT", help="only these robot ids")
+    add_connection_options(monitor, robot=False)
     monitor.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="daemon or router endpoint"
+        "--password", help=f"Zenoh password (visible in ps: prefer ${PASSWORD_ENV})"
     )
-    monitor.add_argument("--user", help="Zenoh user name")
-    monitor.add_argument("--password", help="Zenoh password")
-    monitor.add_argument("--tls-root-ca", metavar="PEM", help="CA certificate for tls/ endpoints")
-    monitor.add_argument("--period", type=_positive_float, default=1.0, help="refresh period, s")
-    monitor.add_argument("--duration", type=_positive_float, help="stop after S seconds")
+    monitor.add_argument("--period", type=positive_float, default=1.0, help="refresh period, s")
+    monitor.add_argument("--duration", type=positive_float, help="stop after S seconds")
     monitor.set_defaults(func=_cmd_monitor)
 
     router = sub.add_parser("router", help="run a Zenoh router for a fleet (loopback default)")
@@ -104,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     router.add_argument(
         "--listen", action="append", metavar="ENDPOINT", help="listen endpoint (repeat)"
     )
-    router.add_argument("--duration", type=_positive_float, help="stop after S seconds")
+    router.add_argument("--duration", type=positive_float, help="stop after S seconds")
     router.set_defaults(func=_cmd_router)
 
     sim = sub.add_parser("sim", help="run the service on the virtual clock until the outcome")
@@ -112,9 +120,11 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--arena", metavar="FILE[#INDEX]", help="arena file (and index in it)")
     sim.add_argument("--log", type=Path, metavar="PATH", help="record an MCAP log")
     sim.add_argument("--seed", type=int, help="random seed of the simulation")
-    sim.add_argument("--timeout", type=_positive_float, metavar="S", help="simulated time limit")
+    sim.add_argument("--timeout", type=positive_float, metavar="S", help="simulated time limit")
     sim.add_argument("--json", action="store_true", help="print the summary as JSON")
     sim.set_defaults(func=_cmd_sim)
+
+    register(sub)
 
     check = sub.add_parser("check", help="validate a config and exit")
     check.add_argument("config", type=Path)
@@ -146,16 +156,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
 # -- run ------------------------------------------------------------------------------------------
 def _cmd_run(args: argparse.Namespace) -> int:
     loaded = load_any_config(args.config)
@@ -164,10 +164,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if isinstance(loaded, ArmConfig):
         if args.listen or args.connect:
             raise ConfigError(f"{loaded.source}: zenoh: not available for the arm yet")
+        console = Console(sys.stdout, sys.stderr)
         service = ArmService(
-            loaded, MonotonicClock(), log_path=args.log, on_event=_print_event, notifier=notifier
+            loaded, MonotonicClock(), log_path=args.log, on_event=console.event, notifier=notifier
         )
-        return _run_until_signal(service, args)
+        console.story(banner(loaded, log_path=service.log_path, zenoh=False))
+        return _run_until_signal(service, args, console)
     config = loaded
     if args.listen or args.connect:
         zenoh_settings = _replace_checked(
@@ -178,22 +180,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
             connect=tuple(args.connect or config.zenoh.connect),
         )
         config = dataclasses.replace(config, zenoh=zenoh_settings)
+    console = Console(sys.stdout, sys.stderr)
     service = Service(
         config,
         MonotonicClock(),
         log_path=args.log,
-        on_status=_print_status,
-        on_event=_print_event,
+        on_status=console.status,
+        on_event=console.event,
         zenoh=not args.no_zenoh,
         notifier=notifier,
     )
-    return _run_until_signal(service, args)
+    console.story(banner(config, log_path=service.log_path, zenoh=service.use_zenoh))
+    return _run_until_signal(service, args, console)
 
 
-def _run_until_signal(service: Service | ArmService, args: argparse.Namespace) -> int:
+def _run_until_signal(
+    service: Service | ArmService, args: argparse.Namespace, console: Console
+) -> int:
     def stop(signum: int, frame: FrameType | None) -> None:
         del frame
-        print(f"nfdrive: {signal.Signals(signum).name}: stopping", file=sys.stderr)
+        console.story(f"nfdrive: {signal.Signals(signum).name}: stopping")
         service.request_stop()
 
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -216,14 +222,9 @@ def _replace_checked(source: str, table: str, value: T, **changes: object) -> T:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
-    from nfdrive.client import DEFAULT_CONNECT, Fleet, format_fleet, open_session
+    from nfdrive.client import Fleet, format_fleet
 
-    session = open_session(
-        args.connect or DEFAULT_CONNECT,
-        user=args.user,
-        password=args.password,
-        tls_root_ca=args.tls_root_ca,
-    )
+    session = open_client_session(args, password=args.password)
     fleet = Fleet(session, args.robots)
     interactive = sys.stdout.isatty()
     deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -276,24 +277,6 @@ def _cmd_router(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
         session.close()  # type: ignore[no-untyped-call]
     return EXIT_OK
-
-
-def _print_status(status: Status) -> None:
-    fault = f" fault: {status.fault}" if status.fault else ""
-    print(
-        f"t={status.time_s:7.1f}s pose=({status.x_m:8.2f}, {status.y_m:8.2f}, "
-        f"{math.degrees(status.yaw_rad):6.1f} deg) goal {status.distance_to_goal_m:7.2f} m "
-        f"v={status.linear_mps:5.2f} m/s w={status.angular_radps:+5.2f} rad/s "
-        f"peak={status.peak_activation:+5.2f} {status.mode.value:<9} | {status.state.value}, "
-        f"overruns {status.overruns}, p99 {status.period_p99_ms:.1f} ms, "
-        f"dropped {status.dropped}{fault}",
-        flush=True,
-    )
-
-
-def _print_event(event: EventRecord) -> None:
-    if event.kind.startswith("outcome_") or event.kind in ("fault", "collapsed"):
-        print(f"nfdrive: {event.kind}: {event.detail}", flush=True)
 
 
 def _summary_line(result: RunResult) -> str:
@@ -376,7 +359,12 @@ def _cmd_log_recover(args: argparse.Namespace) -> int:
     from nfdrive.io.mcap_read import recover_log
 
     report = recover_log(args.src, args.dst)
-    print(report)
+    topics = ", ".join(f"{topic} {n}" for topic, n in sorted(report.messages_per_topic.items()))
+    print(
+        f"{report.destination}: {report.messages} messages copied from {report.source} ({topics})"
+    )
+    if report.damaged_end:
+        print(f"{report.source}: damaged end: {report.detail or 'not closed'}", file=sys.stderr)
     return EXIT_OK
 
 

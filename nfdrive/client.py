@@ -94,6 +94,8 @@ class Robot:
         self.robot_id = robot_id
         self.prefix = robot_prefix(robot_id)
         self.timeout_s = timeout_s
+        #: Where this robot's session connects (for messages; None: a session given to us).
+        self.endpoints: tuple[str, ...] | None = None if session is not None else tuple(connect)
         self._own_session = session is None
         self.session = (
             session
@@ -168,8 +170,7 @@ class Robot:
             else (None if request is None else orjson.dumps(request))
         )
         deadline = time.monotonic() + timeout
-        if not self.daemons.wait(timeout):
-            raise DaemonUnreachableError(f"{self.robot_id}: no daemon alive within {timeout} s")
+        self.wait_alive(timeout)
         # Every queryable on the key, every reply: Zenoh's default target and consolidation
         # could pick another session's queryable or drop the daemon's reply for another's.
         replies = self.session.get(
@@ -191,7 +192,23 @@ class Robot:
             if error is None:  # Zenoh's own "Timeout": the daemon got it, and did not answer
                 break
             raise CommandRefusedError(f"{self.robot_id} {name}: {error.get('error', error)}")
-        raise DaemonUnreachableError(f"{self.robot_id} {name}: no answer within {timeout} s")
+        raise DaemonUnreachableError(
+            f"{self.robot_id} {name}: no answer within {timeout:g} s "
+            f"(the daemon at {self._where()})"
+        )
+
+    def wait_alive(self, timeout_s: float | None = None) -> None:
+        """Wait until the daemon's liveliness token is seen; raise
+        :class:`DaemonUnreachableError` ("no daemon answered at <endpoints>") on timeout."""
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        if not self.daemons.wait(timeout):
+            raise DaemonUnreachableError(
+                f"no daemon answered at {self._where()} (robot {self.robot_id}, "
+                f"waited {timeout:g} s)"
+            )
+
+    def _where(self) -> str:
+        return "the session's endpoints" if self.endpoints is None else ", ".join(self.endpoints)
 
     # -- telemetry -----------------------------------------------------------------------------
     def state(self, timeout_s: float | None = None) -> dict[str, Any]:

@@ -102,6 +102,10 @@ class Goal2D:
         require(math.isfinite(self.y_m), "y_m", "a finite number", self.y_m)
         require(self.tolerance_m > 0.0, "tolerance_m", "a positive number", self.tolerance_m)
 
+    def __str__(self) -> str:
+        """As operators read it (events, the console): ``(20, 5) m within 3 m``."""
+        return f"({self.x_m:g}, {self.y_m:g}) m within {self.tolerance_m:g} m"
+
 
 @dataclass(frozen=True, slots=True)
 class VelocityCommand:

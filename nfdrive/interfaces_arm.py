@@ -54,6 +54,10 @@ class ArmGoal:
         """``(3,)`` target position."""
         return np.array([self.x_m, self.y_m, self.z_m])
 
+    def __str__(self) -> str:
+        """As operators read it (events, the console): ``(0.5, 0, 0.6) m within 0.01 m``."""
+        return f"({self.x_m:g}, {self.y_m:g}, {self.z_m:g}) m within {self.tolerance_m:g} m"
+
 
 @dataclass(frozen=True, slots=True)
 class JointCommand:

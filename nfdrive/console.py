@@ -1,0 +1,170 @@
+"""What ``nfdrive run`` tells its operator: a start-up banner, one line per event, status lines
+while something changes or moves, and the library's log records, journald-friendly.
+
+Two streams: **stdout** carries the status lines and the final summary (what a script reads,
+``--json`` included); **stderr** carries the story: the banner, one line per event, warnings
+from the drivers (through :mod:`logging`), errors. Under systemd, when a stream is connected to
+the journal (``JOURNAL_STREAM`` names its device and inode, systemd.exec(5)), each line starts
+with its syslog priority in the form ``<N>`` that journald reads off a stream (sd-daemon(3):
+``SD_ERR`` 3, ``SD_WARNING`` 4, ``SD_INFO`` 6), and carries no time stamp of its own (the
+journal adds one).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from nfdrive import __version__
+from nfdrive.io.records import EventRecord
+from nfdrive.runtime.config import ArmConfig, Config
+from nfdrive.runtime.service import Status
+
+#: sd-daemon(3) priorities.
+SD_ERR = 3
+SD_WARNING = 4
+SD_INFO = 6
+SD_DEBUG = 7
+
+#: Event kinds printed at a higher priority than info; ``driver_warning`` is not printed as an
+#: event (the driver already logged it through :mod:`logging`) nor ``driver_counters`` (a JSON
+#: blob at most once a second, for the log and the monitor).
+_EVENT_PRIORITY = {
+    "fault": SD_ERR,
+    "reset_failed": SD_ERR,
+    "log_failed": SD_ERR,
+    "outcome_collision": SD_ERR,
+    "outcome_fault": SD_ERR,
+    "estop": SD_WARNING,
+    "refused": SD_WARNING,
+    "collapsed": SD_WARNING,
+    "outcome_timeout": SD_WARNING,
+    "outcome_stopped": SD_WARNING,
+}
+_QUIET_EVENTS = frozenset({"driver_warning", "driver_counters"})
+
+
+def to_journal(stream: TextIO) -> bool:
+    """Whether ``stream`` is the journal's stream for this service (systemd.exec(5): compare
+    ``JOURNAL_STREAM``'s ``device:inode`` with the stream's ``fstat``)."""
+    value = os.environ.get("JOURNAL_STREAM", "")
+    device, _, inode = value.partition(":")
+    try:
+        info = os.fstat(stream.fileno())
+        return (info.st_dev, info.st_ino) == (int(device), int(inode))
+    except (ValueError, OSError):  # not set, malformed, or a stream without a descriptor
+        return False
+
+
+class _JournalFormatter(logging.Formatter):
+    """``<N>message``: the record's level as an sd-daemon(3) priority prefix."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        level = record.levelno
+        priority = (
+            SD_ERR
+            if level >= logging.ERROR
+            else SD_WARNING
+            if level >= logging.WARNING
+            else SD_INFO
+            if level >= logging.INFO
+            else SD_DEBUG
+        )
+        return f"<{priority}>{super().format(record)}"
+
+
+def setup_logging(stream: TextIO | None = None) -> logging.Handler:
+    """One handler on the root logger for every library's records, on stderr: warnings and
+    above, nfdrive's own info too. The drivers' messages name themselves (``nfdrive: mavlink:
+    waiting for ...``), so the text is the message alone; under journald with its priority.
+    Returns the handler (tests remove it)."""
+    out = sys.stderr if stream is None else stream
+    handler = logging.StreamHandler(out)
+    handler.setFormatter(
+        _JournalFormatter("%(message)s") if to_journal(out) else logging.Formatter("%(message)s")
+    )
+    root = logging.getLogger()
+    root.addHandler(handler)
+    if root.level == logging.NOTSET or root.level > logging.WARNING:
+        root.setLevel(logging.WARNING)
+    logging.getLogger("nfdrive").setLevel(logging.INFO)
+    return handler
+
+
+def banner(config: Config | ArmConfig, *, log_path: Path | None, zenoh: bool) -> str:
+    """The start-up line: version, config, robot id, driver, control rate and controller,
+    where the command plane listens and connects, and the log."""
+    if isinstance(config, ArmConfig):
+        driver, controller, plane = config.driver, "arm", "zenoh off (arm)"
+    else:
+        driver = config.driver if config.ranges is None else f"{config.driver} + {config.ranges}"
+        controller = "paper" if config.plus is None else "plus"
+        plane = "zenoh off"
+        if zenoh and config.zenoh.enabled:
+            z = config.zenoh
+            listen = ", ".join(z.listen) or "nowhere"
+            connect = ", ".join(z.connect) or "nothing"
+            plane = f"zenoh {z.mode.value} listening on {listen}, connecting to {connect}"
+    return (
+        f"nfdrive {__version__}: config {config.source}, robot {config.service.robot_id}, "
+        f"driver {driver}, {config.service.rate_hz:g} Hz, controller {controller}; {plane}; "
+        f"log {log_path if log_path is not None else 'off'}"
+    )
+
+
+@dataclass
+class Console:
+    """Prints ``nfdrive run``'s lines; ``event`` and ``status`` are the service's callbacks."""
+
+    out: TextIO
+    err: TextIO
+
+    def __post_init__(self) -> None:
+        self._journal_out = to_journal(self.out)
+        self._journal_err = to_journal(self.err)
+        self._last_key: tuple[object, ...] | None = None
+
+    def story(self, text: str, priority: int = SD_INFO) -> None:
+        """One line of the story on stderr (the banner, an event, a signal)."""
+        prefix = f"<{priority}>" if self._journal_err else ""
+        print(f"{prefix}{text}", file=self.err, flush=True)
+
+    def event(self, event: EventRecord) -> None:
+        """One line per event (goal, stop, resume, e-stop, reset, fault, reached, ...)."""
+        if event.kind in _QUIET_EVENTS:
+            return
+        detail = f": {event.detail}" if event.detail else ""
+        self.story(f"nfdrive: {event.kind}{detail}", _EVENT_PRIORITY.get(event.kind, SD_INFO))
+
+    def status(self, status: Status) -> None:
+        """A status line while the robot moves or something in it changes; silence while it
+        stands still and nothing changes."""
+        moving = abs(status.linear_mps) > 1e-3 or abs(status.angular_radps) > 1e-3
+        key = (
+            status.mode,
+            status.state,
+            status.fault,
+            round(status.x_m, 2),
+            round(status.y_m, 2),
+            round(math.degrees(status.yaw_rad), 1),
+        )
+        if not moving and key == self._last_key:
+            return
+        self._last_key = key
+        fault = f" fault: {status.fault}" if status.fault else ""
+        prefix = f"<{SD_INFO}>" if self._journal_out else ""
+        print(
+            f"{prefix}t={status.time_s:7.1f}s pose=({status.x_m:8.2f}, {status.y_m:8.2f}, "
+            f"{math.degrees(status.yaw_rad):6.1f} deg) goal {status.distance_to_goal_m:7.2f} m "
+            f"v={status.linear_mps:5.2f} m/s w={status.angular_radps:+5.2f} rad/s "
+            f"peak={status.peak_activation:+5.2f} {status.mode.value:<9} | "
+            f"{status.state.value}, overruns {status.overruns}, p99 {status.period_p99_ms:.1f} "
+            f"ms, dropped {status.dropped}{fault}",
+            file=self.out,
+            flush=True,
+        )
