@@ -130,6 +130,17 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("config", type=Path)
     check.set_defaults(func=_cmd_check)
 
+    config = sub.add_parser("config", help="the effective config, or its JSON Schema")
+    config_sub = config.add_subparsers(dest="config_command", required=True)
+    show = config_sub.add_parser("show", help="the effective config, every default filled in")
+    show.add_argument("config", nargs="?", type=Path, help="service config (default: embedded)")
+    show.add_argument(
+        "--show-secrets", action="store_true", help="print zenoh.password instead of hiding it"
+    )
+    show.set_defaults(func=_cmd_config_show)
+    schema = config_sub.add_parser("schema", help="a JSON Schema of the service config")
+    schema.set_defaults(func=_cmd_config_schema)
+
     analyze = sub.add_parser("analyze", help="draw the paper's figures and a summary from a log")
     analyze.add_argument("log", type=Path)
     analyze.add_argument("--out", type=Path, default=None, help="output folder (default: LOG.d)")
@@ -342,6 +353,35 @@ def _cmd_check(args: argparse.Namespace) -> int:
         f"{config.source}: ok (driver {config.driver}, {config.controller.neurons} neurons, "
         f"{config.service.rate_hz:g} Hz)"
     )
+    return EXIT_OK
+
+
+#: What ``config show`` prints in place of a password (``--show-secrets`` prints it).
+HIDDEN = "<hidden: nfdrive config show --show-secrets>"
+
+
+def _cmd_config_show(args: argparse.Namespace) -> int:
+    from nfdrive.runtime.config import config_table
+    from nfdrive.runtime.schema import dump_toml
+
+    config = load_any_config(args.config)
+    table = config_table(config)
+    zenoh = table.get("zenoh", {})
+    if "password" in zenoh and not args.show_secrets:
+        zenoh["password"] = HIDDEN
+    header = (
+        f"nfdrive config show: {config.source}\n"
+        "The effective config: every key, defaults filled in, paths absolute."
+    )
+    print(dump_toml(table, header), end="")
+    return EXIT_OK
+
+
+def _cmd_config_schema(args: argparse.Namespace) -> int:
+    from nfdrive.runtime.config import config_schema
+
+    del args
+    print(json.dumps(config_schema(), indent=2))
     return EXIT_OK
 
 

@@ -17,6 +17,8 @@ from nfdrive.cli import main
 from nfdrive.io.mcap_read import read_log
 from nfdrive.runtime.config import load_config
 
+from .daemon_helpers import free_port
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 ARENAS = CONFIGS / "arenas"
@@ -210,8 +212,10 @@ def test_check_accepts_the_shipped_configs(capsys: pytest.CaptureFixture[str]) -
 def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
     log = tmp_path / "daemon.mcap"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # Its own port: a daemon the user runs meanwhile (on the default 7447) changes nothing here.
+    listen = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nfdrive", "run", "--log", str(log)],
+        [sys.executable, "-m", "nfdrive", "run", "--log", str(log), "--listen", listen],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -220,11 +224,14 @@ def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -
     try:
         assert proc.stdout is not None
         first = proc.stdout.readline()
-        assert "pose=" in first, first
+        assert "pose=" in first, (first, proc.poll())
         assert "peak=" in first, first
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and "t=" not in proc.stdout.readline():
-            pass
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            assert line, f"the daemon ended early ({proc.poll()})"
+            if "t=" in line:
+                break
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -242,8 +249,9 @@ def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -
 
 def test_daemon_killed_with_sigkill_leaves_a_log_that_still_reads(tmp_path: Path) -> None:
     log = tmp_path / "killed.mcap"
+    listen = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nfdrive", "run", "--log", str(log)],
+        [sys.executable, "-m", "nfdrive", "run", "--log", str(log), "--listen", listen],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -253,7 +261,9 @@ def test_daemon_killed_with_sigkill_leaves_a_log_that_still_reads(tmp_path: Path
         assert proc.stdout is not None
         lines = 0
         while lines < 6:  # about five seconds of status lines: several chunks flushed
-            if "t=" in proc.stdout.readline():
+            line = proc.stdout.readline()
+            assert line, f"the daemon ended early ({proc.poll()})"
+            if "t=" in line:
                 lines += 1
         proc.kill()
         proc.wait(timeout=30)

@@ -32,13 +32,18 @@ from typing import Any
 
 from nfdrive.control import ArmControlParams, PlanarParams
 from nfdrive.control.planar_plus import PlusParams
-from nfdrive.drivers.registry import load_driver, load_range_source
+from nfdrive.drivers.registry import (
+    available_drivers,
+    available_range_sources,
+    load_driver,
+    load_range_source,
+)
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import Goal2D, RobotSpec, require
 from nfdrive.interfaces_arm import ArmGoal
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.runtime.commands import Workspace
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.runtime.schema import Where, json_schema, parse_dataclass, unparse_dataclass
 
 DEFAULT_CONFIG_NAME = "default.toml"
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -326,3 +331,103 @@ def load_router_settings(path: Path | None) -> ZenohSettings:
             "viewers are set (nobody else may publish or answer for a robot)"
         )
     return settings
+
+
+# -- nfdrive config show / schema ----------------------------------------------------------------
+def config_table(config: Config | ArmConfig) -> dict[str, Any]:
+    """The effective config as a table, every default filled in (``nfdrive config show``):
+    parsed again, it gives the same config."""
+    table: dict[str, Any] = {"service": unparse_dataclass(config.service)}
+    if isinstance(config, Config):
+        table["robot"] = unparse_dataclass(config.robot)
+    table["controller"] = unparse_dataclass(config.controller)
+    if isinstance(config, Config) and config.plus is not None:
+        table["plus"] = unparse_dataclass(config.plus)
+    driver: dict[str, Any] = {"name": config.driver}
+    if config.driver_options is not None:
+        driver[config.driver] = unparse_dataclass(config.driver_options)
+    if isinstance(config, Config) and config.ranges is not None:
+        driver["ranges"] = config.ranges
+        if config.ranges_options is not None:
+            driver[config.ranges] = unparse_dataclass(config.ranges_options)
+    table["driver"] = driver
+    if config.goal is not None:
+        table["goal"] = unparse_dataclass(config.goal)
+    table["log"] = unparse_dataclass(config.log)
+    if isinstance(config, Config):
+        table["zenoh"] = unparse_dataclass(config.zenoh)
+        if config.workspace is not None:
+            table["workspace"] = unparse_dataclass(config.workspace)
+    return table
+
+
+def config_schema() -> dict[str, Any]:
+    """A JSON Schema of a service config (``nfdrive config schema``), derived from the
+    dataclasses: a mobile-base config or an arm config, as the driver's kind says, each
+    registered driver with its own options table."""
+    planar: list[dict[str, Any]] = []
+    arm: list[dict[str, Any]] = []
+    sources = {name: load_range_source(name).Config for name in available_range_sources()}
+    for name in available_drivers():
+        cls = load_driver(name)
+        options = getattr(cls, "Config", None)
+        is_arm = str(getattr(cls, "controller_kind", "planar")) == "arm"
+        properties: dict[str, Any] = {"name": {"const": name}}
+        if options is not None:
+            properties[name] = json_schema(options, title=f"driver.{name}")
+        if not is_arm:
+            properties["ranges"] = {"enum": sorted(set(sources) - {name})}
+            for source, source_options in sources.items():
+                properties[source] = json_schema(source_options, title=f"driver.{source}")
+        variant = {
+            "type": "object",
+            "properties": properties,
+            "required": ["name"],
+            "additionalProperties": False,
+        }
+        (arm if is_arm else planar).append(variant)
+
+    def kind(title: str, tables: dict[str, Any], required: list[str]) -> dict[str, Any]:
+        return {
+            "type": "object",
+            "title": title,
+            "properties": tables,
+            "required": required,
+            "additionalProperties": False,
+        }
+
+    mobile = kind(
+        "a mobile base",
+        {
+            "service": json_schema(ServiceConfig),
+            "robot": json_schema(RobotSpec),
+            "controller": json_schema(PlanarParams),
+            "plus": json_schema(PlusParams),
+            "driver": {"oneOf": planar},
+            "goal": json_schema(Goal2D),
+            "log": json_schema(LogConfig),
+            "zenoh": json_schema(ZenohSettings),
+            "workspace": json_schema(Workspace),
+        },
+        ["robot", "driver"],
+    )
+    arms = kind(
+        "an arm",
+        {
+            "service": json_schema(ServiceConfig),
+            "controller": json_schema(ArmControlParams),
+            "driver": {"oneOf": arm},
+            "goal": json_schema(ArmGoal),
+            "log": json_schema(LogConfig),
+        },
+        ["driver"],
+    )
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "nfdrive service config",
+        "description": (
+            "Derived from nfdrive's config dataclasses (nfdrive config schema). Types, keys "
+            "and defaults; value ranges are checked by nfdrive check."
+        ),
+        "oneOf": [mobile, arms],
+    }

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import json
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -133,3 +135,131 @@ def parse_value(hint: Any, value: object, where: Where) -> Any:
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return parse_dataclass(hint, value, where)
     raise TypeError(f"unsupported config type {hint!r} at {where.key}")
+
+
+# -- the other way: a parsed dataclass back to a table, TOML text, and a JSON Schema ---------
+def unparse_dataclass(value: object) -> dict[str, Any]:
+    """The table that :func:`parse_dataclass` reads back into ``value``: every init field,
+    defaults included; ``None`` is left out (TOML has no null, and a left-out key takes its
+    default), paths as strings, enums by value."""
+    if not dataclasses.is_dataclass(value) or isinstance(value, type):
+        raise TypeError(f"{value!r} is not a dataclass instance")
+    table: dict[str, Any] = {}
+    for f in dataclasses.fields(value):
+        if f.init:
+            item = _unparse(getattr(value, f.name))
+            if item is not None:
+                table[f.name] = item
+    return table
+
+
+def _unparse(value: object) -> Any:
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, tuple):
+        return [_unparse(v) for v in value]
+    return unparse_dataclass(value)
+
+
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def dump_toml(table: Mapping[str, Any], header: str = "") -> str:
+    """TOML text of a table of tables, scalars, arrays and tables in arrays (inline), as
+    :func:`unparse_dataclass` makes them; ``header`` becomes a comment at the top."""
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    _dump_table(table, [], lines)
+    return "\n".join(lines).strip("\n") + "\n"
+
+
+def _dump_table(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
+    scalars = [(k, v) for k, v in table.items() if not isinstance(v, Mapping)]
+    tables = [(k, v) for k, v in table.items() if isinstance(v, Mapping)]
+    if path and (scalars or not tables):
+        lines += ["", f"[{'.'.join(_toml_key(p) for p in path)}]"]
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in scalars]
+    for key, sub in tables:
+        _dump_table(sub, [*path, key], lines)
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.match(key) else json.dumps(key, ensure_ascii=False)
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)  # the shortest text that reads back to the same float
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        items = ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items())
+        return "{ " + items + " }" if items else "{}"
+    raise TypeError(f"no TOML for {value!r}")
+
+
+def json_schema(cls: type, *, title: str | None = None) -> dict[str, Any]:
+    """A JSON Schema (draft 2020-12 keywords) of the table :func:`parse_dataclass` accepts for
+    ``cls``, derived from its fields: types, enums, which keys may be left out (and their
+    defaults), no unknown keys. Ranges checked in ``__post_init__`` are not in it: ``nfdrive
+    check`` is the authority; the schema is for editors and generators."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    hints = typing.get_type_hints(cls)
+    properties: dict[str, Any] = {}
+    required = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        prop = _json_type(hints[f.name])
+        if f.default is not dataclasses.MISSING:
+            default = _unparse(f.default)
+            if default is not None and not (
+                isinstance(default, float) and not math.isfinite(default)
+            ):
+                prop["default"] = default
+        elif f.default_factory is dataclasses.MISSING:
+            required.append(f.name)
+        properties[f.name] = prop
+    schema: dict[str, Any] = {
+        "type": "object",
+        "title": title or cls.__name__,
+        "properties": properties,
+        "additionalProperties": False,
+    }
+    doc = (cls.__doc__ or "").strip().split("\n\n")[0]
+    if doc:
+        schema["description"] = " ".join(doc.split())
+    if required:
+        schema["required"] = required
+    return schema
+
+
+def _json_type(hint: Any) -> dict[str, Any]:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        (option,) = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _json_type(option)  # None is a left-out key: TOML has no null
+    if origin is tuple:
+        return {"type": "array", "items": _json_type(typing.get_args(hint)[0])}
+    simple = {bool: "boolean", int: "integer", float: "number", str: "string", Path: "string"}
+    if hint in simple:
+        return {"type": simple[hint]}
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return {"enum": [m.value for m in hint]}
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return json_schema(hint)
+    raise TypeError(f"unsupported config type {hint!r}")
