@@ -367,7 +367,11 @@ def config_schema() -> dict[str, Any]:
     registered driver with its own options table."""
     planar: list[dict[str, Any]] = []
     arm: list[dict[str, Any]] = []
-    sources = {name: load_range_source(name).Config for name in available_range_sources()}
+    sources = {}
+    for source in available_range_sources():
+        source_options = load_range_source(source).Config
+        if source_options is not None:  # one without options takes no table
+            sources[source] = source_options
     for name in available_drivers():
         cls = load_driver(name)
         options = getattr(cls, "Config", None)
@@ -376,7 +380,7 @@ def config_schema() -> dict[str, Any]:
         if options is not None:
             properties[name] = json_schema(options, title=f"driver.{name}")
         if not is_arm:
-            properties["ranges"] = {"enum": sorted(set(sources) - {name})}
+            properties["ranges"] = {"enum": sorted(set(available_range_sources()) - {name})}
             for source, source_options in sources.items():
                 properties[source] = json_schema(source_options, title=f"driver.{source}")
         variant = {
