@@ -1,0 +1,170 @@
+"""What ``nfdrive run`` tells its operator: the banner, one line per event with no Python
+reprs, status lines only while something moves or changes, journald priorities under systemd."""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from nfdrive.cli import main
+from nfdrive.console import Console
+from nfdrive.io.schemas import Lifecycle, Mode
+from nfdrive.runtime.clock import VirtualClock
+from nfdrive.runtime.config import load_config
+from nfdrive.runtime.service import Service, Status
+
+from .daemon_helpers import DEFAULT_CONFIG, free_port, write_config
+
+NFDRIVE = (sys.executable, "-m", "nfdrive")
+#: A Python repr of an object in user output: ``Goal2D(x_m=...``, ``RecoveryReport(source=...``.
+REPR = re.compile(r"\b[A-Z][A-Za-z0-9]+\([a-z_]+=")
+
+STANDING = Status(
+    tick=0,
+    time_s=0.0,
+    x_m=1.0,
+    y_m=2.0,
+    yaw_rad=0.0,
+    distance_to_goal_m=5.0,
+    linear_mps=0.0,
+    angular_radps=0.0,
+    peak_activation=2.5,
+    mode=Mode.STOPPED,
+    state=Lifecycle.ACTIVE,
+    overruns=0,
+    period_p99_ms=20.0,
+    dropped=0,
+    fault=None,
+)
+
+
+def test_status_lines_only_while_the_robot_moves_or_something_changes() -> None:
+    out = io.StringIO()
+    console = Console(out, io.StringIO())
+    for second in range(5):  # standing still: one line, then silence
+        console.status(replace(STANDING, time_s=float(second)))
+    assert out.getvalue().count("\n") == 1
+    console.status(replace(STANDING, time_s=5.0, mode=Mode.ESTOP))  # the mode changed
+    assert out.getvalue().count("\n") == 2
+    for second in range(6, 9):  # moving: every line
+        x = 1.0 + 0.5 * (second - 5)
+        console.status(replace(STANDING, time_s=float(second), x_m=x, linear_mps=0.5))
+    assert out.getvalue().count("\n") == 5
+    console.status(replace(STANDING, time_s=9.0, x_m=2.5, fault="stale pose"))
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 6
+    assert lines[-1].endswith("fault: stale pose")
+    assert lines[0].startswith("t=    0.0s pose=(    1.00,     2.00,    0.0 deg)")
+
+
+def test_one_line_per_event_as_a_person_reads_it() -> None:
+    err = io.StringIO()
+    console = Console(io.StringIO(), err)
+    config = load_config(DEFAULT_CONFIG)
+    result = Service(config, VirtualClock(), on_event=console.event).run()
+    assert result.outcome.value == "reached"
+    lines = err.getvalue().splitlines()
+    assert lines[0] == "nfdrive: start: driver sim, goal (280, 0) m within 3 m"
+    assert "nfdrive: outcome_reached: goal reached at tick" in lines[-2]
+    assert lines[-1] == "nfdrive: shutdown"
+    assert not [line for line in lines if REPR.search(line)], lines
+
+
+def test_the_daemon_opens_with_a_banner_and_keeps_stdout_for_status_lines(
+    tmp_path: Path,
+) -> None:
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    config = write_config(tmp_path, "r7.toml", robot_id="r7")
+    log = tmp_path / "run.mcap"
+    proc = subprocess.run(
+        [*NFDRIVE, "run", str(config), "--listen", listen, "--log", str(log), "--duration", "3"],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    banner = proc.stderr.splitlines()[0]
+    for part in (str(config), "robot r7", "driver sim", "50 Hz", "controller paper", listen):
+        assert part in banner, (part, banner)
+    assert f"log {log}" in banner
+    assert "nfdrive: start: driver sim, goal (280, 0) m within 3 m" in proc.stderr
+    out = proc.stdout.splitlines()
+    assert all(line.startswith("t=") for line in out[:-1]), out
+    assert out[-1].startswith("interrupted:")
+    assert not REPR.search(proc.stdout + proc.stderr)
+
+
+def test_under_journald_each_line_carries_its_priority(tmp_path: Path) -> None:
+    # systemd.exec(5): JOURNAL_STREAM is the device and inode of the stream the journal reads.
+    err_path = tmp_path / "stderr"
+    with err_path.open("w") as err:
+        info = os.fstat(err.fileno())
+        env = {**os.environ, "JOURNAL_STREAM": f"{info.st_dev}:{info.st_ino}"}
+        proc = subprocess.run(
+            [
+                *NFDRIVE,
+                "run",
+                str(write_config(tmp_path, "j.toml")),
+                "--no-zenoh",
+                "--duration",
+                "2",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            timeout=90,
+            check=False,
+            env=env,
+        )
+    assert proc.returncode == 0
+    lines = err_path.read_text().splitlines()
+    assert lines[0].startswith("<6>nfdrive 0.1.0: config ")
+    assert "<6>nfdrive: start: driver sim, goal (280, 0) m within 3 m" in lines
+    assert all(re.match(r"<[0-7]>", line) for line in lines), lines
+    assert not proc.stdout.startswith("<")  # stdout is a pipe here, not the journal
+
+
+def test_log_recover_says_what_it_copied(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, copy = tmp_path / "run.mcap", tmp_path / "copy.mcap"
+    assert main(["sim", str(DEFAULT_CONFIG), "--timeout", "1", "--log", str(log)]) == 1
+    capsys.readouterr()
+    assert main(["log", "recover", str(log), str(copy)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{copy}: ")
+    assert f"messages copied from {log} (" in out
+    assert "/nfdrive/state 51" in out  # 1 s at 50 Hz: ticks 0 to 50
+    assert not REPR.search(out)
+
+
+def test_library_warnings_go_through_logging_with_their_priority(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import logging
+
+    from nfdrive.console import setup_logging
+
+    with (tmp_path / "journal").open("w") as stream:
+        info = os.fstat(stream.fileno())
+        monkeypatch.setenv("JOURNAL_STREAM", f"{info.st_dev}:{info.st_ino}")
+        levels = {name: logging.getLogger(name).level for name in ("", "nfdrive")}
+        handler = setup_logging(stream)
+        try:
+            logging.getLogger("nfdrive.drivers").warning("nfdrive: sim: warning: %s", "low")
+            logging.getLogger("nfdrive.drivers.can").error("bus off")
+            logging.getLogger("nfdrive.drivers").debug("not shown")
+        finally:
+            logging.getLogger().removeHandler(handler)
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
+    text = (tmp_path / "journal").read_text()
+    assert text == "<4>nfdrive: sim: warning: low\n<3>bus off\n"
