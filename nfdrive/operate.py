@@ -40,6 +40,11 @@ EXIT_REFUSED = 1
 EXIT_BAD_INPUT = 2
 EXIT_NO_DAEMON = 3
 
+EXIT_CODES = (
+    "exit codes: 0 done, 1 refused by the daemon (its reason on stderr), 2 bad input, "
+    "3 no daemon answered"
+)
+
 USER_ENV = "NFDRIVE_USER"
 PASSWORD_ENV = "NFDRIVE_PASSWORD"
 ROBOT_ENV = "NFDRIVE_ROBOT"
@@ -103,8 +108,11 @@ def credentials(
 def _read_credentials(path: Path, user: str | None) -> tuple[str, str]:
     try:
         text = path.read_text(encoding="utf-8")
+        mode = path.stat().st_mode
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read the credentials: {exc}") from None
+    if mode & 0o077:  # as ssh does with a private key: say so, and go on
+        print(f"nfdrive: warning: {path}: others may read it (chmod 600 {path})", file=sys.stderr)
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
     if len(lines) != 1 or ":" not in lines[0]:
         raise ConfigError(f"{path}: expected one line user:password")
@@ -150,6 +158,7 @@ def register(sub: Any) -> None:
     params.add_argument("value", nargs="?", type=finite_float, help="set: the new value")
     for name in ("goal", "stop", "resume", "estop", "reset", "status", "params"):
         parser = sub.choices[name]
+        parser.epilog = EXIT_CODES
         add_connection_options(parser)
         parser.set_defaults(func=run_command, operator_command=name)
 

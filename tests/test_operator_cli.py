@@ -74,8 +74,9 @@ def test_each_command_drives_the_daemon_and_says_what_it_did(
 
     code, out, _ = nfdrive(capsys, "goal", "30", "-10", "--tolerance", "2", *at)
     assert (code, out) == (EXIT_OK, "r1: goal (30, -10) m within 2 m: accepted\n")
-    goal = status(capsys, endpoint)["goal"]
-    assert goal == {"x_m": 30.0, "y_m": -10.0, "tolerance_m": 2.0}
+    # Accepted on the daemon's Zenoh thread, applied by the loop before its next tick.
+    new_goal = {"x_m": 30.0, "y_m": -10.0, "tolerance_m": 2.0}
+    wait_for(lambda: status(capsys, endpoint)["goal"] == new_goal, 10.0, "the new goal")
 
     code, out, _ = nfdrive(capsys, "params", *at)
     assert code == EXIT_OK
@@ -172,17 +173,23 @@ def test_credentials_from_a_file_or_the_environment_never_the_command_line(
         at = ["--connect", where, *TIMEOUT]
         secret = tmp_path / "operator.credentials"
         secret.write_text(f"operator:{PASSWORDS['operator']}\n")
-        secret.chmod(0o600)
-        code, out, _ = nfdrive(capsys, "goal", "20", "5", "--credentials", str(secret), *at)
+        secret.chmod(0o644)
+        code, out, err = nfdrive(capsys, "goal", "20", "5", "--credentials", str(secret), *at)
         assert (code, out) == (EXIT_OK, "r1: goal (20, 5) m within 3 m: accepted\n")
+        assert f"{secret}: others may read it (chmod 600 {secret})" in err
+        secret.chmod(0o600)
+        code, out, err = nfdrive(capsys, "goal", "20", "5", "--credentials", str(secret), *at)
+        assert (code, out, err) == (EXIT_OK, "r1: goal (20, 5) m within 3 m: accepted\n", "")
 
         monkeypatch.setenv("NFDRIVE_PASSWORD", PASSWORDS["operator"])
         code, out, _ = nfdrive(capsys, "goal", "25", "5", "--user", "operator", *at)
         assert (code, out) == (EXIT_OK, "r1: goal (25, 5) m within 3 m: accepted\n")
         monkeypatch.setenv("NFDRIVE_USER", "operator")
-        code, out, _ = nfdrive(capsys, "status", *at)
-        assert code == EXIT_OK
-        assert "goal     (25, 5) m within 3 m" in out
+        wait_for(
+            lambda: "goal     (25, 5) m within 3 m" in nfdrive(capsys, "status", *at)[1],
+            10.0,
+            "the goal in the status, with the user from the environment",
+        )
 
         # A wrong password gets nothing at all from a daemon with access control.
         monkeypatch.setenv("NFDRIVE_PASSWORD", "guess")
