@@ -31,9 +31,10 @@ SD_WARNING = 4
 SD_INFO = 6
 SD_DEBUG = 7
 
-#: Event kinds printed at a higher priority than info; ``driver_warning`` is not printed as an
-#: event (the driver already logged it through :mod:`logging`) nor ``driver_counters`` (a JSON
-#: blob at most once a second, for the log and the monitor).
+#: Event kinds printed at a higher priority than info. Not printed: ``driver_warning`` (the
+#: driver already logged it through :mod:`logging`), ``driver_counters`` (a JSON blob at most
+#: once a second, for the log and the monitor) and ``outcome_reached`` (the ``reached`` line of
+#: the same tick says it).
 _EVENT_PRIORITY = {
     "fault": SD_ERR,
     "reset_failed": SD_ERR,
@@ -46,7 +47,7 @@ _EVENT_PRIORITY = {
     "outcome_timeout": SD_WARNING,
     "outcome_stopped": SD_WARNING,
 }
-_QUIET_EVENTS = frozenset({"driver_warning", "driver_counters"})
+_QUIET_EVENTS = frozenset({"driver_warning", "driver_counters", "outcome_reached"})
 
 
 def to_journal(stream: TextIO) -> bool:

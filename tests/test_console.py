@@ -72,7 +72,8 @@ def test_one_line_per_event_as_a_person_reads_it() -> None:
     assert result.outcome.value == "reached"
     lines = err.getvalue().splitlines()
     assert lines[0] == "nfdrive: start: driver sim, goal (280, 0) m within 3 m"
-    assert "nfdrive: outcome_reached: goal reached at tick" in lines[-2]
+    assert lines[-2].startswith("nfdrive: reached: tick ")  # once: not again as the outcome
+    assert not [line for line in lines if "outcome_reached" in line]
     assert lines[-1] == "nfdrive: shutdown"
     assert not [line for line in lines if REPR.search(line)], lines
 
