@@ -96,13 +96,14 @@ def credentials(
         return _read_credentials(args.credentials, args.user)
     user = args.user or os.environ.get(USER_ENV) or None
     secret = password if password is not None else os.environ.get(PASSWORD_ENV)
-    if user is None and secret is not None and password is not None:
-        raise ConfigError("--password: give the user too (--user or $NFDRIVE_USER)")
+    if user is None and secret is not None:
+        given = "--password" if password is not None else f"${PASSWORD_ENV}"
+        raise ConfigError(f"{given} is set: give the user too (--user or ${USER_ENV})")
     if user is not None and secret is None:
         raise ConfigError(
             f"user {user!r}: no password: set ${PASSWORD_ENV} or give --credentials FILE"
         )
-    return user, (secret if user is not None else None)
+    return user, secret
 
 
 def _read_credentials(path: Path, user: str | None) -> tuple[str, str]:

@@ -201,6 +201,12 @@ def test_credentials_from_a_file_or_the_environment_never_the_command_line(
         code, _, err = nfdrive(capsys, "estop", *at)
         assert code == EXIT_BAD_INPUT
         assert "user 'operator': no password: set $NFDRIVE_PASSWORD" in err
+        # And a password without a user.
+        monkeypatch.setenv("NFDRIVE_PASSWORD", "op-secret")
+        monkeypatch.delenv("NFDRIVE_USER")
+        code, _, err = nfdrive(capsys, "estop", *at)
+        assert code == EXIT_BAD_INPUT
+        assert "$NFDRIVE_PASSWORD is set: give the user too (--user or $NFDRIVE_USER)" in err
 
 
 def test_the_monitor_takes_its_password_from_the_environment(tmp_path: Path) -> None:
