@@ -176,14 +176,31 @@ def dump_toml(table: Mapping[str, Any], header: str = "") -> str:
     return "\n".join(lines).strip("\n") + "\n"
 
 
-def _dump_table(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
-    scalars = [(k, v) for k, v in table.items() if not isinstance(v, Mapping)]
+def _dump_table(
+    table: Mapping[str, Any], path: list[str], lines: list[str], *, element: bool = False
+) -> None:
+    """``[a.b]`` (or ``[[a.b]]``, an ``element`` of an array of tables), its keys, then its
+    tables and arrays of tables."""
     tables = [(k, v) for k, v in table.items() if isinstance(v, Mapping)]
-    if path and (scalars or not tables):
-        lines += ["", f"[{'.'.join(_toml_key(p) for p in path)}]"]
+    arrays = [(k, v) for k, v in table.items() if _table_array(v)]
+    scalars = [
+        (k, v) for k, v in table.items() if not isinstance(v, Mapping) and not _table_array(v)
+    ]
+    name = ".".join(_toml_key(p) for p in path)
+    if element:
+        lines += ["", f"[[{name}]]"]
+    elif path and (scalars or not (tables or arrays)):
+        lines += ["", f"[{name}]"]
     lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in scalars]
     for key, sub in tables:
         _dump_table(sub, [*path, key], lines)
+    for key, items in arrays:
+        for item in items:
+            _dump_table(item, [*path, key], lines, element=True)
+
+
+def _table_array(value: object) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, Mapping) for v in value)
 
 
 def _toml_key(key: str) -> str:
