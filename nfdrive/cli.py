@@ -208,9 +208,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _run_until_signal(
     service: Service | ArmService, args: argparse.Namespace, console: Console
 ) -> int:
+    signalled: list[int] = []
+
     def stop(signum: int, frame: FrameType | None) -> None:
         del frame
-        console.story(f"nfdrive: {signal.Signals(signum).name}: stopping")
+        if not signalled:  # once: timeout(1) and a terminal's group both deliver SIGINT
+            console.story(f"nfdrive: {signal.Signals(signum).name}: stopping")
+        signalled.append(signum)
         service.request_stop()
 
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
