@@ -179,7 +179,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         service = ArmService(
             loaded, MonotonicClock(), log_path=args.log, on_event=console.event, notifier=notifier
         )
-        console.story(banner(loaded, log_path=service.log_path, zenoh=False))
+        console.opening = banner(loaded, log_path=service.log_path, zenoh=False)
         return _run_until_signal(service, args, console)
     config = loaded
     if args.listen or args.connect:
@@ -201,7 +201,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         zenoh=not args.no_zenoh,
         notifier=notifier,
     )
-    console.story(banner(config, log_path=service.log_path, zenoh=service.use_zenoh))
+    console.opening = banner(config, log_path=service.log_path, zenoh=service.use_zenoh)
     return _run_until_signal(service, args, console)
 
 

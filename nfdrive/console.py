@@ -120,15 +120,20 @@ def banner(config: Config | ArmConfig, *, log_path: Path | None, zenoh: bool) ->
 
 @dataclass
 class Console:
-    """Prints ``nfdrive run``'s lines; ``event`` and ``status`` are the service's callbacks."""
+    """Prints ``nfdrive run``'s lines; ``event`` and ``status`` are the service's callbacks.
+
+    The ``opening`` line (the :func:`banner`) comes with the service's ``start`` event, once the
+    driver and the command plane are up: a start-up that fails stays one line, its error."""
 
     out: TextIO
     err: TextIO
+    opening: str | None = None
 
     def __post_init__(self) -> None:
         self._journal_out = to_journal(self.out)
         self._journal_err = to_journal(self.err)
         self._last_key: tuple[object, ...] | None = None
+        self._started = False
 
     def story(self, text: str, priority: int = SD_INFO) -> None:
         """One line of the story on stderr (the banner, an event, a signal)."""
@@ -137,8 +142,12 @@ class Console:
 
     def event(self, event: EventRecord) -> None:
         """One line per event (goal, stop, resume, e-stop, reset, fault, reached, ...)."""
-        if event.kind in _QUIET_EVENTS:
+        if event.kind in _QUIET_EVENTS or (event.kind == "shutdown" and not self._started):
             return
+        if event.kind == "start":
+            self._started = True
+            if self.opening is not None:
+                self.story(self.opening)
         detail = f": {event.detail}" if event.detail else ""
         self.story(f"nfdrive: {event.kind}{detail}", _EVENT_PRIORITY.get(event.kind, SD_INFO))
 

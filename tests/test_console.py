@@ -169,3 +169,26 @@ def test_library_warnings_go_through_logging_with_their_priority(
                 logging.getLogger(name).setLevel(level)
     text = (tmp_path / "journal").read_text()
     assert text == "<4>nfdrive: sim: warning: low\n<3>bus off\n"
+
+
+def test_a_start_up_that_fails_is_one_line_without_a_banner(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        listen = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        proc = subprocess.run(
+            [*NFDRIVE, "run", str(write_config(tmp_path, "busy.toml")), "--listen", listen],
+            capture_output=True,
+            text=True,
+            timeout=90,
+            check=False,
+        )
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(
+        f"nfdrive: error: zenoh: cannot open a session (listen ['{listen}'])"
+    )
+    assert proc.stdout == ""
