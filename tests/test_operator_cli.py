@@ -216,7 +216,7 @@ def test_the_monitor_takes_its_password_from_the_environment(tmp_path: Path) -> 
             wait_ready(robot)
         env = {**os.environ, "NFDRIVE_USER": "viewer", "NFDRIVE_PASSWORD": PASSWORDS["viewer"]}
         proc = subprocess.run(
-            [*NFDRIVE, "monitor", "--connect", where, "--period", "1", "--duration", "15"],
+            [*NFDRIVE, "monitor", "--connect", where, "--period", "1", "--duration", "6"],
             capture_output=True,
             text=True,
             timeout=90,
