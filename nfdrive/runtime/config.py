@@ -23,17 +23,23 @@ from __future__ import annotations
 import dataclasses
 import re
 import tomllib
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from nfdrive.drivers.base import Driver, DriverContext
-from nfdrive.drivers.registry import load_driver, load_range_source
+from nfdrive.drivers.registry import (
+    available_drivers,
+    available_range_sources,
+    load_driver,
+    load_range_source,
+)
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import RobotSpec, require
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.resources import config_file
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.runtime.schema import Where, json_schema, parse_dataclass, unparse_dataclass
 
 if TYPE_CHECKING:
     from nfdrive.kinds.planar import PlanarConfig
@@ -303,3 +309,94 @@ def load_router_settings(path: Path | None) -> ZenohSettings:
             "viewers are set (nobody else may publish or answer for a robot)"
         )
     return settings
+
+
+# -- nfdrive config show / schema ----------------------------------------------------------------
+def config_table(config: Config) -> dict[str, Any]:
+    """The effective config as a table, every default filled in (``nfdrive config show``):
+    parsed again, it gives the same config."""
+    from nfdrive.kinds import kind_for_config
+
+    table: dict[str, Any] = {}
+    for name in (*COMMON_TABLES, *kind_for_config(config).tables):
+        if name == "driver":
+            driver: dict[str, Any] = {"name": config.driver}
+            if config.driver_options is not None:
+                driver[config.driver] = unparse_dataclass(config.driver_options)
+            if config.range_source is not None:
+                source, options = config.range_source
+                driver["ranges"] = source
+                if options is not None:
+                    driver[source] = unparse_dataclass(options)
+            table["driver"] = driver
+        elif (value := getattr(config, name)) is not None:
+            table[name] = unparse_dataclass(value)
+    return table
+
+
+def config_schema() -> dict[str, Any]:
+    """A JSON Schema of a service config (``nfdrive config schema``), derived from the
+    dataclasses: one variant per robot kind, each registered driver of that kind with its own
+    options table (and, for a kind that takes one, the range sources)."""
+    from nfdrive.kinds import kind_for_driver, kinds
+
+    sources = {}
+    for source in available_range_sources():
+        source_options = load_range_source(source).Config
+        if source_options is not None:  # one without options takes no table
+            sources[source] = source_options
+    variants: dict[str, list[dict[str, Any]]] = {kind.name: [] for kind in kinds()}
+    for name in available_drivers():
+        cls = load_driver(name)
+        kind = kind_for_driver(cls)
+        properties: dict[str, Any] = {"name": {"const": name}}
+        if cls.Config is not None:
+            properties[name] = json_schema(cls.Config, title=f"driver.{name}")
+        if _takes_ranges(kind.config_type):
+            properties["ranges"] = {"enum": sorted(set(available_range_sources()) - {name})}
+            for source, source_options in sources.items():
+                properties[source] = json_schema(source_options, title=f"driver.{source}")
+        variants[kind.name].append(
+            {
+                "type": "object",
+                "properties": properties,
+                "required": ["name"],
+                "additionalProperties": False,
+            }
+        )
+    one_of = []
+    for kind in kinds():
+        hints = typing.get_type_hints(kind.config_type)
+        tables: dict[str, Any] = {}
+        required = ["driver"]
+        for name in (*COMMON_TABLES, *kind.tables):
+            if name == "driver":
+                tables[name] = {"oneOf": variants[kind.name]}
+                continue
+            args = [a for a in typing.get_args(hints[name]) if a is not type(None)]
+            tables[name] = json_schema(args[0] if args else hints[name])
+            if name in kind.tables and not args:  # a kind's own table that is not optional
+                required.append(name)
+        one_of.append(
+            {
+                "type": "object",
+                "title": f"a config of the {kind.name} kind",
+                "properties": tables,
+                "required": required,
+                "additionalProperties": False,
+            }
+        )
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "nfdrive service config",
+        "description": (
+            "Derived from nfdrive's config dataclasses (nfdrive config schema). Types, keys "
+            "and defaults; value ranges are checked by nfdrive check."
+        ),
+        "oneOf": one_of,
+    }
+
+
+def _takes_ranges(config_type: type[Config]) -> bool:
+    """Whether a kind's config joins a range source to its driver (``[driver] ranges``)."""
+    return any(field.name == "ranges" for field in dataclasses.fields(config_type))
