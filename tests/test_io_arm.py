@@ -10,9 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 import pytest
-from mcap.reader import make_reader
 
 from nfdrive.control.arm import ArmMode
 from nfdrive.errors import LogError
@@ -25,13 +23,14 @@ from nfdrive.io.arm.synthetic import (
     synthetic_arm_header,
     synthetic_arm_ticks,
 )
-from nfdrive.io.foxglove import quaternion_from_rotation, rotation_from_quaternion
+from nfdrive.io.foxglove import quaternion_from_rotation, ring_values, rotation_from_quaternion
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log, recover_log
 from nfdrive.io.messages import MESSAGE_ENCODING, SCHEMA_ENCODING, EventRecord
 from nfdrive.io.planar.log import LogData, PlanarLayout
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 from nfdrive.kinematics.arm import forward_kinematics
+from tests.foxglove_helpers import assert_every_channel_valid, log_channels
 
 TICKS = 150
 
@@ -153,51 +152,33 @@ def test_controller_modes_are_accepted_and_unknown_modes_refused(
     assert {mode.value for mode in ArmMode} <= {mode.value for mode in ArmLogMode}
 
 
-def _messages(path: Path) -> tuple[dict[str, tuple[str, str, str]], dict[str, list[Any]]]:
-    """Per topic: (schema name, schema encoding, message encoding) and the decoded messages."""
-    with path.open("rb") as stream:
-        reader = make_reader(stream)
-        summary = reader.get_summary()
-        assert summary is not None
-        channels = {
-            channel.topic: (
-                summary.schemas[channel.schema_id].name,
-                summary.schemas[channel.schema_id].encoding,
-                channel.message_encoding,
-            )
-            for channel in summary.channels.values()
-        }
-        messages: dict[str, list[Any]] = {}
-        for _, channel, message in reader.iter_messages():
-            messages.setdefault(channel.topic, []).append(orjson.loads(message.data))
-        schemas = {
-            channel.topic: orjson.loads(summary.schemas[channel.schema_id].data)
-            for channel in summary.channels.values()
-        }
-    messages["__schemas__"] = [schemas]
-    return channels, messages
-
-
-def test_foxglove_schema_names_and_json_messages(
+def test_foxglove_schema_names_and_official_schemas(
     tmp_path: Path, header: ArmRunHeader, ticks: list[ArmTickRecord]
 ) -> None:
     path = tmp_path / "arm.mcap"
     _write(path, header, ticks[:20])
 
-    channels, messages = _messages(path)
+    log = log_channels(path)
+    channels, messages = log.channels, log.messages
 
+    own = (SCHEMA_ENCODING, MESSAGE_ENCODING)
+    pb = ("protobuf", "protobuf")
     assert channels == {
-        "/nfdrive/arm/run": ("nfdrive.ArmRunHeader", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/scene": ("foxglove.SceneUpdate", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/links": ("foxglove.SceneUpdate", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/flange": ("foxglove.PoseInFrame", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/joints": ("nfdrive.JointState", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/state": ("nfdrive.ArmState", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/arm/field": ("nfdrive.ArmField", SCHEMA_ENCODING, MESSAGE_ENCODING),
-        "/nfdrive/event": ("nfdrive.Event", SCHEMA_ENCODING, MESSAGE_ENCODING),
+        "/nfdrive/arm/run": ("nfdrive.ArmRunHeader", *own),
+        "/nfdrive/arm/scene": ("foxglove.SceneUpdate", *pb),
+        "/nfdrive/arm/links": ("foxglove.SceneUpdate", *pb),
+        "/nfdrive/arm/flange": ("foxglove.PoseInFrame", *pb),
+        "/nfdrive/arm/tf": ("foxglove.FrameTransforms", *pb),
+        "/nfdrive/arm/joints": ("nfdrive.JointState", *own),
+        "/nfdrive/arm/state": ("nfdrive.ArmState", *own),
+        "/nfdrive/arm/field/sphere": ("foxglove.PointCloud", *pb),
+        "/nfdrive/arm/field": ("nfdrive.ArmField", *own),
+        "/nfdrive/event": ("nfdrive.Event", *own),
+        "/nfdrive/log": ("foxglove.Log", *pb),
     }
     assert (MESSAGE_ENCODING, SCHEMA_ENCODING) == ("json", "jsonschema")
     assert {spec.topic.value for spec in ARM_CHANNELS} == set(channels)
+    assert_every_channel_valid(log)
     assert len(messages[ArmTopic.LINKS]) == 20
 
     scene = messages[ArmTopic.SCENE][0]
@@ -237,17 +218,21 @@ def test_foxglove_schema_names_and_json_messages(
     flange = messages[ArmTopic.FLANGE][-1]
     assert set(flange) == {"timestamp", "frame_id", "pose"}
     assert flange["timestamp"] == {"sec": 0, "nsec": ticks[19].stamp_ns}
+    frames = {t["child_frame_id"]: t for t in messages[ArmTopic.TF][-1]["transforms"]}
+    assert set(frames) == {"shoulder", "elbow", "wrist", "flange"}
+    assert {t["parent_frame_id"] for t in frames.values()} == {"world"}
+    end = frames["flange"]["translation"]
+    np.testing.assert_allclose([end[k] for k in "xyz"], ticks[19].points_m[-1])
+    assert frames["flange"]["rotation"] == pytest.approx(flange["pose"]["orientation"])
+    sphere = messages[ArmTopic.SPHERE][-1]
+    assert sphere["pose"]["position"] == pytest.approx(flange["pose"]["position"])
+    activation, stimulus = ring_values(sphere)
+    np.testing.assert_array_equal(activation, ticks[19].activation)
+    np.testing.assert_array_equal(stimulus, ticks[19].stimulus)
     joints = messages[ArmTopic.JOINTS][-1]
     assert joints["name"] == [f"joint_{k}" for k in range(1, 8)]
     state = messages[ArmTopic.STATE][-1]
     assert state["mode"] == "moving"
-
-    jsonschema = pytest.importorskip("jsonschema")
-    schemas = messages["__schemas__"][0]
-    for topic, topic_messages in messages.items():
-        if topic != "__schemas__":
-            for message in topic_messages[:3]:
-                jsonschema.validate(message, schemas[topic])
 
 
 def test_quaternions_round_trip_every_rotation() -> None:

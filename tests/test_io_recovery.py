@@ -79,7 +79,7 @@ def test_recover_log_of_an_intact_file_copies_everything(tmp_path: Path) -> None
     _finished_log(full, count=50)
     report = recover_log(full, tmp_path / "copy.mcap")
     assert not report.damaged_end
-    assert report.messages_per_topic["/nfdrive/field"] == 50
+    assert report.messages_per_topic["/nfdrive/field/ring"] == 50
 
 
 _CHILD = textwrap.dedent(

@@ -5,25 +5,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import orjson
-from mcap.reader import make_reader
+import pytest
 
 from nfdrive.interfaces import RangeScan
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log
-from nfdrive.io.messages import (
-    MESSAGE_ENCODING,
-    SCHEMA_ENCODING,
-    EventRecord,
-    Lifecycle,
-    decode,
-    encode,
-)
+from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, decode, encode
 from nfdrive.io.planar.log import LogData, PlanarLayout
 from nfdrive.io.planar.records import (
+    RunHeader,
     TickRecord,
     decode_run_header,
     decode_tick,
@@ -34,10 +26,16 @@ from nfdrive.io.planar.records import (
 )
 from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
+from tests.foxglove_helpers import assert_every_channel_valid, assert_one_time_base, log_channels
+
+#: 2026-01-01T00:00:00Z in Unix ns: a real-time run's stamps.
+UNIX_2026_NS = 1_767_225_600_000_000_000
 
 
-def _write(path: Path, ticks: list[TickRecord], **kwargs: object) -> None:
-    header = synthetic_header()
+def _write(
+    path: Path, ticks: list[TickRecord], header: RunHeader | None = None, **kwargs: object
+) -> None:
+    header = synthetic_header() if header is None else header
     with McapRecorder(path, PlanarLayout(header), block_when_full=True, **kwargs) as recorder:  # type: ignore[arg-type]
         for tick in ticks:
             recorder.record(tick)
@@ -89,54 +87,58 @@ def test_log_reads_back_tick_for_tick(tmp_path: Path) -> None:
     assert data.header.config_toml == header.config_toml
 
 
-def test_file_has_foxglove_schemas_and_json_channels(tmp_path: Path) -> None:
-    header = synthetic_header()
+def test_every_channel_is_valid_against_its_official_schema(tmp_path: Path) -> None:
+    header = synthetic_header(clock=ClockKind.REALTIME, start_stamp_ns=UNIX_2026_NS)
+    ticks = list(synthetic_ticks(header, 20))
     path = tmp_path / "run.mcap"
-    _write(path, list(synthetic_ticks(header, 20)))
+    _write(path, ticks, header)
 
-    with path.open("rb") as stream:
-        reader = make_reader(stream)
-        summary = reader.get_summary()
-        assert summary is not None
-        schemas = {s.id: s for s in summary.schemas.values()}
-        by_topic = {
-            c.topic: (schemas[c.schema_id], c.message_encoding) for c in summary.channels.values()
-        }
-        messages: dict[str, dict[str, Any]] = {}
-        for _, channel, message in reader.iter_messages():
-            messages.setdefault(channel.topic, orjson.loads(message.data))
+    log = log_channels(path)
 
+    assert_every_channel_valid(log)
     expected = {spec.topic.value: spec.schema_name for spec in CHANNELS}
-    assert {topic: s.name for topic, (s, _) in by_topic.items()} == expected
-    assert by_topic[Topic.SCAN][0].name == "foxglove.LaserScan"
-    assert by_topic[Topic.POSE][0].name == "foxglove.PoseInFrame"
-    assert by_topic[Topic.SCENE][0].name == "foxglove.SceneUpdate"
-    for schema, encoding in by_topic.values():
-        assert schema.encoding == SCHEMA_ENCODING
-        assert encoding == MESSAGE_ENCODING
-        assert orjson.loads(schema.data)["title"] == schema.name
-    scan = messages[Topic.SCAN]
-    assert set(scan) == {
-        "timestamp",
-        "frame_id",
-        "pose",
-        "start_angle",
-        "end_angle",
-        "ranges",
-        "intensities",
-    }
-    assert set(scan["timestamp"]) == {"sec", "nsec"}
-    assert scan["frame_id"] == "world"
-    assert None in scan["ranges"]  # inf: no hit
-    pose = messages[Topic.POSE]
-    assert set(pose) == {"timestamp", "frame_id", "pose"}
-    assert set(pose["pose"]["orientation"]) == {"x", "y", "z", "w"}
-    scene = messages[Topic.SCENE]
+    assert {topic: name for topic, (name, _, _) in log.channels.items()} == expected
+    assert log.channels[Topic.SCAN][0] == "foxglove.LaserScan"
+    assert log.channels[Topic.TF][0] == "foxglove.FrameTransforms"
+    assert log.channels[Topic.RING][0] == "foxglove.PointCloud"
+    assert log.channels[Topic.LOG][0] == "foxglove.Log"
+    scan = log.messages[Topic.SCAN][0]
+    assert scan["frame_id"] == "laser"  # in the sensor's frame, placed by /nfdrive/tf
+    # A beam without a hit is inf, as protobuf carries it: no null, no made-up range.
+    ranges = np.asarray(scan["ranges"])
+    np.testing.assert_array_equal(ranges, ticks[0].scan.ranges_m)
+    assert np.isinf(ranges).any()
+    assert np.isfinite(ranges).any()
+    (world_base, base_laser) = log.messages[Topic.TF][-1]["transforms"]
+    assert (world_base["parent_frame_id"], world_base["child_frame_id"]) == ("world", "base_link")
+    assert (base_laser["parent_frame_id"], base_laser["child_frame_id"]) == ("base_link", "laser")
+    assert world_base["translation"]["x"] == pytest.approx(ticks[-1].pose.x_m)
+    scene = log.messages[Topic.SCENE][0]
     obstacles = scene["entities"][0]
     assert len(obstacles["cylinders"]) == len(header.arena.circles)
     assert {line["type"] for line in obstacles["lines"]} == {1, 2}  # loops and a list
     goal_entity = scene["entities"][1]
     assert goal_entity["spheres"][0]["size"]["x"] == 2 * header.arena.goal.tolerance_m
+    (log_entry,) = log.messages[Topic.LOG]
+    assert log_entry["message"] == "outcome_reached: goal reached"
+    assert log_entry["level"] == 2  # INFO
+    assert log_entry["name"] == header.robot_id
+
+
+def test_one_time_base_for_every_message(tmp_path: Path) -> None:
+    # A real-time header: every stamp is Unix time; a scan stamped on the monotonic clock (as a
+    # driver stamps it) must still come out on the log's clock.
+    header = synthetic_header(clock=ClockKind.REALTIME, start_stamp_ns=UNIX_2026_NS)
+    ticks = [
+        dataclasses.replace(
+            tick, scan=dataclasses.replace(tick.scan, stamp_ns=1_110_000_000_000 + tick.tick)
+        )
+        for tick in synthetic_ticks(header, 30)
+    ]
+    path = tmp_path / "run.mcap"
+    _write(path, ticks, header)
+
+    assert_one_time_base(log_channels(path), header.start_stamp_ns, ticks[-1].stamp_ns)
 
 
 def test_uneven_beams_keep_their_exact_angles() -> None:

@@ -1,10 +1,13 @@
-"""Foxglove's well-known schemas and the message pieces that fill them, shared by every robot
-kind's log (:mod:`nfdrive.io.planar`, :mod:`nfdrive.io.arm`).
+"""The pieces of Foxglove's well-known messages, shared by every robot kind's log
+(:mod:`nfdrive.io.planar`, :mod:`nfdrive.io.arm`) and the live view.
 
-The schemas are written by hand after Foxglove's published JSON Schemas (field names and the
-``{"sec", "nsec"}`` time objects match; the optional ``message_id``/``lineage`` fields are left
-out). Foxglove picks its panels by schema name, so these topics show in its 3D view without a
-converter.
+Messages are dicts in the fields of Foxglove's schemas (times as ``{"sec", "nsec"}``); they are
+encoded as protobuf in the official schemas by :mod:`nfdrive.io.foxglove_schemas`. Foxglove picks
+its panels by schema name, so these topics show in its 3D view without a converter.
+
+The field rings (:func:`ring_cloud`) are ``foxglove.PointCloud``: one point per neuron at its
+preferred direction, carrying the neuron's value as a float64 field that Foxglove colours with
+a colour map; float64 carries the field exactly (``nan`` included), so the log reads it back.
 """
 
 from __future__ import annotations
@@ -16,31 +19,29 @@ from typing import Any
 import numpy as np
 
 from nfdrive.interfaces import FloatArray
-from nfdrive.io import json_schema as js
-from nfdrive.io.json_schema import JsonSchema
 from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = [
-    "CUBE_PRIMITIVE_SCHEMA",
     "GOAL_COLOR",
-    "LASER_SCAN_SCHEMA",
     "LINE_LIST",
     "LINE_LOOP",
     "LINE_STRIP",
     "OBSTACLE_COLOR",
-    "POSE_IN_FRAME_SCHEMA",
-    "SCENE_UPDATE_SCHEMA",
+    "RING_DTYPE",
     "capsule",
     "contiguous",
     "delete_all",
     "entity",
+    "frame_transform",
     "line",
     "orientation",
     "planar_pose",
     "pose",
     "quaternion_from_rotation",
+    "ring_cloud",
+    "ring_points",
+    "ring_values",
     "rotation_from_quaternion",
-    "scene_update_schema",
     "sphere",
     "stamp_of",
     "time_of",
@@ -50,295 +51,12 @@ __all__ = [
 _NS_PER_S = 1_000_000_000
 _EPS = 1e-12
 
-# --- schemas --------------------------------------------------------------------------------
-
-
-def time_schema(description: str) -> JsonSchema:
-    """Foxglove's ``time``: non-negative seconds and nanoseconds."""
-    return {
-        "type": "object",
-        "title": "time",
-        "description": description,
-        "properties": {
-            "sec": {"type": "integer", "minimum": 0},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-        },
-    }
-
-
-def duration_schema(description: str) -> JsonSchema:
-    """Foxglove's ``duration``."""
-    return {
-        "type": "object",
-        "title": "duration",
-        "description": description,
-        "properties": {
-            "sec": {"type": "integer"},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
-        },
-    }
-
-
-def vector3_schema(description: str) -> JsonSchema:
-    """``foxglove.Vector3``."""
-    return js.obj(
-        "foxglove.Vector3",
-        description,
-        {axis: js.number(f"{axis} coordinate length") for axis in "xyz"},
-    )
-
-
-def point3_schema() -> JsonSchema:
-    """``foxglove.Point3``."""
-    return js.obj(
-        "foxglove.Point3",
-        "A point representing a position in 3D space",
-        {axis: js.number(f"{axis} coordinate position") for axis in "xyz"},
-    )
-
-
-def quaternion_schema() -> JsonSchema:
-    """``foxglove.Quaternion``."""
-    return js.obj(
-        "foxglove.Quaternion",
-        "Quaternion denoting orientation in 3D space",
-        {axis: js.number(f"{axis} value") for axis in "xyzw"},
-    )
-
-
-def pose_schema(description: str) -> JsonSchema:
-    """``foxglove.Pose``."""
-    return js.obj(
-        "foxglove.Pose",
-        description,
-        {
-            "position": vector3_schema("Point denoting position in 3D space"),
-            "orientation": quaternion_schema(),
-        },
-    )
-
-
-def color_schema(description: str) -> JsonSchema:
-    """``foxglove.Color``."""
-    return js.obj(
-        "foxglove.Color",
-        description,
-        {
-            "r": js.number("Red value between 0 and 1"),
-            "g": js.number("Green value between 0 and 1"),
-            "b": js.number("Blue value between 0 and 1"),
-            "a": js.number("Alpha value between 0 and 1"),
-        },
-    )
-
-
-POSE_IN_FRAME_SCHEMA: JsonSchema = js.titled(
-    js.obj(
-        None,
-        "A timestamped pose for an object or reference frame in 3D space",
-        {
-            "timestamp": time_schema("Timestamp of pose"),
-            "frame_id": js.string("Frame of reference for pose position and orientation"),
-            "pose": pose_schema("Pose in 3D space"),
-        },
-    ),
-    "foxglove.PoseInFrame",
-)
-
-LASER_SCAN_SCHEMA: JsonSchema = js.titled(
-    js.obj(
-        None,
-        "A single scan from a planar laser range-finder. nfdrive: beams without a hit (inf) are "
-        "null, which Foxglove draws at the sensor origin, i.e. hidden under the robot.",
-        {
-            "timestamp": time_schema("Timestamp of scan"),
-            "frame_id": js.string("Frame of reference"),
-            "pose": pose_schema(
-                "Origin of scan relative to frame of reference; points are positioned in the "
-                "x-y plane relative to this origin; angles are interpreted as counterclockwise "
-                "rotations around the z axis with 0 rad being in the +x direction"
-            ),
-            "start_angle": js.number("Bearing of first point, in radians"),
-            "end_angle": js.number("Bearing of last point, in radians"),
-            "ranges": js.array(
-                {"type": ["number", "null"]},
-                "Distance of detections from origin; assumed to be at equally-spaced angles "
-                "between `start_angle` and `end_angle`",
-            ),
-            "intensities": js.array({"type": "number"}, "Intensity of detections"),
-        },
-    ),
-    "foxglove.LaserScan",
-)
-
-
-#: The cube item of a scene that never holds cubes (the planar one): left unspecified.
-_UNSPECIFIED_CUBE: JsonSchema = {"title": "foxglove.CubePrimitive", "type": "object"}
-
-#: ``foxglove.CubePrimitive`` in full (the arm's scene draws boxes as cubes).
-CUBE_PRIMITIVE_SCHEMA: JsonSchema = js.obj(
-    "foxglove.CubePrimitive",
-    "A primitive representing a cube or rectangular prism",
-    {
-        "pose": pose_schema("Position of the center of the cube and orientation of the cube"),
-        "size": vector3_schema("Size of the cube along each axis"),
-        "color": color_schema("Color of the cube"),
-    },
-)
-
-
-def _scene_entity(cube_item: JsonSchema) -> JsonSchema:
-    return js.obj(
-        "foxglove.SceneEntity",
-        "A visual element in a 3D scene. An entity may be composed of multiple primitives which "
-        "all share the same frame of reference.",
-        {
-            "timestamp": time_schema("Timestamp of the entity"),
-            "frame_id": js.string("Frame of reference"),
-            "id": js.string("Identifier for the entity"),
-            "lifetime": duration_schema(
-                "Length of time after which the entity is removed; zero: never"
-            ),
-            "frame_locked": js.boolean(
-                "Whether the entity follows the frame `frame_id` as it moves"
-            ),
-            "metadata": js.array(
-                js.obj(
-                    "foxglove.KeyValuePair",
-                    "A key with its associated value",
-                    {"key": js.string("Key"), "value": js.string("Value")},
-                ),
-                "Additional user-provided metadata associated with the entity",
-            ),
-            "arrows": js.array(
-                js.obj(
-                    "foxglove.ArrowPrimitive",
-                    "A primitive representing an arrow",
-                    {
-                        "pose": pose_schema("Position of the arrow's tail and its orientation"),
-                        "shaft_length": js.number("Length of the arrow shaft"),
-                        "shaft_diameter": js.number("Diameter of the arrow shaft"),
-                        "head_length": js.number("Length of the arrow head"),
-                        "head_diameter": js.number("Diameter of the arrow head"),
-                        "color": color_schema("Color of the arrow"),
-                    },
-                ),
-                "Arrow primitives",
-            ),
-            # nfdrive never writes triangles, texts or models (nor cubes in the planar scene):
-            # their items stay unspecified.
-            "cubes": js.array(cube_item, "Cube primitives"),
-            "spheres": js.array(
-                js.obj(
-                    "foxglove.SpherePrimitive",
-                    "A primitive representing a sphere or ellipsoid",
-                    {
-                        "pose": pose_schema("Position of the center of the sphere"),
-                        "size": vector3_schema("Size (diameter) of the sphere along each axis"),
-                        "color": color_schema("Color of the sphere"),
-                    },
-                ),
-                "Sphere primitives",
-            ),
-            "cylinders": js.array(
-                js.obj(
-                    "foxglove.CylinderPrimitive",
-                    "A primitive representing a cylinder, elliptic cylinder, or truncated cone",
-                    {
-                        "pose": pose_schema("Position of the center of the cylinder"),
-                        "size": vector3_schema("Size of the cylinder's bounding box"),
-                        "bottom_scale": js.number("0-1, ratio of the diameter of the bottom face"),
-                        "top_scale": js.number("0-1, ratio of the diameter of the top face"),
-                        "color": color_schema("Color of the cylinder"),
-                    },
-                ),
-                "Cylinder primitives",
-            ),
-            "lines": js.array(
-                js.obj(
-                    "foxglove.LinePrimitive",
-                    "A primitive representing a series of points connected by lines",
-                    {
-                        "type": {
-                            "title": "foxglove.LineType",
-                            "description": "Drawing primitive to use for lines",
-                            "oneOf": [
-                                {"title": "LINE_STRIP", "const": LINE_STRIP},
-                                {"title": "LINE_LOOP", "const": LINE_LOOP},
-                                {"title": "LINE_LIST", "const": LINE_LIST},
-                            ],
-                        },
-                        "pose": pose_schema("Origin of lines relative to reference frame"),
-                        "thickness": js.number("Line thickness"),
-                        "scale_invariant": js.boolean("Whether `thickness` is in screen pixels"),
-                        "points": js.array(point3_schema(), "Points along the line"),
-                        "color": color_schema("Solid color to use for the whole line"),
-                        "colors": js.array(
-                            color_schema("A color in RGBA format"), "Per-point colors"
-                        ),
-                        "indices": js.array(
-                            {"type": "integer", "minimum": 0}, "Indices into `points` and `colors`"
-                        ),
-                    },
-                ),
-                "Line primitives",
-            ),
-            "triangles": js.array(
-                {"title": "foxglove.TriangleListPrimitive", "type": "object"},
-                "Triangle list primitives",
-            ),
-            "texts": js.array(
-                {"title": "foxglove.TextPrimitive", "type": "object"}, "Text primitives"
-            ),
-            "models": js.array(
-                {"title": "foxglove.ModelPrimitive", "type": "object"}, "Model primitives"
-            ),
-        },
-    )
-
-
-def scene_update_schema(cube_item: JsonSchema = _UNSPECIFIED_CUBE) -> JsonSchema:
-    """``foxglove.SceneUpdate`` whose cubes are ``cube_item`` (the planar scene has none)."""
-    return js.titled(
-        js.obj(
-            None,
-            "An update to the entities displayed in a 3D scene",
-            {
-                "deletions": js.array(
-                    js.obj(
-                        "foxglove.SceneEntityDeletion",
-                        "Command to remove previously published entities",
-                        {
-                            "timestamp": time_schema("Timestamp of the deletion"),
-                            "type": {
-                                "title": "foxglove.SceneEntityDeletionType",
-                                "oneOf": [
-                                    {"title": "MATCHING_ID", "const": 0},
-                                    {"title": "ALL", "const": 1},
-                                ],
-                            },
-                            "id": js.string(
-                                "Identifier which must match if `type` is `MATCHING_ID`"
-                            ),
-                        },
-                    ),
-                    "Scene entities to delete",
-                ),
-                "entities": js.array(_scene_entity(cube_item), "Scene entities to add or replace"),
-            },
-        ),
-        "foxglove.SceneUpdate",
-    )
-
-
 # --- messages -------------------------------------------------------------------------------
 
 #: ``foxglove.LineType``.
 LINE_STRIP = 0
 LINE_LOOP = 1
 LINE_LIST = 2
-
-SCENE_UPDATE_SCHEMA: JsonSchema = scene_update_schema()
 
 #: Colours of the scenes: obstacles, and the goal drawn as a translucent sphere.
 OBSTACLE_COLOR: Message = {"r": 0.45, "g": 0.45, "b": 0.5, "a": 1.0}
@@ -523,3 +241,78 @@ def entity(entity_id: str, stamp_ns: int, **primitives: list[Message]) -> Messag
 def delete_all(stamp_ns: int) -> list[Message]:
     """The deletions of a scene that replaces whatever the topic showed before."""
     return [{"timestamp": time_of(stamp_ns), "type": 1, "id": ""}]
+
+
+def frame_transform(
+    stamp_ns: int,
+    parent: str,
+    child: str,
+    translation: Sequence[float],
+    rotation: Message | None = None,
+) -> Message:
+    """``foxglove.FrameTransform`` of ``child`` in ``parent`` (rotation None: not turned)."""
+    x, y, z = (float(v) for v in translation)
+    return {
+        "timestamp": time_of(stamp_ns),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": {"x": x, "y": y, "z": z},
+        "rotation": rotation or _IDENTITY,
+    }
+
+
+#: foxglove.PackedElementField.NumericType
+_FLOAT32 = 7
+_FLOAT64 = 8
+#: The values a field ring carries per neuron, as float64 fields after the float32 position.
+RING_VALUES = ("activation", "stimulus")
+#: One point of a field ring: position (float32) and the neuron's activation and stimulus.
+RING_DTYPE = np.dtype(
+    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), *((name, "<f8") for name in RING_VALUES)]
+)
+
+
+def ring_points(points_m: FloatArray) -> np.ndarray[Any, np.dtype[np.void]]:
+    """The point buffer of a ring through ``points_m`` (N, 3), values still zero; it is reused
+    for every tick (:func:`ring_cloud`)."""
+    out = np.zeros(len(points_m), dtype=RING_DTYPE)
+    for axis, column in zip("xyz", np.asarray(points_m, dtype=np.float64).T, strict=True):
+        out[axis] = column
+    return out
+
+
+_RING_FIELDS: list[Message] = [
+    {"name": name, "offset": RING_DTYPE.fields[name][1], "type": _FLOAT32} for name in "xyz"
+] + [{"name": name, "offset": RING_DTYPE.fields[name][1], "type": _FLOAT64} for name in RING_VALUES]
+
+
+def ring_cloud(
+    stamp_ns: int,
+    frame_id: str,
+    origin: Message,
+    points: np.ndarray[Any, np.dtype[np.void]],
+    activation: FloatArray,
+    stimulus: FloatArray,
+) -> Message:
+    """``foxglove.PointCloud`` of a field as a ring: ``points`` (from :func:`ring_points`) with
+    the field's ``activation`` and ``stimulus`` as float64 fields, placed at ``origin`` (a Pose)
+    in ``frame_id``. Foxglove colours the points by the field chosen (the activation first)."""
+    points["activation"] = activation
+    points["stimulus"] = stimulus
+    return {
+        "timestamp": time_of(stamp_ns),
+        "frame_id": frame_id,
+        "pose": origin,
+        "point_stride": RING_DTYPE.itemsize,
+        "fields": _RING_FIELDS,
+        "data": points.tobytes(),
+    }
+
+
+def ring_values(cloud: Message) -> tuple[FloatArray, FloatArray]:
+    """Activation and stimulus back from a :func:`ring_cloud` message; ValueError if it is not
+    one."""
+    if int(cloud["point_stride"]) != RING_DTYPE.itemsize:
+        raise ValueError(f"point stride {cloud['point_stride']} is not a field ring's")
+    points = np.frombuffer(cloud["data"], dtype=RING_DTYPE)
+    return points["activation"].copy(), points["stimulus"].copy()

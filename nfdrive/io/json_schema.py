@@ -61,3 +61,17 @@ def enum_of(values: Any, description: str | None = None) -> JsonSchema:
 
 #: The loop clock's stamp, as every nfdrive message carries it.
 STAMP_NS = integer("Loop clock in ns: virtual from 0 in simulation, Unix ns in real time")
+
+
+def time_schema(description: str) -> JsonSchema:
+    """A ``{"sec", "nsec"}`` time (the shape of Foxglove's ``time``), non-negative."""
+    return {
+        "type": "object",
+        "title": "time",
+        "description": description,
+        "properties": {
+            "sec": {"type": "integer", "minimum": 0},
+            "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+        },
+        "required": ["sec", "nsec"],
+    }

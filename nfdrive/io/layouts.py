@@ -29,12 +29,14 @@ from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
 from nfdrive.io.messages import (
     EVENT_TOPIC,
+    LOG_TOPIC,
     ChannelSpec,
     EventRecord,
     Lifecycle,
     Message,
     decode_event,
-    encode,
+    event_message,
+    log_message,
 )
 
 __all__ = [
@@ -63,6 +65,11 @@ class _Header(Protocol):
     @property
     def start_stamp_ns(self) -> int:
         """The loop clock when the run began."""
+        ...
+
+    @property
+    def robot_id(self) -> str:
+        """Identifier of the robot."""
         ...
 
 
@@ -187,11 +194,14 @@ class LogLayout(abc.ABC, Generic[H, R]):
     stamp_topics: ClassVar[tuple[str, ...]] = ()
     #: The topics a tick needs to count as complete.
     required: ClassVar[tuple[str, ...]]
-    #: Topic of ``EventRecord`` messages (one of ``channels``).
+    #: Topic of ``EventRecord`` messages (one of ``channels``), and of the same as
+    #: ``foxglove.Log`` for Foxglove's Log panel.
     event_topic: ClassVar[str] = EVENT_TOPIC
+    log_topic: ClassVar[str] = LOG_TOPIC
 
     def __init__(self, header: H) -> None:
         self.header = header
+        self._specs = {spec.topic.value: spec for spec in self.channels}
 
     @property
     def start_stamp_ns(self) -> int:
@@ -206,17 +216,29 @@ class LogLayout(abc.ABC, Generic[H, R]):
     def tick_messages(self, record: R) -> list[tuple[str, Message]]:
         """The messages of one tick, by topic, in the order written (the field last)."""
 
+    def encode(self, topic: str, message: Message) -> bytes:
+        """The bytes of ``message`` on ``topic`` (protobuf or JSON, as its channel says)."""
+        return self._specs[topic].encode(message)
+
     def write_start(self, add: AddMessage) -> None:
         """Write what comes once, at the start stamp."""
         stamp = self.start_stamp_ns
         for topic, message in self.start_messages():
-            add(topic, stamp, encode(message), 0)
+            add(topic, stamp, self.encode(topic, message), 0)
 
     def write_tick(self, add: AddMessage, record: R) -> None:
         """Write the messages of one tick at its stamp, its tick as their sequence."""
         stamp, tick = record.stamp_ns, record.tick
         for topic, message in self.tick_messages(record):
-            add(topic, stamp, encode(message), tick)
+            add(topic, stamp, self.encode(topic, message), tick)
+
+    def write_event(self, add: AddMessage, event: EventRecord) -> None:
+        """Write an event at its stamp: ``nfdrive.Event`` and ``foxglove.Log``."""
+        add(
+            self.event_topic, event.stamp_ns, self.encode(self.event_topic, event_message(event)), 0
+        )
+        log = log_message(event, self.header.robot_id)
+        add(self.log_topic, event.stamp_ns, self.encode(self.log_topic, log), 0)
 
     @staticmethod
     @abc.abstractmethod

@@ -33,13 +33,7 @@ from mcap.writer import CompressionType, Writer
 from nfdrive import __version__
 from nfdrive.errors import LogError
 from nfdrive.io.layouts import SEQUENCE_MASK, LogLayout
-from nfdrive.io.messages import (
-    MESSAGE_ENCODING,
-    SCHEMA_ENCODING,
-    EventRecord,
-    encode,
-    event_message,
-)
+from nfdrive.io.messages import EventRecord
 
 __all__ = ["McapRecorder", "RecorderStats"]
 
@@ -134,9 +128,11 @@ class McapRecorder:
             for spec in self._layout.channels:
                 key = (spec.schema_name, spec.schema_bytes())
                 if key not in schema_ids:
-                    schema_ids[key] = self._writer.register_schema(key[0], SCHEMA_ENCODING, key[1])
+                    schema_ids[key] = self._writer.register_schema(
+                        key[0], spec.schema_encoding, key[1]
+                    )
                 self._channel_ids[spec.topic.value] = self._writer.register_channel(
-                    spec.topic.value, MESSAGE_ENCODING, schema_ids[key]
+                    spec.topic.value, spec.message_encoding, schema_ids[key]
                 )
             self._layout.write_start(self._add)
             # The first chunk holds schemas, channels and the header: flush it now so that even
@@ -253,7 +249,7 @@ class McapRecorder:
         self._ticks_written += 1
 
     def _write_event(self, event: EventRecord) -> None:
-        self._add(self._layout.event_topic, event.stamp_ns, encode(event_message(event)))
+        self._layout.write_event(self._add, event)
         self._events_written += 1
 
     def _write_loop(self) -> None:

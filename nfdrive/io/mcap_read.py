@@ -10,6 +10,7 @@ Times are integer nanoseconds on the loop's clock (see ``RunHeader.clock``).
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
 from collections import Counter
@@ -27,6 +28,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from nfdrive.errors import LogError
+from nfdrive.io import foxglove_schemas
 from nfdrive.io.arm.log import ArmLayout
 from nfdrive.io.layouts import LogLayout, RawMessage, RunLog
 from nfdrive.io.messages import MESSAGE_ENCODING, decode
@@ -34,7 +36,7 @@ from nfdrive.io.planar.log import PlanarLayout
 
 __all__ = [
     "LAYOUTS",
-    "JsonDecoderFactory",
+    "MessageDecoderFactory",
     "RecoveryReport",
     "read_log",
     "recover_log",
@@ -66,14 +68,32 @@ _DAMAGE_ERRORS: tuple[type[Exception], ...] = (
 _SEEK_FALLBACK_ERRORS: tuple[type[Exception], ...] = (*_DAMAGE_ERRORS, OSError)
 
 
-class JsonDecoderFactory(DecoderFactory):
-    """Decodes ``json`` channels into dicts (mcap ships no JSON decoder)."""
+class MessageDecoderFactory(DecoderFactory):
+    """Decodes nfdrive's channels into dicts: ``json`` ones with orjson (mcap ships no JSON
+    decoder), Foxglove's ``protobuf`` ones in their official schema into the dicts they were
+    built from (:func:`nfdrive.io.foxglove_schemas.decode`)."""
 
     def decoder_for(
         self, message_encoding: str, schema: Schema | None
     ) -> Callable[[bytes], Any] | None:
-        """orjson for JSON channels, None (let another factory try) otherwise."""
-        return decode if message_encoding == MESSAGE_ENCODING else None
+        """A decoder for JSON channels and Foxglove's protobuf ones, None (let another factory
+        try) otherwise."""
+        if message_encoding == MESSAGE_ENCODING:
+            return decode
+        if message_encoding == foxglove_schemas.PROTOBUF and schema is not None:
+            try:
+                foxglove_schemas.message_class(schema.name)
+            except KeyError:
+                return None
+            return functools.partial(_decode_foxglove, schema.name)
+        return None
+
+
+def _decode_foxglove(name: str, data: bytes) -> Any:
+    try:
+        return foxglove_schemas.decode(name, data)
+    except ValueError as exc:
+        raise LogError(str(exc)) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,7 +152,7 @@ def _read_stream(stream: IO[bytes]) -> tuple[list[RawMessage], _StreamOutcome]:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     decoders: dict[int, Callable[[bytes], Any]] = {}
-    factory = JsonDecoderFactory()
+    factory = MessageDecoderFactory()
     out: list[RawMessage] = []
     outcome = _StreamOutcome()
     try:
@@ -165,13 +185,22 @@ def _read_stream(stream: IO[bytes]) -> tuple[list[RawMessage], _StreamOutcome]:
 
 
 def _read_seeking(stream: IO[bytes]) -> list[RawMessage]:
-    reader = make_reader(stream, validate_crcs=True, decoder_factories=[JsonDecoderFactory()])
-    if reader.get_summary() is None:
+    factory = MessageDecoderFactory()
+    reader = make_reader(stream, validate_crcs=True, decoder_factories=[factory])
+    summary = reader.get_summary()
+    if summary is None:
         raise McapError("no summary section")
+    readable = {
+        channel.id
+        for channel in summary.channels.values()
+        if factory.decoder_for(channel.message_encoding, summary.schemas.get(channel.schema_id))
+    }
     return [
         RawMessage(channel.topic, message.log_time, message.sequence, decoded)
-        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True)
-        if channel.message_encoding == MESSAGE_ENCODING
+        for _, channel, message, decoded in reader.iter_decoded_messages(
+            log_time_order=True,
+            topics=[c.topic for c in summary.channels.values() if c.id in readable],
+        )
     ]
 
 

@@ -2,17 +2,23 @@
 events. Each robot kind's own records and schemas build on this (:mod:`nfdrive.io.planar`,
 :mod:`nfdrive.io.arm`).
 
-Messages are JSON (``message_encoding="json"``), schemas JSON Schema (``"jsonschema"``), encoded
-with orjson. JSON cannot carry ``inf`` or ``nan``: orjson writes them as ``null``; each kind's
-decoder says what a ``null`` reads back as.
+Two encodings, per channel (:class:`ChannelSpec`): Foxglove's well-known messages
+(``foxglove.*``) are protobuf in Foxglove's official schemas (:mod:`nfdrive.io.foxglove_schemas`,
+which carries ``inf`` and ``nan``); nfdrive's own (``nfdrive.*``) are JSON
+(``message_encoding="json"``) with JSON Schemas (``"jsonschema"``), encoded with orjson. JSON
+cannot carry ``inf`` or ``nan``: orjson writes them as ``null``; each kind's decoder says what a
+``null`` reads back as.
 
-Times are integer nanoseconds on the loop's clock (:class:`ClockKind`): virtual time from 0 in
-simulation, wall-clock Unix ns in real time. Frames: everything is in the one fixed frame
-``world`` (a mobile base's world, an arm's base frame).
+Times: one time base for every message of a log, integer nanoseconds on the loop's clock
+(:class:`ClockKind`): virtual time from 0 in simulation, wall-clock Unix ns in real time. Frames:
+the fixed frame ``world`` (a mobile base's world, an arm's base frame); a mobile base's
+``base_link`` and its sensor's ``laser``, an arm's link frames, published as
+``foxglove.FrameTransforms``.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,12 +30,16 @@ import orjson
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
+from nfdrive.io import foxglove_schemas
 from nfdrive.io import json_schema as js
 from nfdrive.io.json_schema import JsonSchema
 
 __all__ = [
+    "BASE_FRAME",
     "EVENT_SCHEMA",
     "EVENT_TOPIC",
+    "LASER_FRAME",
+    "LOG_TOPIC",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
     "WORLD_FRAME",
@@ -38,6 +48,7 @@ __all__ = [
     "EventRecord",
     "JsonSchema",
     "Lifecycle",
+    "LogLevel",
     "Message",
     "as_float",
     "as_floats",
@@ -45,16 +56,22 @@ __all__ = [
     "decode_event",
     "encode",
     "event_message",
+    "log_message",
 ]
 
-#: MCAP message encoding of every channel.
+#: MCAP message encoding of nfdrive's own channels.
 MESSAGE_ENCODING = "json"
-#: MCAP schema encoding of every schema.
+#: MCAP schema encoding of nfdrive's own schemas.
 SCHEMA_ENCODING = "jsonschema"
-#: The one coordinate frame nfdrive publishes in.
+#: The fixed frame (a mobile base's world, an arm's base frame).
 WORLD_FRAME = "world"
+#: A mobile base's body frame, and its range sensor's frame on it.
+BASE_FRAME = "base_link"
+LASER_FRAME = "laser"
 #: Where events go in every log (and ``event`` on Zenoh).
 EVENT_TOPIC = "/nfdrive/event"
+#: Events again as ``foxglove.Log`` with a level, for Foxglove's Log panel.
+LOG_TOPIC = "/nfdrive/log"
 
 Message = dict[str, Any]
 
@@ -82,16 +99,50 @@ class ClockKind(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class ChannelSpec:
-    """One channel: its topic (a member of its kind's topic enum), the name of its schema and
-    the JSON Schema itself."""
+    """One channel: its topic (a member of its kind's topic enum), the name of its schema and,
+    for nfdrive's own JSON channels, the JSON Schema itself; ``schema`` None is a Foxglove
+    well-known type, protobuf in its official schema (:func:`foxglove`)."""
 
     topic: StrEnum
     schema_name: str
-    schema: JsonSchema
+    schema: JsonSchema | None
+
+    @classmethod
+    def foxglove(cls, topic: StrEnum, schema_name: str) -> ChannelSpec:
+        """A channel of Foxglove's well-known type ``schema_name`` (``foxglove.LaserScan``...)."""
+        foxglove_schemas.official_schema(schema_name)  # KeyError now if there is none
+        return cls(topic, schema_name, None)
+
+    @property
+    def message_encoding(self) -> str:
+        """MCAP message encoding: ``protobuf`` or ``json``."""
+        return foxglove_schemas.PROTOBUF if self.schema is None else MESSAGE_ENCODING
+
+    @property
+    def schema_encoding(self) -> str:
+        """MCAP schema encoding: ``protobuf`` or ``jsonschema``."""
+        return foxglove_schemas.PROTOBUF if self.schema is None else SCHEMA_ENCODING
 
     def schema_bytes(self) -> bytes:
         """The schema as the bytes stored in an MCAP Schema record."""
+        if self.schema is None:
+            return foxglove_schemas.official_schema(self.schema_name)
         return orjson.dumps(self.schema)
+
+    def encode(self, message: Message) -> bytes:
+        """The bytes of a message on this channel."""
+        if self.schema is None:
+            return foxglove_schemas.encode(self.schema_name, message)
+        return encode(message)
+
+    def decode(self, data: bytes) -> Message:
+        """A message dict back from its bytes; LogError if they are not one."""
+        if self.schema is None:
+            try:
+                return foxglove_schemas.decode(self.schema_name, data)
+            except ValueError as exc:
+                raise LogError(str(exc)) from None
+        return decode(data)
 
 
 # --- encoding -------------------------------------------------------------------------------
@@ -152,6 +203,49 @@ def decode_event(message: Mapping[str, Any]) -> EventRecord:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid nfdrive.Event message: {exc!r}") from None
+
+
+class LogLevel(enum.IntEnum):
+    """``foxglove.Log.Level``."""
+
+    INFO = 2
+    WARNING = 3
+    ERROR = 4
+
+
+#: Event kinds that are more than news: the robot stopped for a reason (ERROR), or something was
+#: refused, lost or had to be retried (WARNING). Every other kind is INFO.
+EVENT_LEVELS: dict[str, LogLevel] = {
+    "estop": LogLevel.ERROR,
+    "fault": LogLevel.ERROR,
+    "collided": LogLevel.ERROR,
+    "log_failed": LogLevel.ERROR,
+    "reset_failed": LogLevel.ERROR,
+    "refused": LogLevel.WARNING,
+    "collapsed": LogLevel.WARNING,
+    "log_dropped": LogLevel.WARNING,
+    "driver_warning": LogLevel.WARNING,
+    "driver_restarted": LogLevel.WARNING,
+    "blocked": LogLevel.WARNING,
+    "no_solution": LogLevel.WARNING,
+    "unreachable": LogLevel.WARNING,
+    "goal_in_obstacle": LogLevel.WARNING,
+}
+
+
+def log_message(event: EventRecord, name: str) -> Message:
+    """``foxglove.Log`` of an event: ``kind: detail`` at the kind's level, from ``name`` (the
+    robot id)."""
+    kind = str(event.kind)
+    sec, nsec = divmod(max(event.stamp_ns, 0), 1_000_000_000)
+    return {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "level": int(EVENT_LEVELS.get(kind, LogLevel.INFO)),
+        "message": f"{kind}: {event.detail}" if event.detail else kind,
+        "name": name,
+        "file": "",
+        "line": 0,
+    }
 
 
 EVENT_SCHEMA: JsonSchema = js.titled(

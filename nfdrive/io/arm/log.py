@@ -1,6 +1,7 @@
 """An arm run's log, both ways: what the recorder writes (run header and scene once, then links,
-flange, joints, state and field every tick) and what reading it gives back
-(:class:`ArmLogData`: arrays over its ticks, each tick also as its record)."""
+flange, frames, joints, state, the sphere field on a sphere around the flange, and the field
+every tick) and what reading it gives back (:class:`ArmLogData`: arrays over its ticks, each tick
+also as its record)."""
 
 from __future__ import annotations
 
@@ -23,13 +24,19 @@ from nfdrive.io.arm.records import (
     flange_message,
     joints_message,
     links_message,
+    tf_message,
 )
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
+from nfdrive.io.foxglove import pose, ring_cloud, ring_points
 from nfdrive.io.health import LoopHealth, health_columns
 from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
-from nfdrive.io.messages import Message
+from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = ["ArmLayout", "ArmLogData"]
+
+#: Radius of the sphere around the flange that shows the sphere field (activation and stimulus),
+#: one point per neuron at its movement direction, m.
+FIELD_SPHERE_M = 0.15
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -106,6 +113,11 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
     stamp_topics = (ArmTopic.LINKS.value, ArmTopic.FLANGE.value)
     required = (*tick_topics, *stamp_topics)
 
+    def __init__(self, header: ArmRunHeader) -> None:
+        super().__init__(header)
+        codebook = np.asarray(header.codebook, dtype=np.float64)
+        self._sphere = ring_points(FIELD_SPHERE_M * codebook)
+
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and the static scene (obstacles, goal)."""
         header = self.header
@@ -115,12 +127,23 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
         ]
 
     def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message]]:
-        """Links, flange, joints, state, field (last, as in every layout)."""
+        """Links, flange, frames, joints, state, the field's sphere, the field (last, as in
+        every layout)."""
+        sphere = ring_cloud(
+            record.stamp_ns,
+            WORLD_FRAME,
+            pose(record.points_m[-1]),
+            self._sphere,
+            record.activation,
+            record.stimulus,
+        )
         return [
             (ArmTopic.LINKS, links_message(record, self.header.model)),
             (ArmTopic.FLANGE, flange_message(record)),
+            (ArmTopic.TF, tf_message(record)),
             (ArmTopic.JOINTS, joints_message(record)),
             (ArmTopic.STATE, arm_state_message(record)),
+            (ArmTopic.SPHERE, sphere),
             (ArmTopic.FIELD, arm_field_message(record)),
         ]
 

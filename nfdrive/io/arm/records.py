@@ -43,6 +43,7 @@ from nfdrive.io.foxglove import (
     contiguous,
     delete_all,
     entity,
+    frame_transform,
     line,
     orientation,
     pose,
@@ -71,6 +72,7 @@ __all__ = [
     "links_message",
     "live_state_message",
     "status_message",
+    "tf_message",
 ]
 
 #: Joint names in ``nfdrive.JointState``, base to flange.
@@ -252,6 +254,24 @@ def flange_message(tick: ArmTickRecord) -> Message:
         "frame_id": WORLD_FRAME,
         "pose": pose(tick.points_m[-1], orientation(tick.flange_rotation)),
     }
+
+
+#: The frames of the arm's joints, base to flange, as ``/nfdrive/arm/tf`` names them.
+JOINT_FRAMES = ("shoulder", "elbow", "wrist", "flange")
+
+
+def tf_message(tick: ArmTickRecord) -> Message:
+    """``foxglove.FrameTransforms``: each joint's frame in ``world`` (the base frame). The record
+    carries the joints' positions and the flange's orientation: shoulder, elbow and wrist frames
+    are placed at their joints, world-aligned; the flange frame is placed and turned."""
+    stamp, points = tick.stamp_ns, tick.points_m
+    frames = [
+        frame_transform(stamp, WORLD_FRAME, name, points[index + 1])
+        for index, name in enumerate(JOINT_FRAMES[:-1])
+    ]
+    turn = orientation(tick.flange_rotation)
+    frames.append(frame_transform(stamp, WORLD_FRAME, JOINT_FRAMES[-1], points[-1], turn))
+    return {"transforms": frames}
 
 
 def joints_message(tick: ArmTickRecord) -> Message:

@@ -1,10 +1,12 @@
 """The channel table of an arm run's MCAP log, with its JSON Schemas.
 
-Conventions as for the mobile base (:mod:`nfdrive.io.messages`: JSON messages, hand-written JSON
-Schemas, one fixed frame ``world``, here the arm's base frame). The ``foxglove.*`` channels show
-the arm in Foxglove's 3D panel: ``/nfdrive/arm/scene`` (obstacles and goal, once) and
-``/nfdrive/arm/links`` (the links, every tick, replacing the entity ``arm``); the ``nfdrive.*``
-channels carry what the analysis reads back.
+Conventions as for the mobile base (:mod:`nfdrive.io.messages`: ``foxglove.*`` channels protobuf
+in Foxglove's official schemas, nfdrive's own JSON with our JSON Schemas; the fixed frame
+``world`` is the arm's base frame). The ``foxglove.*`` channels show the arm in Foxglove's 3D
+panel: ``/nfdrive/arm/scene`` (obstacles and goal, once), ``/nfdrive/arm/links`` (the links,
+every tick, replacing the entity ``arm``), ``/nfdrive/arm/tf`` (the joints' frames),
+``/nfdrive/arm/field/sphere`` (the sphere field's activation and stimulus on a sphere
+around the flange); the ``nfdrive.*`` channels carry what the analysis reads back.
 """
 
 from __future__ import annotations
@@ -12,21 +14,14 @@ from __future__ import annotations
 from enum import StrEnum
 
 from nfdrive.io import json_schema as js
-from nfdrive.io.foxglove import (
-    CUBE_PRIMITIVE_SCHEMA,
-    POSE_IN_FRAME_SCHEMA,
-    scene_update_schema,
-    time_schema,
-)
 from nfdrive.io.health import HEALTH_PROPERTIES
-from nfdrive.io.json_schema import JsonSchema
-from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, ChannelSpec, ClockKind
+from nfdrive.io.json_schema import JsonSchema, time_schema
+from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, LOG_TOPIC, ChannelSpec, ClockKind
 
 __all__ = [
     "ARM_CHANNELS",
     "ARM_FIELD_SCHEMA",
     "ARM_RUN_HEADER_SCHEMA",
-    "ARM_SCENE_UPDATE_SCHEMA",
     "ARM_STATE_SCHEMA",
     "JOINT_STATE_SCHEMA",
     "ArmLogMode",
@@ -41,10 +36,13 @@ class ArmTopic(StrEnum):
     SCENE = "/nfdrive/arm/scene"
     LINKS = "/nfdrive/arm/links"
     FLANGE = "/nfdrive/arm/flange"
+    TF = "/nfdrive/arm/tf"
     JOINTS = "/nfdrive/arm/joints"
     STATE = "/nfdrive/arm/state"
+    SPHERE = "/nfdrive/arm/field/sphere"
     FIELD = "/nfdrive/arm/field"
     EVENT = EVENT_TOPIC
+    LOG = LOG_TOPIC
 
 
 class ArmLogMode(StrEnum):
@@ -79,9 +77,6 @@ def _nullable_numbers(description: str) -> JsonSchema:
 def _rows(description: str) -> JsonSchema:
     return js.array(_NUMBERS, description)
 
-
-#: SceneUpdate with cubes specified in full: boxes are drawn as cubes.
-ARM_SCENE_UPDATE_SCHEMA: JsonSchema = scene_update_schema(CUBE_PRIMITIVE_SCHEMA)
 
 JOINT_STATE_SCHEMA: JsonSchema = js.titled(
     js.obj(
@@ -198,11 +193,14 @@ ARM_RUN_HEADER_SCHEMA: JsonSchema = js.titled(
 #: Every channel of an arm log, in registration order.
 ARM_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(ArmTopic.RUN, "nfdrive.ArmRunHeader", ARM_RUN_HEADER_SCHEMA),
-    ChannelSpec(ArmTopic.SCENE, "foxglove.SceneUpdate", ARM_SCENE_UPDATE_SCHEMA),
-    ChannelSpec(ArmTopic.LINKS, "foxglove.SceneUpdate", ARM_SCENE_UPDATE_SCHEMA),
-    ChannelSpec(ArmTopic.FLANGE, "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA),
+    ChannelSpec.foxglove(ArmTopic.SCENE, "foxglove.SceneUpdate"),
+    ChannelSpec.foxglove(ArmTopic.LINKS, "foxglove.SceneUpdate"),
+    ChannelSpec.foxglove(ArmTopic.FLANGE, "foxglove.PoseInFrame"),
+    ChannelSpec.foxglove(ArmTopic.TF, "foxglove.FrameTransforms"),
     ChannelSpec(ArmTopic.JOINTS, "nfdrive.JointState", JOINT_STATE_SCHEMA),
     ChannelSpec(ArmTopic.STATE, "nfdrive.ArmState", ARM_STATE_SCHEMA),
+    ChannelSpec.foxglove(ArmTopic.SPHERE, "foxglove.PointCloud"),
     ChannelSpec(ArmTopic.FIELD, "nfdrive.ArmField", ARM_FIELD_SCHEMA),
     ChannelSpec(ArmTopic.EVENT, "nfdrive.Event", EVENT_SCHEMA),
+    ChannelSpec.foxglove(ArmTopic.LOG, "foxglove.Log"),
 )

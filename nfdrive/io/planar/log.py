@@ -1,6 +1,12 @@
 """A mobile base's log, both ways: what the recorder writes (run header and arena scene once,
-then pose, scan, state and field every tick) and what reading it gives back
-(:class:`LogData`: arrays over its ticks)."""
+then scan, frames, pose, state and the field's two rings every tick) and what reading it gives
+back (:class:`LogData`: arrays over its ticks).
+
+The field is written as a ring around the robot (``foxglove.PointCloud``, one point per neuron
+at its preferred direction, world-aligned, ``RING_GAP_M`` outside the robot's disk) carrying
+each neuron's activation and stimulus as float64 fields: Foxglove colours the ring by either,
+and the log's activation and stimulus are read back from it exactly.
+"""
 
 from __future__ import annotations
 
@@ -11,25 +17,30 @@ import numpy as np
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.foxglove import stamp_of
+from nfdrive.io.foxglove import planar_pose, ring_cloud, ring_points, ring_values, stamp_of
 from nfdrive.io.health import decode_health, health_columns
 from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
-from nfdrive.io.messages import Message
+from nfdrive.io.messages import WORLD_FRAME, Message
 from nfdrive.io.planar.records import (
     RunHeader,
     TickRecord,
     beams_evenly_spaced,
     decode_run_header,
-    field_message,
     pose_message,
     run_header_message,
     scan_message,
     scene_message,
     state_message,
+    tf_message,
 )
 from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
 
 __all__ = ["LogData", "PlanarLayout", "ScanData"]
+
+#: How far outside the robot's disk the field's ring lies, m.
+RING_GAP_M = 0.15
+#: Height of the ring above the floor, m (above the scan's plane, so both show).
+RING_HEIGHT_M = 0.05
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -73,21 +84,24 @@ class LogData(RunLog[RunHeader]):
 
 
 class PlanarLayout(LogLayout[RunHeader, TickRecord]):
-    """The mobile base: run header and arena scene, then scan, pose, state and field."""
+    """The mobile base: run header and arena scene, then scan, frames, pose, state and the
+    field's rings."""
 
     channels = CHANNELS
     record_type = TickRecord
     log_type = LogData
     run_topic = Topic.RUN.value
     header_name = "nfdrive run header"
-    tick_topics = (Topic.STATE.value, Topic.FIELD.value)
-    stamp_topics = (Topic.SCAN.value,)
-    required = (Topic.STATE.value, Topic.FIELD.value)
+    tick_topics = (Topic.STATE.value,)
+    # Foxglove's messages carry no tick: they are matched by (log time, sequence).
+    stamp_topics = (Topic.SCAN.value, Topic.RING.value)
+    required = (Topic.STATE.value, Topic.RING.value)
 
     def __init__(self, header: RunHeader) -> None:
         super().__init__(header)
         self._last_angles: FloatArray | None = None
         self._last_angles_even = True
+        self._ring = _ring(header, RING_GAP_M)
 
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and arena scene."""
@@ -98,18 +112,24 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         ]
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Message]]:
-        """Scan, pose, state, field (last: see :mod:`nfdrive.io.layouts`)."""
+        """Scan, frames, pose, state, the field's ring (last: see :mod:`nfdrive.io.layouts`)."""
         angles = record.scan.angles_rad
         # Drivers usually hand the same angles every tick: check the spacing only when they change.
         last = self._last_angles
         if angles is not last and (last is None or not np.array_equal(angles, last)):
             self._last_angles_even = beams_evenly_spaced(angles)
         self._last_angles = angles
+        stamp, pose = record.stamp_ns, record.pose
+        centre = planar_pose(pose.x_m, pose.y_m, 0.0, RING_HEIGHT_M)
+        ring = ring_cloud(
+            stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
+        )
         return [
             (Topic.SCAN, scan_message(record)),
+            (Topic.TF, tf_message(record)),
             (Topic.POSE, pose_message(record)),
             (Topic.STATE, state_message(record, beams_even=self._last_angles_even)),
-            (Topic.FIELD, field_message(record)),
+            (Topic.RING, ring),
         ]
 
     decode_header = staticmethod(decode_run_header)
@@ -119,7 +139,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         """The columns of the state and field messages, and the scans."""
         path, header, ticks = parts.path, parts.header, parts.ticks
         done = [tick[Topic.STATE] for tick in ticks]
-        fields = [tick[Topic.FIELD] for tick in ticks]
+        rings = [ring_values(tick[Topic.RING]) for tick in ticks]
         width = len(header.directions_rad)
         try:
             return LogData(
@@ -144,12 +164,21 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
                 distance_to_goal_m=_column(done, "distance_to_goal_m"),
                 min_range_m=_column(done, "min_range_m"),
                 **health_columns(decode_health(state) for state in done),
-                activation=_matrix([f["activation"] for f in fields], width, path, "activation"),
-                stimulus=_matrix([f["stimulus"] for f in fields], width, path, "stimulus"),
+                activation=_matrix([a for a, _ in rings], width, path, "activation"),
+                stimulus=_matrix([s for _, s in rings], width, path, "stimulus"),
                 scans=_scans([tick.get(Topic.SCAN) for tick in ticks], done),
             )
         except (KeyError, TypeError, ValueError) as exc:
-            raise LogError(f"{path!r}: invalid nfdrive.State/Field message: {exc!r}") from None
+            raise LogError(f"{path!r}: invalid nfdrive.State or field ring: {exc!r}") from None
+
+
+def _ring(header: RunHeader, gap_m: float) -> Any:
+    radius = header.robot_radius_m + gap_m
+    directions = header.directions_rad
+    zeros = np.zeros_like(directions)
+    return ring_points(
+        np.column_stack([radius * np.cos(directions), radius * np.sin(directions), zeros])
+    )
 
 
 def _column(states: list[Message], *keys: str) -> FloatArray:

@@ -4,13 +4,17 @@ Zenoh's).
 Records are immutable values of plain numbers and numpy arrays; the loop passes arrays it will
 not modify afterwards, so a record can be encoded later on another thread without a copy.
 
-Decoding maps a ``null`` range back to ``inf`` (no hit; a ``nan`` range also reads back as
-``inf``), a ``null`` in the field arrays to ``nan``, ``selected_rad: null`` to ``None``
-(collapsed field).
+Every message's time is the tick's stamp on the loop's clock (Unix time in real time): the scan
+too, stamped when the loop read it (a driver's own scan stamp is on the monotonic clock).
+
+Decoding maps a ``null`` range (Zenoh's JSON scan) back to ``inf`` (no hit; a ``nan`` range also
+reads back as ``inf``; the log's protobuf scan keeps ``inf`` as it is), a ``null`` in the field
+arrays to ``nan``, ``selected_rad: null`` to ``None`` (collapsed field).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +32,7 @@ from nfdrive.io.foxglove import (
     contiguous,
     delete_all,
     entity,
+    frame_transform,
     line,
     planar_pose,
     stamp_of,
@@ -35,7 +40,15 @@ from nfdrive.io.foxglove import (
     yaw_of,
 )
 from nfdrive.io.health import LoopHealth, decode_health, health_message
-from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
+from nfdrive.io.messages import (
+    BASE_FRAME,
+    LASER_FRAME,
+    WORLD_FRAME,
+    ClockKind,
+    Message,
+    as_float,
+    as_floats,
+)
 from nfdrive.io.planar.schemas import Mode
 
 __all__ = [
@@ -52,6 +65,7 @@ __all__ = [
     "scan_message",
     "scene_message",
     "state_message",
+    "tf_message",
 ]
 
 #: Tolerance (rad) under which beam angles count as evenly spaced, as Foxglove assumes.
@@ -121,25 +135,39 @@ def pose_message(tick: TickRecord) -> Message:
 
 
 def scan_message(tick: TickRecord) -> Message:
-    """``foxglove.LaserScan`` with the robot pose as origin (frame ``world``, no TF needed).
+    """``foxglove.LaserScan`` in the sensor's frame ``laser``, at the tick's stamp.
 
     start/end angle are the first and last beam angles relative to the heading; Foxglove assumes
-    the beams evenly spaced between them (see ``beams_evenly_spaced``). Beams without a hit
-    (``inf``) become ``null``: Foxglove reads that as 0 and draws it at the sensor origin, under
-    the robot, instead of a false ring of points at ``range_max + 1``.
+    the beams evenly spaced between them (see ``beams_evenly_spaced``). Beams without a hit stay
+    ``inf`` (protobuf carries it; Foxglove draws no point for it); Zenoh's JSON says ``null``.
     """
     scan = tick.scan
     angles = scan.angles_rad
     count = len(angles)
-    pose = tick.pose
     return {
-        "timestamp": time_of(scan.stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
+        "timestamp": time_of(tick.stamp_ns),
+        "frame_id": LASER_FRAME,
+        "pose": planar_pose(0.0, 0.0, 0.0),
         "start_angle": float(angles[0]) if count else 0.0,
         "end_angle": float(angles[-1]) if count else 0.0,
         "ranges": contiguous(scan.ranges_m),
         "intensities": [],
+    }
+
+
+def tf_message(tick: TickRecord) -> Message:
+    """``foxglove.FrameTransforms``: ``base_link`` in ``world`` (the robot's pose) and ``laser``
+    on ``base_link`` (the sensor at the robot's centre, as the scan's angles are taken)."""
+    pose = tick.pose
+    half = 0.5 * pose.yaw_rad
+    turn = {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)}
+    return {
+        "transforms": [
+            frame_transform(
+                tick.stamp_ns, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn
+            ),
+            frame_transform(tick.stamp_ns, BASE_FRAME, LASER_FRAME, (0.0, 0.0, 0.0)),
+        ]
     }
 
 

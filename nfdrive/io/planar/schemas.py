@@ -1,8 +1,10 @@
-"""The channel table of a mobile base's MCAP log (and its Zenoh keys) with their JSON Schemas.
+"""The channel table of a mobile base's MCAP log (and of the live view), with the JSON Schemas
+of nfdrive's own messages.
 
-Conventions in :mod:`nfdrive.io.messages`; the ``foxglove.*`` schemas are Foxglove's
-(:mod:`nfdrive.io.foxglove`), the ``nfdrive.*`` ones our own. A scan carries the robot pose as
-its origin, so no transform tree is needed.
+Conventions in :mod:`nfdrive.io.messages`; the ``foxglove.*`` channels are protobuf in
+Foxglove's official schemas (:mod:`nfdrive.io.foxglove_schemas`), the ``nfdrive.*`` ones JSON in
+our own. Frames: ``/nfdrive/tf`` places ``base_link`` in ``world`` and ``laser`` on
+``base_link`` every tick; the scan is in ``laser``; the field's ring is centred on the robot.
 """
 
 from __future__ import annotations
@@ -10,12 +12,11 @@ from __future__ import annotations
 from enum import StrEnum
 
 from nfdrive.io import json_schema as js
-from nfdrive.io.foxglove import LASER_SCAN_SCHEMA, POSE_IN_FRAME_SCHEMA, SCENE_UPDATE_SCHEMA
 from nfdrive.io.health import HEALTH_PROPERTIES
 from nfdrive.io.json_schema import JsonSchema
-from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, ChannelSpec, ClockKind
+from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, LOG_TOPIC, ChannelSpec, ClockKind
 
-__all__ = ["CHANNELS", "FIELD_SCHEMA", "RUN_HEADER_SCHEMA", "STATE_SCHEMA", "Mode", "Topic"]
+__all__ = ["CHANNELS", "RUN_HEADER_SCHEMA", "STATE_SCHEMA", "Mode", "Topic"]
 
 
 class Mode(StrEnum):
@@ -40,12 +41,11 @@ class Topic(StrEnum):
     SCENE = "/nfdrive/scene"
     POSE = "/nfdrive/pose"
     SCAN = "/nfdrive/scan"
+    TF = "/nfdrive/tf"
     STATE = "/nfdrive/state"
-    FIELD = "/nfdrive/field"
+    RING = "/nfdrive/field/ring"
     EVENT = EVENT_TOPIC
-
-
-_NULLABLE_NUMBER: JsonSchema = {"type": ["number", "null"]}
+    LOG = LOG_TOPIC
 
 
 def _xy_yaw(description: str) -> JsonSchema:
@@ -118,20 +118,6 @@ STATE_SCHEMA: JsonSchema = js.titled(
     "nfdrive.State",
 )
 
-FIELD_SCHEMA: JsonSchema = js.titled(
-    js.obj(
-        None,
-        "The neural field of one tick; directions are in the RunHeader",
-        {
-            "tick": js.integer("Tick counter from 0", 0),
-            "stamp_ns": js.STAMP_NS,
-            "activation": js.array(_NULLABLE_NUMBER, "Field activation per direction"),
-            "stimulus": js.array(_NULLABLE_NUMBER, "Input stimulus per direction"),
-        },
-    ),
-    "nfdrive.Field",
-)
-
 _XY_LIST: JsonSchema = {"type": "array", "items": {"type": "number"}}
 
 RUN_HEADER_SCHEMA: JsonSchema = js.titled(
@@ -171,10 +157,12 @@ RUN_HEADER_SCHEMA: JsonSchema = js.titled(
 #: Every channel, in registration order.
 CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(Topic.RUN, "nfdrive.RunHeader", RUN_HEADER_SCHEMA),
-    ChannelSpec(Topic.SCENE, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
-    ChannelSpec(Topic.POSE, "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA),
-    ChannelSpec(Topic.SCAN, "foxglove.LaserScan", LASER_SCAN_SCHEMA),
+    ChannelSpec.foxglove(Topic.SCENE, "foxglove.SceneUpdate"),
+    ChannelSpec.foxglove(Topic.POSE, "foxglove.PoseInFrame"),
+    ChannelSpec.foxglove(Topic.SCAN, "foxglove.LaserScan"),
+    ChannelSpec.foxglove(Topic.TF, "foxglove.FrameTransforms"),
     ChannelSpec(Topic.STATE, "nfdrive.State", STATE_SCHEMA),
-    ChannelSpec(Topic.FIELD, "nfdrive.Field", FIELD_SCHEMA),
+    ChannelSpec.foxglove(Topic.RING, "foxglove.PointCloud"),
     ChannelSpec(Topic.EVENT, "nfdrive.Event", EVENT_SCHEMA),
+    ChannelSpec.foxglove(Topic.LOG, "foxglove.Log"),
 )

@@ -1,0 +1,151 @@
+"""Foxglove's official schemas, as the pinned ``foxglove-sdk`` package ships them, and the
+protobuf encoding of our message dicts in them.
+
+Every ``foxglove.*`` channel of a log (and of the live view) is protobuf
+(``message_encoding="protobuf"``, ``schema_encoding="protobuf"``) with the schema record being
+the ``FileDescriptorSet`` that ``foxglove.messages.<Name>.get_schema()`` returns: the official
+schema itself, never a copy edited here. Protobuf carries ``inf`` and ``nan``, so a beam without a
+hit stays ``inf`` (Foxglove draws no point for it), which JSON could not say.
+
+Messages are built as plain dicts (the field names of the schemas; times as ``{"sec", "nsec"}``,
+the shape of Foxglove's JSON schemas) and encoded here; :func:`decode` gives the same dict back,
+so a reader needs no protobuf types. Encoding goes through foxglove-sdk's
+message types, decoding through the ``protobuf`` package with the same descriptors.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from typing import Any, Final
+
+import foxglove.messages as _fox
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.descriptor import Descriptor
+from google.protobuf.message import DecodeError
+from google.protobuf.message import Message as PbMessage
+
+__all__ = [
+    "FOXGLOVE_SDK_VERSION",
+    "PROTOBUF",
+    "decode",
+    "encode",
+    "message_class",
+    "official_schema",
+]
+
+#: The foxglove-sdk release the schemas come from (pinned in pyproject.toml).
+FOXGLOVE_SDK_VERSION: Final = "0.30.3"
+#: Message and schema encoding of every ``foxglove.*`` channel.
+PROTOBUF: Final = "protobuf"
+
+_TIME_TYPES = frozenset({"google.protobuf.Timestamp", "google.protobuf.Duration"})
+_POOL = descriptor_pool.DescriptorPool()
+_ADDED: set[str] = set()
+
+
+def official_schema(name: str) -> bytes:
+    """The serialized ``FileDescriptorSet`` of ``foxglove.<Name>`` from foxglove-sdk; KeyError if
+    the package has no such schema."""
+    prefix, _, short = name.partition(".")
+    kind = getattr(_fox, short, None) if prefix == "foxglove" else None
+    if kind is None or not hasattr(kind, "get_schema"):
+        raise KeyError(f"foxglove-sdk has no schema {name!r}")
+    data: bytes = kind.get_schema().data
+    return data
+
+
+@functools.cache
+def message_class(name: str) -> type[PbMessage]:
+    """The protobuf message class of ``foxglove.<Name>``, built from the official schema."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(official_schema(name))
+    for file in files.file:
+        if file.name not in _ADDED:
+            _ADDED.add(file.name)
+            _POOL.Add(file)
+    cls: type[PbMessage] = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(name))
+    return cls
+
+
+#: The SDK's enum of each enum field (protobuf full name -> class).
+_ENUMS: dict[str, Any] = {
+    "foxglove.LinePrimitive.Type": _fox.LinePrimitiveLineType,
+    "foxglove.PackedElementField.NumericType": _fox.PackedElementFieldNumericType,
+    "foxglove.SceneEntityDeletion.Type": _fox.SceneEntityDeletionType,
+    "foxglove.Log.Level": _fox.LogLevel,
+}
+
+
+def _sdk_enum(full_name: str) -> dict[int, Any]:
+    members = (getattr(_ENUMS[full_name], name) for name in dir(_ENUMS[full_name]))
+    return {int(m.value): m for m in members if isinstance(m, _ENUMS[full_name])}
+
+
+@functools.cache
+def _plan(name: str) -> tuple[Any, dict[str, tuple[str, Any, bool]]]:
+    """The SDK class of ``name`` and, per field: how to build it, with what, repeated or not."""
+    fields: dict[str, tuple[str, Any, bool]] = {}
+    for field in message_class(name).DESCRIPTOR.fields:
+        sub = field.message_type
+        if sub is not None and sub.full_name in _TIME_TYPES:
+            kind = _fox.Timestamp if sub.full_name.endswith("Timestamp") else _fox.Duration
+            fields[field.name] = ("time", kind, field.is_repeated)
+        elif sub is not None:
+            fields[field.name] = ("message", sub.full_name, field.is_repeated)
+        elif field.enum_type is not None:
+            fields[field.name] = ("enum", _sdk_enum(field.enum_type.full_name), field.is_repeated)
+        else:
+            fields[field.name] = ("scalar", None, field.is_repeated)
+    return getattr(_fox, name.partition(".")[2]), fields
+
+
+def _build(name: str, data: Mapping[str, Any]) -> Any:
+    cls, plan = _plan(name)
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        kind, how, repeated = plan[key]
+        if kind == "scalar":
+            kwargs[key] = value.tolist() if isinstance(value, np.ndarray) else value
+        elif kind == "message":
+            kwargs[key] = [_build(how, v) for v in value] if repeated else _build(how, value)
+        elif kind == "time":
+            kwargs[key] = how(int(value["sec"]), int(value["nsec"]))
+        else:
+            kwargs[key] = how[int(value)]
+    return cls(**kwargs)
+
+
+def encode(name: str, data: Mapping[str, Any]) -> bytes:
+    """``data`` (a dict in the fields of ``foxglove.<Name>``) as protobuf bytes, through
+    foxglove-sdk's own types (several times faster than filling protobuf messages in Python).
+    KeyError for a field the schema does not have, TypeError/ValueError for a wrong value."""
+    out: bytes = _build(name, data).encode()
+    return out
+
+
+def _to_dict(message: PbMessage, descriptor: Descriptor) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for field in descriptor.fields:
+        value = getattr(message, field.name)
+        sub = field.message_type
+        if sub is None:
+            out[field.name] = list(value) if field.is_repeated else value
+        elif sub.full_name in _TIME_TYPES:
+            out[field.name] = {"sec": value.seconds, "nsec": value.nanos}
+        elif field.is_repeated:
+            out[field.name] = [_to_dict(item, sub) for item in value]
+        else:
+            out[field.name] = _to_dict(value, sub)
+    return out
+
+
+def decode(name: str, data: bytes) -> dict[str, Any]:
+    """The dict of a ``foxglove.<Name>`` message (every field, defaults included); ValueError if
+    the bytes are not one."""
+    cls = message_class(name)
+    try:
+        message = cls.FromString(data)
+    except DecodeError as exc:
+        raise ValueError(f"not a {name} message: {exc}") from None
+    return _to_dict(message, cls.DESCRIPTOR)
