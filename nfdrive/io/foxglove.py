@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from nfdrive.interfaces import FloatArray
+from nfdrive.io.foxglove_schemas import constant
 from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = [
@@ -27,7 +28,9 @@ __all__ = [
     "LINE_LOOP",
     "LINE_STRIP",
     "OBSTACLE_COLOR",
+    "ORIGIN_POSE",
     "RING_DTYPE",
+    "ZERO_VECTOR",
     "capsule",
     "contiguous",
     "delete_all",
@@ -61,7 +64,12 @@ LINE_LIST = 2
 #: Colours of the scenes: obstacles, and the goal drawn as a translucent sphere.
 OBSTACLE_COLOR: Message = {"r": 0.45, "g": 0.45, "b": 0.5, "a": 1.0}
 GOAL_COLOR: Message = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 0.5}
-_IDENTITY: Message = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_IDENTITY: Message = constant({"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0})
+#: The pose of a frame's origin, and a zero translation.
+ORIGIN_POSE: Message = constant(
+    {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": dict(_IDENTITY)}
+)
+ZERO_VECTOR: Message = constant({"x": 0.0, "y": 0.0, "z": 0.0})
 
 
 def time_of(stamp_ns: int) -> dict[str, int]:
@@ -256,7 +264,7 @@ def frame_transform(
         "timestamp": time_of(stamp_ns),
         "parent_frame_id": parent,
         "child_frame_id": child,
-        "translation": {"x": x, "y": y, "z": z},
+        "translation": ZERO_VECTOR if x == y == z == 0.0 else {"x": x, "y": y, "z": z},
         "rotation": rotation or _IDENTITY,
     }
 
@@ -281,9 +289,16 @@ def ring_points(points_m: FloatArray) -> np.ndarray[Any, np.dtype[np.void]]:
     return out
 
 
-_RING_FIELDS: list[Message] = [
-    {"name": name, "offset": RING_DTYPE.fields[name][1], "type": _FLOAT32} for name in "xyz"
-] + [{"name": name, "offset": RING_DTYPE.fields[name][1], "type": _FLOAT64} for name in RING_VALUES]
+def _ring_field(name: str, kind: int) -> Message:
+    fields = RING_DTYPE.fields
+    assert fields is not None  # a structured dtype
+    return {"name": name, "offset": fields[name][1], "type": kind}
+
+
+_RING_FIELDS: list[Message] = constant(
+    [_ring_field(name, _FLOAT32) for name in "xyz"]
+    + [_ring_field(name, _FLOAT64) for name in RING_VALUES]
+)
 
 
 def ring_cloud(

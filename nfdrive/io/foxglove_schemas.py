@@ -29,6 +29,7 @@ from google.protobuf.message import Message as PbMessage
 __all__ = [
     "FOXGLOVE_SDK_VERSION",
     "PROTOBUF",
+    "constant",
     "decode",
     "encode",
     "message_class",
@@ -100,6 +101,34 @@ def _plan(name: str) -> tuple[Any, dict[str, tuple[str, Any, bool]]]:
     return getattr(_fox, name.partition(".")[2]), fields
 
 
+#: Parts of messages that never change (see :func:`constant`), by id, kept alive here; and what
+#: they were built into, by (id, message type).
+_CONSTANTS: dict[int, object] = {}
+_BUILT: dict[tuple[int, str], Any] = {}
+
+
+def constant(value: Any) -> Any:
+    """Mark a module-level sub-message dict (or list of them) as never changing: it is built into
+    the SDK's type once and reused (the same ``foxglove.Pose`` at the origin in every scan...).
+    Returns ``value``."""
+    _CONSTANTS[id(value)] = value
+    return value
+
+
+def _part(name: str, value: Any, repeated: bool) -> Any:
+    key = id(value)
+    if key in _CONSTANTS:
+        built = _BUILT.get((key, name))
+        if built is None:
+            built = _BUILT[(key, name)] = _part_of(name, value, repeated)
+        return built
+    return _part_of(name, value, repeated)
+
+
+def _part_of(name: str, value: Any, repeated: bool) -> Any:
+    return [_build(name, v) for v in value] if repeated else _build(name, value)
+
+
 def _build(name: str, data: Mapping[str, Any]) -> Any:
     cls, plan = _plan(name)
     kwargs: dict[str, Any] = {}
@@ -108,7 +137,7 @@ def _build(name: str, data: Mapping[str, Any]) -> Any:
         if kind == "scalar":
             kwargs[key] = value.tolist() if isinstance(value, np.ndarray) else value
         elif kind == "message":
-            kwargs[key] = [_build(how, v) for v in value] if repeated else _build(how, value)
+            kwargs[key] = _part(how, value, repeated)
         elif kind == "time":
             kwargs[key] = how(int(value["sec"]), int(value["nsec"]))
         else:

@@ -10,7 +10,9 @@ kind's :class:`RunLog`. Each kind has one (:mod:`nfdrive.io.planar.log`,
 writing lives as long as one recorder and may keep state between ticks.
 
 Reading: the messages of a tick are matched by their ``tick`` (topics in ``tick_topics``) or,
-for Foxglove's messages that carry none, by log time and sequence (``stamp_topics``); a tick is
+for Foxglove's messages that carry none, by the log time and sequence of the tick's first
+``tick_topics`` message (``stamp_topics``: one message per tick on every channel, so the
+per-channel sequences agree); a tick is
 complete when every topic of ``required`` is there (the field, written last, implies the rest in
 a cut-off log).
 """
@@ -54,9 +56,6 @@ IntArray = npt.NDArray[np.int64]
 #: ``add(topic, stamp_ns, data, sequence)``: write one message (log and publish time
 #: ``stamp_ns``) on a channel of the layout.
 AddMessage = Callable[[str, int, bytes, int], None]
-
-#: MCAP ``sequence`` is 32 bits; ticks wrap there (at 1 kHz after 49 days).
-SEQUENCE_MASK = 0xFFFF_FFFF
 
 
 class _Header(Protocol):
@@ -258,10 +257,16 @@ class LogLayout(abc.ABC, Generic[H, R]):
         events: list[EventRecord] = []
         by_tick: dict[str, dict[int, Message]] = {topic: {} for topic in cls.tick_topics}
         by_stamp: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in cls.stamp_topics}
+        first = cls.tick_topics[0]
+        # A tick's messages share log time and sequence; its first tick topic says which.
+        keys: dict[int, tuple[int, int]] = {}
         for raw in raws:
             topic = raw.topic
             if topic in by_tick:
-                by_tick[topic].setdefault(message_tick(path, raw), raw.message)
+                tick = message_tick(path, raw)
+                by_tick[topic].setdefault(tick, raw.message)
+                if topic == first:
+                    keys.setdefault(tick, (raw.log_time, raw.sequence))
             elif topic in by_stamp:
                 by_stamp[topic].setdefault((raw.log_time, raw.sequence), raw.message)
             elif topic == cls.event_topic:
@@ -271,12 +276,11 @@ class LogLayout(abc.ABC, Generic[H, R]):
         if header is None:
             why = f" ({detail})" if detail else ""
             raise LogError(f"{path!r} holds no readable {cls.header_name}{why}")
-        first = cls.tick_topics[0]
         complete: list[dict[str, Message]] = []
         try:
             for tick, state in by_tick[first].items():
                 parts = {first: state}
-                key = (int(state["stamp_ns"]), tick & SEQUENCE_MASK)
+                key = keys[tick]
                 for topic, messages in by_tick.items():
                     if tick in messages:
                         parts[topic] = messages[tick]

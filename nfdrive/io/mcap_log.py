@@ -1,16 +1,22 @@
 """Recording a run into an MCAP file, off the control thread.
 
 The loop calls ``record(tick)`` and ``event(ev)``: both only put the record on a bounded queue.
-A writer thread encodes (orjson) and writes (``mcap.writer.Writer``, zstd chunks). A full queue
-blocks the caller when ``block_when_full`` (simulation on the virtual clock: lose nothing) and
-otherwise drops the record and counts it (real time: the loop never waits for the disk).
+A writer thread encodes (protobuf for Foxglove's channels, orjson for ours) and writes. A full
+queue blocks the caller when ``block_when_full`` (simulation on the virtual clock: lose nothing)
+and otherwise drops the record and counts it (real time: the loop never waits for the disk).
+
+The MCAP writer is foxglove-sdk's (Rust: chunking, zstd/lz4 and indexes cost a few
+microseconds a message, where mcap's Python writer spent about 10 us a message plus the
+compression; see :mod:`nfdrive.io.benchmark`). It writes through :class:`_Sink`, our file
+object, which keeps the first ``OSError``: the SDK only logs a failed write, so the writer thread
+checks the sink after every message.
 
 A failure of the writer thread (disk full, removed directory, ...) is stored and raised as
 ``LogError`` on the caller's side at the next ``record``/``event``/``close``, never swallowed.
 
-Each completed chunk is written straight to the file, so a writer killed mid-run leaves every
-chunk before the last one readable: see ``nfdrive.io.mcap_read.recover_log``. ``chunk_size``
-bounds what a crash can lose.
+Each completed chunk is written straight to the file (an unbuffered file), so a writer killed
+mid-run leaves every chunk before the last one readable: see
+``nfdrive.io.mcap_read.recover_log``. ``chunk_size`` bounds what a crash can lose.
 
 What goes into the file is the kind's layout (:mod:`nfdrive.io.layouts`): a mobile base's
 (:class:`~nfdrive.io.planar.log.PlanarLayout`, ``TickRecord``) or an arm's
@@ -20,6 +26,7 @@ What goes into the file is the kind's layout (:mod:`nfdrive.io.layouts`): a mobi
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import queue
 import threading
@@ -28,11 +35,13 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import IO, Any, Final
 
-from mcap.writer import CompressionType, Writer
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from mcap.writer import CompressionType
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.io.layouts import SEQUENCE_MASK, LogLayout
+from nfdrive.io.layouts import LogLayout
 from nfdrive.io.messages import EventRecord
 
 __all__ = ["McapRecorder", "RecorderStats"]
@@ -43,6 +52,47 @@ DROPPED_EVENT_KIND = "log_dropped"
 
 class _Stop:
     """Queue sentinel: finish the file and end the writer thread."""
+
+
+class _Sink(io.RawIOBase):
+    """The file the SDK's MCAP writer writes to: the stream, keeping the first write error (the
+    SDK logs a failed write and carries on; the writer thread raises it instead)."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        super().__init__()
+        self.stream = stream
+        self.error: OSError | None = None
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, data: Any) -> int:
+        try:
+            written = self.stream.write(data)
+        except OSError as exc:
+            if self.error is None:
+                self.error = exc
+            raise
+        return len(data) if written is None else written
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return self.stream.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self.stream.tell()
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+_COMPRESSION: dict[CompressionType, MCAPCompression | None] = {
+    CompressionType.ZSTD: MCAPCompression.Zstd,
+    CompressionType.LZ4: MCAPCompression.Lz4,
+    CompressionType.NONE: None,
+}
 
 
 _STOP: Final = _Stop()
@@ -94,8 +144,7 @@ class McapRecorder:
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
 
-        zstd (level 3, as mcap writes it) compresses these logs to about 40 %; it runs without
-        the GIL, so on a second core it does not slow the loop. ``LZ4`` costs a third of it.
+        zstd compresses these logs to about 40 %; ``LZ4`` costs less and compresses less.
         """
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
@@ -115,31 +164,45 @@ class McapRecorder:
         self._last_stamp_ns = layout.start_stamp_ns
         if stream is None:
             try:
-                stream = open(self._path, "wb")  # noqa: SIM115 - owned until close()
+                # Unbuffered: what the writer hands over is in the file, a SIGKILL loses no more.
+                stream = open(self._path, "wb", buffering=0)  # noqa: SIM115 - owned until close()
             except OSError as exc:
                 raise LogError(f"cannot create log {self._path!r}: {exc.strerror}") from exc
         self._stream: IO[bytes] = stream
+        self._sink = _Sink(stream)
+        # A context of our own: the channels reach this file only (never a global sink).
+        self._context = foxglove.Context()
         try:
-            self._writer = Writer(stream, chunk_size=chunk_size, compression=compression)
-            self._writer.start(profile="", library=f"nfdrive {__version__}")
-            self._channel_ids: dict[str, int] = {}
-            # Channels sharing a schema (the arm's two SceneUpdate topics) share its record.
-            schema_ids: dict[tuple[str, bytes], int] = {}
-            for spec in self._layout.channels:
-                key = (spec.schema_name, spec.schema_bytes())
-                if key not in schema_ids:
-                    schema_ids[key] = self._writer.register_schema(
-                        key[0], spec.schema_encoding, key[1]
-                    )
-                self._channel_ids[spec.topic.value] = self._writer.register_channel(
-                    spec.topic.value, spec.message_encoding, schema_ids[key]
+            options = MCAPWriteOptions(
+                compression=_COMPRESSION[compression],
+                profile="",
+                chunk_size=chunk_size,
+                compression_threads=0,  # no thread pool of its own: this thread is the writer
+            )
+            self._writer = foxglove.open_mcap(
+                self._sink, context=self._context, writer_options=options
+            )
+            self._writer.write_metadata("nfdrive", {"version": __version__})
+            self._channels = {
+                spec.topic.value: foxglove.Channel(
+                    spec.topic.value,
+                    message_encoding=spec.message_encoding,
+                    schema=foxglove.Schema(
+                        name=spec.schema_name,
+                        encoding=spec.schema_encoding,
+                        data=spec.schema_bytes(),
+                    ),
+                    context=self._context,
                 )
+                for spec in self._layout.channels
+            }
             self._layout.write_start(self._add)
             # The first chunk holds schemas, channels and the header: flush it now so that even
             # a log cut short right after the start can be read.
-            self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
-        except (OSError, ValueError) as exc:
-            with contextlib.suppress(OSError):  # closing flushes too, and fails the same way
+            self._writer.flush()
+            self._check_sink()
+        except (OSError, ValueError, RuntimeError) as exc:
+            with contextlib.suppress(OSError):
                 stream.close()
             raise LogError(f"cannot start log {self._path!r}: {exc}") from exc
         self._thread = threading.Thread(
@@ -239,9 +302,14 @@ class McapRecorder:
     # --- writer thread --------------------------------------------------------------------
 
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
-        self._writer.add_message(
-            self._channel_ids[topic], stamp_ns, data, stamp_ns, sequence & SEQUENCE_MASK
-        )
+        # The SDK numbers each channel's messages from 1: one message per tick and channel, so a
+        # tick's messages share their sequence (what reading matches them by).
+        self._channels[topic].log(data, log_time=stamp_ns)
+        self._check_sink()
+
+    def _check_sink(self) -> None:
+        if self._sink.error is not None:
+            raise self._sink.error
 
     def _write_tick(self, tick: Any) -> None:
         self._layout.write_tick(self._add, tick)
@@ -268,7 +336,12 @@ class McapRecorder:
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))
-        self._writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
+        try:
+            self._writer.close()
+        except RuntimeError:
+            self._check_sink()  # the write error itself, if that was it
+            raise
+        self._check_sink()
         self._stream.close()
 
     def _run(self) -> None:

@@ -29,6 +29,7 @@ from nfdrive.io.foxglove import (
     LINE_LIST,
     LINE_LOOP,
     OBSTACLE_COLOR,
+    ORIGIN_POSE,
     contiguous,
     delete_all,
     entity,
@@ -147,7 +148,7 @@ def scan_message(tick: TickRecord) -> Message:
     return {
         "timestamp": time_of(tick.stamp_ns),
         "frame_id": LASER_FRAME,
-        "pose": planar_pose(0.0, 0.0, 0.0),
+        "pose": ORIGIN_POSE,
         "start_angle": float(angles[0]) if count else 0.0,
         "end_angle": float(angles[-1]) if count else 0.0,
         "ranges": contiguous(scan.ranges_m),
