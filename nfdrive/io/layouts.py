@@ -219,9 +219,10 @@ class LogLayout(abc.ABC, Generic[H, R]):
         """The bytes of ``message`` on ``topic`` (protobuf or JSON, as its channel says)."""
         return self._specs[topic].encode(message)
 
-    def write_start(self, add: AddMessage) -> None:
-        """Write what comes once, at the start stamp."""
-        stamp = self.start_stamp_ns
+    def write_start(self, add: AddMessage, stamp_ns: int | None = None) -> None:
+        """Write what comes once (at the start of each piece of a split log), at ``stamp_ns``
+        (None: the run's start stamp)."""
+        stamp = self.start_stamp_ns if stamp_ns is None else stamp_ns
         for topic, message in self.start_messages():
             add(topic, stamp, self.encode(topic, message), 0)
 

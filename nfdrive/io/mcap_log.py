@@ -44,10 +44,19 @@ from nfdrive.errors import LogError
 from nfdrive.io.layouts import LogLayout
 from nfdrive.io.messages import EventRecord
 
-__all__ = ["McapRecorder", "RecorderStats"]
+__all__ = ["McapRecorder", "RecorderStats", "piece_path"]
 
 #: Event kind written at close when records were dropped.
 DROPPED_EVENT_KIND = "log_dropped"
+
+
+def piece_path(path: str, index: int) -> str:
+    """Where piece ``index`` of a split log goes: the path itself first, then ``run.1.mcap``,
+    ``run.2.mcap``... beside ``run.mcap``."""
+    if index == 0:
+        return path
+    stem, suffix = os.path.splitext(path)
+    return f"{stem}.{index}{suffix}"
 
 
 class _Stop:
@@ -62,6 +71,7 @@ class _Sink(io.RawIOBase):
         super().__init__()
         self.stream = stream
         self.error: OSError | None = None
+        self.written = 0
 
     def writable(self) -> bool:
         return True
@@ -76,7 +86,9 @@ class _Sink(io.RawIOBase):
             if self.error is None:
                 self.error = exc
             raise
-        return len(data) if written is None else written
+        count = len(data) if written is None else written
+        self.written += count
+        return count
 
     def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
         return self.stream.seek(offset, whence)
@@ -141,10 +153,17 @@ class McapRecorder:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: CompressionType = CompressionType.ZSTD,
         stream: IO[bytes] | None = None,
+        max_bytes: int | None = None,
+        max_duration_s: float | None = None,
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
 
         zstd compresses these logs to about 40 %; ``LZ4`` costs less and compresses less.
+
+        ``max_bytes`` and ``max_duration_s`` split the log into pieces (:func:`piece_path`):
+        a piece ends before the first tick that finds it at least that big (it may pass the
+        size by up to a chunk) or that long; each piece is a whole MCAP file that starts with
+        the run header and scene, and every tick is in exactly one piece.
         """
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
@@ -162,16 +181,33 @@ class McapRecorder:
         self._events_written = 0
         self._busy_ns = 0
         self._last_stamp_ns = layout.start_stamp_ns
+        self._options = (compression, chunk_size)
+        self._max_bytes = max_bytes
+        self._max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
+        self._paths: list[str] = []
+        self._open_piece(stream, layout.start_stamp_ns)
+        self._thread = threading.Thread(
+            target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
+        )
+        self._thread.start()
+
+    def _open_piece(self, stream: IO[bytes] | None, start_ns: int) -> None:
+        """Open the next piece (the first: ``stream`` or the path) and write its start."""
+        path = piece_path(self._path, len(self._paths))
         if stream is None:
             try:
                 # Unbuffered: what the writer hands over is in the file, a SIGKILL loses no more.
-                stream = open(self._path, "wb", buffering=0)  # noqa: SIM115 - owned until close()
+                stream = open(path, "wb", buffering=0)  # noqa: SIM115 - owned until close()
             except OSError as exc:
-                raise LogError(f"cannot create log {self._path!r}: {exc.strerror}") from exc
+                raise LogError(f"cannot create log {path!r}: {exc.strerror}") from exc
+        self._paths.append(path)
         self._stream: IO[bytes] = stream
         self._sink = _Sink(stream)
+        self._piece_start_ns = start_ns
+        self._piece_ticks = 0
         # A context of our own: the channels reach this file only (never a global sink).
         self._context = foxglove.Context()
+        compression, chunk_size = self._options
         try:
             options = MCAPWriteOptions(
                 compression=_COMPRESSION[compression],
@@ -182,7 +218,9 @@ class McapRecorder:
             self._writer = foxglove.open_mcap(
                 self._sink, context=self._context, writer_options=options
             )
-            self._writer.write_metadata("nfdrive", {"version": __version__})
+            self._writer.write_metadata(
+                "nfdrive", {"version": __version__, "piece": str(len(self._paths) - 1)}
+            )
             self._channels = {
                 spec.topic.value: foxglove.Channel(
                     spec.topic.value,
@@ -196,7 +234,7 @@ class McapRecorder:
                 )
                 for spec in self._layout.channels
             }
-            self._layout.write_start(self._add)
+            self._layout.write_start(self._add, start_ns)
             # The first chunk holds schemas, channels and the header: flush it now so that even
             # a log cut short right after the start can be read.
             self._writer.flush()
@@ -204,11 +242,24 @@ class McapRecorder:
         except (OSError, ValueError, RuntimeError) as exc:
             with contextlib.suppress(OSError):
                 stream.close()
-            raise LogError(f"cannot start log {self._path!r}: {exc}") from exc
-        self._thread = threading.Thread(
-            target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
-        )
-        self._thread.start()
+            raise LogError(f"cannot start log {path!r}: {exc}") from exc
+
+    def _finish_piece(self) -> None:
+        try:
+            self._writer.close()
+        except RuntimeError:
+            self._check_sink()  # the write error itself, if that was it
+            raise
+        self._check_sink()
+        self._stream.close()
+
+    def _rotation_due(self, stamp_ns: int) -> bool:
+        if not self._piece_ticks:
+            return False
+        if self._max_bytes is not None and self._sink.written >= self._max_bytes:
+            return True
+        limit = self._max_duration_ns
+        return limit is not None and stamp_ns - self._piece_start_ns >= limit
 
     # --- caller side ----------------------------------------------------------------------
 
@@ -216,6 +267,11 @@ class McapRecorder:
     def path(self) -> str:
         """The file being written."""
         return self._path
+
+    @property
+    def paths(self) -> list[str]:
+        """Every piece written so far (one unless the log is split), in order."""
+        return list(self._paths)
 
     @property
     def dropped(self) -> int:
@@ -312,9 +368,13 @@ class McapRecorder:
             raise self._sink.error
 
     def _write_tick(self, tick: Any) -> None:
+        if self._rotation_due(tick.stamp_ns):
+            self._finish_piece()
+            self._open_piece(None, tick.stamp_ns)
         self._layout.write_tick(self._add, tick)
         self._last_stamp_ns = tick.stamp_ns
         self._ticks_written += 1
+        self._piece_ticks += 1
 
     def _write_event(self, event: EventRecord) -> None:
         self._layout.write_event(self._add, event)
@@ -336,13 +396,7 @@ class McapRecorder:
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))
-        try:
-            self._writer.close()
-        except RuntimeError:
-            self._check_sink()  # the write error itself, if that was it
-            raise
-        self._check_sink()
-        self._stream.close()
+        self._finish_piece()
 
     def _run(self) -> None:
         try:
