@@ -33,6 +33,7 @@ from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
 from nfdrive.io.arm.log import ArmLayout
 from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.live import LiveView
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle
 from nfdrive.kinematics import ArmModel, ArmPose, forward_kinematics
@@ -111,6 +112,7 @@ class ArmService(ServiceCore):
         self.last: ArmOutput | None = None
         self._hold: JointCommand | None = None
         self.recorder: McapRecorder | None = None
+        self.live: LiveView | None = None  # [foxglove] listen: the live view
         self.log_error: str | None = None
         self._loop: ControlLoop | None = None
         self._stop_early = False
@@ -138,6 +140,8 @@ class ArmService(ServiceCore):
             self.state = Lifecycle.ACTIVE
             loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
             self._loop = loop
+            if self.config.foxglove.listen is not None:
+                self.live = LiveView(self.config.foxglove.listen, ArmLayout, name=cfg.robot_id)
             if self._stop_early:
                 loop.request_stop()
             self._event(
@@ -218,14 +222,13 @@ class ArmService(ServiceCore):
         pose = self._account(now_ns, observation, out, mode)
         compute_ns = time.perf_counter_ns() - work_start
         self.stats.add(period_ns, compute_ns)
-        if self.log_path is None:
+        if self.log_path is None and self.live is None:
             return
-        if self.recorder is None:
+        if self.recorder is None and self.log_path is not None:
             try:
                 self.recorder = self._open_recorder(observation, now_ns)
             except LogError as exc:
                 self._log_failed(exc)
-                return
         record = ArmTickRecord(
             tick=tick,
             stamp_ns=now_ns + self.clock.log_offset_ns,
@@ -252,6 +255,12 @@ class ArmService(ServiceCore):
             lifecycle=self.state,
             fault=self._tally.fault,
         )
+        if self.live is not None:
+            if not self.live.started:
+                self.live.start(self._run_header(observation, now_ns))
+            self.live.offer(record)
+        if self.recorder is None:
+            return
         try:
             self.recorder.record(record)
         except LogError as exc:
@@ -288,10 +297,9 @@ class ArmService(ServiceCore):
         return pose
 
     # -- helpers -------------------------------------------------------------------------------
-    def _open_recorder(self, obs: ArmObservation, now_ns: int) -> McapRecorder:
-        assert self.log_path is not None
+    def _run_header(self, obs: ArmObservation, now_ns: int) -> ArmRunHeader:
         assert self.goal is not None
-        header = ArmRunHeader(
+        return ArmRunHeader(
             robot_id=self.config.service.robot_id,
             rate_hz=self.config.service.rate_hz,
             clock=ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME,
@@ -303,11 +311,16 @@ class ArmService(ServiceCore):
             codebook=self.controller.codebook.copy(),
             start_stamp_ns=now_ns + self.clock.log_offset_ns,
         )
+
+    def _open_recorder(self, obs: ArmObservation, now_ns: int) -> McapRecorder:
+        assert self.log_path is not None
         recorder = McapRecorder(
             self.log_path,
-            ArmLayout(header),
+            ArmLayout(self._run_header(obs, now_ns)),
             block_when_full=self.virtual,
             queue_size=self.config.log.queue_size,
+            max_bytes=self.config.log.max_bytes,
+            max_duration_s=self.config.log.max_duration_s,
         )
         for event in self.events:
             recorder.event(event)
@@ -339,6 +352,8 @@ class ArmService(ServiceCore):
                 self.recorder.event(record)
         elif self.log_path is not None:
             self.events.append(record)  # until the recorder opens at the first tick
+        if self.live is not None:
+            self.live.event(record)
         if self.on_event is not None:
             self.on_event(record)
 
@@ -355,8 +370,12 @@ class ArmService(ServiceCore):
             finally:
                 if self.state is not Lifecycle.FAULT:
                     self.state = Lifecycle.STOPPED
-                if self.recorder is not None:
-                    try:
-                        self.recorder.close()
-                    except LogError as exc:
-                        self.log_error = str(exc)
+                try:
+                    if self.live is not None:
+                        self.live.close()
+                finally:
+                    if self.recorder is not None:
+                        try:
+                            self.recorder.close()
+                        except LogError as exc:
+                            self.log_error = str(exc)

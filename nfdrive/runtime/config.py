@@ -11,7 +11,10 @@ Tables (see ``configs/default.toml`` for every key with its default)::
                    optionally ranges = "<range source>" and [driver.<ranges>] (the scan from a
                    sensor beside the driver, e.g. a lidar beside a MAVLink base)
     [goal]         x_m, y_m, tolerance_m (optional: a simulated arena brings its own)
-    [log]          path of an MCAP log (optional), queue_size
+    [log]          path of an MCAP log (optional), queue_size, max_bytes and max_duration_s
+                   (split the log into pieces: run.mcap, run.1.mcap, ...)
+    [foxglove]     listen = "127.0.0.1:8765": serve a live view (Foxglove WebSocket) on
+                   loopback, off by default
     [zenoh]        session mode, endpoints, publish rates, payload limit, authentication, ACL
     [workspace]    x_min_m, x_max_m, y_min_m, y_max_m: where cmd/goal may aim (optional)
 
@@ -36,6 +39,7 @@ from nfdrive.drivers.registry import load_driver, load_range_source
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import Goal2D, RobotSpec, require
 from nfdrive.interfaces_arm import ArmGoal
+from nfdrive.io.live import loopback_address
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.runtime.commands import Workspace
 from nfdrive.runtime.schema import Where, parse_dataclass
@@ -85,9 +89,44 @@ class LogConfig:
     path: Path | None = None
     #: Records waiting for the writer thread; past this the real-time loop drops and counts.
     queue_size: int = 8192
+    #: Split the log into a new piece once one holds this many bytes (None: never).
+    max_bytes: int | None = None
+    #: Split the log into a new piece once one covers this long a run (None: never).
+    max_duration_s: float | None = None
 
     def __post_init__(self) -> None:
         require(self.queue_size >= 16, "queue_size", "an integer >= 16", self.queue_size)
+        require(
+            self.max_bytes is None or self.max_bytes >= MIN_LOG_PIECE_BYTES,
+            "max_bytes",
+            f"an integer >= {MIN_LOG_PIECE_BYTES} (a piece holds at least a chunk)",
+            self.max_bytes,
+        )
+        require(
+            self.max_duration_s is None or self.max_duration_s >= 1.0,
+            "max_duration_s",
+            "a duration >= 1 s",
+            self.max_duration_s,
+        )
+
+
+#: The smallest ``[log] max_bytes``: one MCAP chunk (the recorder's default chunk size).
+MIN_LOG_PIECE_BYTES = 1024 * 1024
+
+
+@dataclass(frozen=True, slots=True)
+class FoxgloveConfig:
+    """The live view: a Foxglove WebSocket server (nfdrive.io.live) with the log's channels."""
+
+    #: ``"127.0.0.1:8765"``: serve on this loopback address (port 0: any free port); None: off.
+    listen: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.listen is not None:
+            try:
+                loopback_address(self.listen)
+            except ValueError as exc:
+                raise ValueError(f"listen: {exc} (the live view serves loopback only)") from None
 
 
 @dataclass(frozen=True)
@@ -116,6 +155,8 @@ class Config:
     #: own scan only), and its options from ``[driver.<ranges>]``.
     ranges: str | None = None
     ranges_options: Any = None
+    #: ``[foxglove]``: the live view (off by default).
+    foxglove: FoxgloveConfig = FoxgloveConfig()
 
 
 @dataclass(frozen=True)
@@ -132,6 +173,7 @@ class ArmConfig:
     driver_options: Any
     goal: ArmGoal | None
     log: LogConfig
+    foxglove: FoxgloveConfig = FoxgloveConfig()
 
 
 _TOP_KEYS = (
@@ -144,8 +186,9 @@ _TOP_KEYS = (
     "log",
     "zenoh",
     "workspace",
+    "foxglove",
 )
-_ARM_TOP_KEYS = ("service", "controller", "driver", "goal", "log")
+_ARM_TOP_KEYS = ("service", "controller", "driver", "goal", "log", "foxglove")
 
 
 def default_config_path() -> Path:
@@ -214,6 +257,7 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
             driver_options=driver_options,
             goal=None if goal is None else parse_dataclass(ArmGoal, goal, where.child("goal")),
             log=parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
+            foxglove=_foxglove(table, where),
         )
     if "robot" not in table:
         raise ConfigError(f"{name}: robot: missing key (the robot's radius and limits)")
@@ -235,6 +279,7 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
         driver_options=driver_options,
         goal=None if goal is None else parse_dataclass(Goal2D, goal, where.child("goal")),
         log=parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
+        foxglove=_foxglove(table, where),
         zenoh=zenoh,
         workspace=None
         if workspace is None
@@ -277,6 +322,10 @@ def _parse_driver(table: object, where: Where) -> tuple[str, Any, str, tuple[str
             raise ConfigError(f"{where.file}: {where.child('ranges').key}: {exc}") from None
         source = (ranges, _parse_options(source_cls.Config, table, ranges, where))
     return name, options, kind, source
+
+
+def _foxglove(table: dict[str, Any], where: Where) -> FoxgloveConfig:
+    return parse_dataclass(FoxgloveConfig, table.get("foxglove", {}), where.child("foxglove"))
 
 
 def _parse_options(options_cls: Any, table: dict[str, Any], name: str, where: Where) -> Any:

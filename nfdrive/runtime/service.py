@@ -46,6 +46,7 @@ from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.drivers.registry import load_range_source
 from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, WorldGeometry
+from nfdrive.io.live import LiveView
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
 from nfdrive.io.planar.log import PlanarLayout
@@ -160,6 +161,7 @@ class Service(ServiceCore):
         self.state = Lifecycle.UNCONFIGURED
         self.stats = PeriodStats()
         self.recorder: McapRecorder | None = None
+        self.live: LiveView | None = None  # [foxglove] listen: the live view
         self.link: ZenohLink | None = None
         self.use_zenoh = zenoh and config.zenoh.enabled
         self.notifier = notifier
@@ -230,6 +232,8 @@ class Service(ServiceCore):
                 self.desk.workspace = self._default_workspace(self.goal)
             if self.use_zenoh:
                 self.link = ZenohLink(self.config.zenoh, cfg.robot_id, self.desk.submit)
+            if self.config.foxglove.listen is not None:
+                self.live = LiveView(self.config.foxglove.listen, PlanarLayout, name=cfg.robot_id)
             driver.activate()
             self.state = Lifecycle.ACTIVE
             self._driver_notes(self.clock.now_ns())
@@ -453,6 +457,10 @@ class Service(ServiceCore):
             except LogError as exc:
                 self._log_failed(exc)
         self._to_log(lambda recorder: recorder.record(record))
+        if self.live is not None:
+            if not self.live.started:
+                self.live.start(self._run_header(observation, goal, now_ns))
+            self.live.offer(record)
         if self.link is not None:
             self.link.offer(record)
 
@@ -478,6 +486,8 @@ class Service(ServiceCore):
         )
         self._last = record
         self._to_log(lambda recorder: recorder.record(record))
+        if self.live is not None:
+            self.live.offer(record)
         if self.link is not None:
             self.link.offer(record)
 
@@ -653,6 +663,8 @@ class Service(ServiceCore):
         record = EventRecord(now_ns + self.clock.log_offset_ns, kind, detail)
         if self.recorder is not None:
             self._to_log(lambda recorder: recorder.event(record))
+        if self.live is not None:
+            self.live.event(record)
         elif self.log_path is not None:
             self._tally.events.append(record)
         if self.link is not None:
@@ -678,10 +690,9 @@ class Service(ServiceCore):
         self.log_error = str(exc)
         self._event(self.clock.now_ns(), "log_failed", f"recording stopped: {exc}")
 
-    def _open_recorder(self, obs: PlanarObservation, goal: Goal2D, now_ns: int) -> McapRecorder:
-        assert self.log_path is not None
+    def _run_header(self, obs: PlanarObservation, goal: Goal2D, now_ns: int) -> RunHeader:
         world = self.driver.world_geometry()
-        header = RunHeader(
+        return RunHeader(
             robot_id=self.config.service.robot_id,
             rate_hz=self.config.service.rate_hz,
             clock=ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME,
@@ -696,11 +707,16 @@ class Service(ServiceCore):
             else WorldGeometry("unknown", np.zeros((0, 3)), (), np.zeros((0, 4)), obs.pose, goal),
             start_stamp_ns=now_ns + self.clock.log_offset_ns,
         )
+
+    def _open_recorder(self, obs: PlanarObservation, goal: Goal2D, now_ns: int) -> McapRecorder:
+        assert self.log_path is not None
         recorder = McapRecorder(
             self.log_path,
-            PlanarLayout(header),
+            PlanarLayout(self._run_header(obs, goal, now_ns)),
             block_when_full=self.virtual,
             queue_size=self.config.log.queue_size,
+            max_bytes=self.config.log.max_bytes,
+            max_duration_s=self.config.log.max_duration_s,
         )
         for event in self._tally.events:
             recorder.event(event)
@@ -740,6 +756,8 @@ class Service(ServiceCore):
                 try:
                     if self.link is not None:
                         self.link.close()
+                    if self.live is not None:
+                        self.live.close()
                 finally:
                     if self.recorder is not None:
                         try:
