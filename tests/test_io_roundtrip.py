@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from nfdrive.interfaces import RangeScan
+from nfdrive.io.foxglove import stamp_of
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, decode, encode
@@ -123,6 +124,32 @@ def test_every_channel_is_valid_against_its_official_schema(tmp_path: Path) -> N
     assert log_entry["message"] == "outcome_reached: goal reached"
     assert log_entry["level"] == 2  # INFO
     assert log_entry["name"] == header.robot_id
+
+
+def test_events_show_in_foxglove_log_panel_with_their_levels(tmp_path: Path) -> None:
+    header = synthetic_header()
+    ticks = list(synthetic_ticks(header, 10))
+    path = tmp_path / "run.mcap"
+    events = [
+        EventRecord(ticks[1].stamp_ns, "goal", "new goal Goal2D(x_m=5.0, y_m=0.0)"),
+        EventRecord(ticks[2].stamp_ns, "estop", "emergency stop latched until cmd/reset"),
+        EventRecord(ticks[3].stamp_ns, "refused", "cmd/goal: outside the workspace"),
+        EventRecord(ticks[4].stamp_ns, "fault", "driver sim: heartbeat lost"),
+        EventRecord(ticks[5].stamp_ns, "reset", ""),
+    ]
+    with McapRecorder(path, PlanarLayout(header), block_when_full=True) as recorder:
+        for tick in ticks:
+            recorder.record(tick)
+            for event in events:
+                if event.stamp_ns == tick.stamp_ns:
+                    recorder.event(event)
+
+    entries = log_channels(path).messages[Topic.LOG]
+    levels = {entry["message"].split(":")[0]: entry["level"] for entry in entries}
+    # foxglove.Log.Level: INFO 2, WARNING 3, ERROR 4.
+    assert levels == {"goal": 2, "estop": 4, "refused": 3, "fault": 4, "reset": 2}
+    assert [stamp_of(entry["timestamp"]) for entry in entries] == [e.stamp_ns for e in events]
+    assert [e.kind for e in read_log(path, LogData).events] == [e.kind for e in events]
 
 
 def test_one_time_base_for_every_message(tmp_path: Path) -> None:

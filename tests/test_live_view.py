@@ -1,0 +1,152 @@
+"""The live view: a real WebSocket client speaking Foxglove's protocol subscribes to the scan and
+the pose and receives them, from a view fed with ticks and from a running daemon; the daemon's
+log and its live messages share one time base (Unix time in real time)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import websockets
+from websockets.asyncio.client import ClientConnection
+from websockets.typing import Subprotocol
+
+from nfdrive.errors import ConfigError, LogError
+from nfdrive.io.foxglove_schemas import decode
+from nfdrive.io.live import LiveView, loopback_address
+from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
+from nfdrive.runtime.config import default_config_path, parse_config
+
+from .daemon_helpers import daemon, free_port, wait_for, write_config
+from .foxglove_helpers import assert_one_time_base, log_channels
+
+#: foxglove-sdk 0.30.3 names Foxglove's WebSocket protocol (foxglove.websocket.v1) so.
+SUBPROTOCOL = Subprotocol("foxglove.sdk.v1")
+#: Binary server message: message data (opcode, subscription id u32, log time u64, payload).
+MESSAGE_DATA = 0x01
+WANTED = {"/nfdrive/scan": "foxglove.LaserScan", "/nfdrive/pose": "foxglove.PoseInFrame"}
+
+
+async def _connect(port: int, timeout_s: float) -> ClientConnection:
+    """Connect once the server listens (a daemon takes a moment to start)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return await websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5
+            )
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+
+
+async def _receive_scan_and_pose(
+    port: int, count: int, timeout_s: float, on_subscribed: Any = None
+) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+    """Subscribe to scan and pose and collect ``count`` messages of each: (log time, message)."""
+    ws = await _connect(port, timeout_s)
+    try:
+        deadline = time.monotonic() + timeout_s
+        channels: dict[str, int] = {}
+        while set(WANTED) - set(channels):
+            message = json.loads(await asyncio.wait_for(ws.recv(), timeout_s))
+            if message["op"] == "advertise":
+                for channel in message["channels"]:
+                    channels[channel["topic"]] = channel["id"]
+                    if channel["topic"] in WANTED:
+                        assert channel["encoding"] == "protobuf"
+                        assert channel["schemaName"] == WANTED[channel["topic"]]
+        topics = dict(enumerate(WANTED, start=1))
+        await ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [
+                        {"id": index, "channelId": channels[topic]}
+                        for index, topic in topics.items()
+                    ],
+                }
+            )
+        )
+        if on_subscribed is not None:
+            on_subscribed()
+        got: dict[str, list[tuple[int, dict[str, Any]]]] = {topic: [] for topic in WANTED}
+        while any(len(v) < count for v in got.values()):
+            assert time.monotonic() < deadline, f"only {[len(v) for v in got.values()]} messages"
+            data = await asyncio.wait_for(ws.recv(), timeout_s)
+            if isinstance(data, bytes) and data[0] == MESSAGE_DATA:
+                subscription, log_time = struct.unpack_from("<IQ", data, 1)
+                topic = topics[subscription]
+                got[topic].append((log_time, decode(WANTED[topic], data[13:])))
+        return got
+    finally:
+        await ws.close()
+
+
+def test_a_client_subscribes_to_scan_and_pose_and_receives_them() -> None:
+    header = synthetic_header()
+    ticks = list(synthetic_ticks(header, 400))
+    with LiveView("127.0.0.1:0", PlanarLayout, name="r1") as view:
+
+        def feed() -> None:
+            view.start(header)
+            for tick in ticks:
+                view.offer(tick)  # never blocks: what the view cannot take it drops
+
+        got = asyncio.run(_receive_scan_and_pose(view.port, 3, 30.0, feed))
+
+    by_stamp = {tick.stamp_ns: tick for tick in ticks}
+    for log_time, scan in got["/nfdrive/scan"]:
+        tick = by_stamp[log_time]
+        assert scan["frame_id"] == "laser"
+        assert scan["ranges"] == list(tick.scan.ranges_m)  # inf stays inf
+        assert scan["timestamp"] == {"sec": 0, "nsec": tick.stamp_ns}
+    for log_time, pose in got["/nfdrive/pose"]:
+        assert pose["pose"]["position"]["x"] == by_stamp[log_time].pose.x_m
+
+
+def test_live_view_listens_on_loopback_only() -> None:
+    assert loopback_address("127.0.0.1:8765") == ("127.0.0.1", 8765)
+    assert loopback_address("localhost:0") == ("127.0.0.1", 0)
+    assert loopback_address("[::1]:8765") == ("::1", 8765)
+    for bad in ("0.0.0.0:8765", "192.168.1.5:8765", "example.org:8765", "8765", "127.0.0.1:x"):
+        with pytest.raises(ValueError, match="expected"):
+            loopback_address(bad)
+    with pytest.raises(LogError, match="loopback"):
+        LiveView("10.0.0.1:8765", PlanarLayout, name="r1")
+    text = default_config_path().read_text() + '\n[foxglove]\nlisten = "0.0.0.0:8765"\n'
+    with pytest.raises(ConfigError, match=r"bad\.toml: foxglove\.listen: expected a loopback"):
+        parse_config(text, name="bad.toml", base_dir=default_config_path().parent)
+
+
+def test_daemon_serves_scan_and_pose_live_and_logs_on_unix_time(tmp_path: Path) -> None:
+    port, zenoh_port = free_port(), free_port()
+    config = write_config(tmp_path, "r1.toml")
+    with config.open("a") as out:
+        out.write(f'\n[foxglove]\nlisten = "127.0.0.1:{port}"\n')
+    log = tmp_path / "live.mcap"
+    started_ns = time.time_ns()
+    with daemon(
+        tmp_path, config, "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--log", str(log)
+    ) as process:
+        got = asyncio.run(_receive_scan_and_pose(port, 5, 60.0))
+        process.signal(signal.SIGTERM)
+        assert process.wait(20.0) == 0
+    ended_ns = time.time_ns()
+
+    for topic, messages in got.items():
+        for log_time, message in messages:
+            # Unix time, the log's clock: the scan was on the monotonic clock before.
+            assert started_ns <= log_time <= ended_ns, topic
+            stamp = message["timestamp"]["sec"] * 1_000_000_000 + message["timestamp"]["nsec"]
+            assert stamp == log_time, topic
+    wait_for(log.exists, 5.0, "the log")
+    assert_one_time_base(log_channels(log), started_ns, ended_ns)
