@@ -26,7 +26,7 @@ from nfdrive.field import (
     target_stimulus,
 )
 from nfdrive.interfaces import Goal2D, PlanarObservation, Pose2D, RangeScan
-from nfdrive.io.benchmark import benchmark_recorder
+from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
 from nfdrive.runtime.clock import VirtualClock
 from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service, create_driver
@@ -95,16 +95,18 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
 
     rates: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        recorder = benchmark_recorder(Path(tmp) / "recorder.mcap", ticks=500 if quick else 3000)
-        results["recorder writer thread, per tick (360 neurons, 360 beams)"] = {
-            "median_us": recorder.writer_us_per_tick,
-            "p99_us": math.nan,
-            "calls": recorder.ticks,
-        }
+        recorders = compare_recorders(ticks=300 if quick else 2000, rounds=1 if quick else 3)
+        for label, recorder in recorders.items():
+            results[f"recorder writer thread, per tick (360 neurons, 360 beams), {label}"] = {
+                "median_us": recorder.writer_us_per_tick,
+                "p99_us": math.nan,
+                "calls": recorder.ticks,
+            }
+        ours = recorders[CURRENT_RECORDER]
         results["recorder.record() on the loop's side"] = {
-            "median_us": recorder.caller_us_per_record,
+            "median_us": ours.caller_us_per_record,
             "p99_us": math.nan,
-            "calls": recorder.ticks,
+            "calls": ours.ticks,
         }
         for label, log in (("no log", None), ("recording", Path(tmp) / "bench.mcap")):
             service = Service(config, VirtualClock(), log_path=log)
@@ -116,7 +118,12 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         results["field step, N=5760, dense kernel (baseline)"]["median_us"]
         / results["field step, N=5760"]["median_us"]
     )
-    out["ratios"] = {"field N=5760 / N=360": ratio_n, "dense / FFT at N=5760": ratio_dense}
+    ratio_recorder = recorders[REFERENCE_RECORDER].writer_us_per_tick / ours.writer_us_per_tick
+    out["ratios"] = {
+        "field N=5760 / N=360": ratio_n,
+        "dense / FFT at N=5760": ratio_dense,
+        "recorder before / now": ratio_recorder,
+    }
 
     print("| case | median (us) | p99 (us) |")
     print("| --- | ---: | ---: |")
@@ -131,7 +138,7 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     print()
     print(
         f"field step N=5760 / N=360: {ratio_n:.1f}x; dense kernel / FFT at N=5760: "
-        f"{ratio_dense:.1f}x"
+        f"{ratio_dense:.1f}x; recorder writer, before / now: {ratio_recorder:.1f}x"
     )
     if json_path is not None:
         json_path.write_text(json.dumps(out, indent=2), encoding="utf-8")

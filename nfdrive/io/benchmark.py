@@ -31,7 +31,14 @@ from nfdrive.io.planar.records import (
 from nfdrive.io.planar.schemas import CHANNELS, Topic
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
-__all__ = ["RecorderBenchmark", "benchmark_recorder", "benchmark_reference", "compare_recorders"]
+__all__ = [
+    "CURRENT_RECORDER",
+    "REFERENCE_RECORDER",
+    "RecorderBenchmark",
+    "benchmark_recorder",
+    "benchmark_reference",
+    "compare_recorders",
+]
 
 
 class _ReferenceTopic(StrEnum):
@@ -147,10 +154,13 @@ def benchmark_recorder(
     )
 
 
+#: The log as it was, and as the recorder writes it now (labels of :data:`CASES`).
+REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
+CURRENT_RECORDER = "now: Foxglove protobuf, foxglove-sdk writer, zstd"
 #: The cases of :func:`compare_recorders`: label -> (reference layout?, compression).
 CASES: dict[str, tuple[bool, CompressionType]] = {
-    "before: JSON, mcap's Python writer, zstd": (True, CompressionType.ZSTD),
-    "Foxglove protobuf, zstd": (False, CompressionType.ZSTD),
+    REFERENCE_RECORDER: (True, CompressionType.ZSTD),
+    CURRENT_RECORDER: (False, CompressionType.ZSTD),
     "Foxglove protobuf, lz4": (False, CompressionType.LZ4),
     "Foxglove protobuf, no compression": (False, CompressionType.NONE),
 }
@@ -177,10 +187,10 @@ def main() -> None:
     """Print :func:`compare_recorders` as a table, with each case's ratio to the reference."""
     results = compare_recorders()
     base = next(iter(results.values())).writer_us_per_tick
-    print(f"{'case':42} {'writer us/tick':>14} {'x before':>9} {'record() us':>11} {'B/tick':>8}")
+    print(f"{'case':50} {'writer us/tick':>14} {'x before':>9} {'record() us':>11} {'B/tick':>8}")
     for label, r in results.items():
         print(
-            f"{label:42} {r.writer_us_per_tick:14.1f} {base / r.writer_us_per_tick:9.2f} "
+            f"{label:50} {r.writer_us_per_tick:14.1f} {base / r.writer_us_per_tick:9.2f} "
             f"{r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
         )
 
