@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import socket
 import subprocess
@@ -64,16 +65,17 @@ async def _client(port: int, stop: threading.Event, read: bool, counter: list[in
                 channels = [channel["id"] for channel in message["channels"]]
         subscriptions = [{"id": i, "channelId": c} for i, c in enumerate(channels, start=1)]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
-        while not stop.is_set():
-            if read:
-                try:
-                    data = await asyncio.wait_for(ws.recv(), 0.5)
-                except TimeoutError:
-                    continue
-                if isinstance(data, bytes):
-                    counter[0] += 1
-            else:
-                await asyncio.sleep(0.2)  # subscribed, never reading: its buffers fill up
+        with contextlib.suppress(websockets.ConnectionClosed):  # the daemon's run ended
+            while not stop.is_set():
+                if read:
+                    try:
+                        data = await asyncio.wait_for(ws.recv(), 0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(data, bytes):
+                        counter[0] += 1
+                else:
+                    await asyncio.sleep(0.2)  # subscribed, never reading: its buffers fill up
 
 
 def run_case(folder: Path, case: str, seconds: float) -> tuple[dict[str, object], int]:

@@ -18,13 +18,13 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from nfdrive.io.foxglove import planar_pose, time_of
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.messages import ChannelSpec, Message
+from nfdrive.io.messages import WORLD_FRAME, ChannelSpec, Message
 from nfdrive.io.planar.log import PlanarLayout
 from nfdrive.io.planar.records import (
     TickRecord,
     field_message,
-    pose_message,
     scan_message,
     state_message,
 )
@@ -65,10 +65,19 @@ class JsonReferenceLayout(PlanarLayout):
         """Scan, pose, state and field, all JSON."""
         return [
             (_ReferenceTopic.SCAN, scan_message(record)),
-            (_ReferenceTopic.POSE, pose_message(record)),
+            (_ReferenceTopic.POSE, _reference_pose(record)),
             (_ReferenceTopic.STATE, state_message(record)),
             (_ReferenceTopic.FIELD, field_message(record)),
         ]
+
+
+def _reference_pose(record: TickRecord) -> Message:
+    pose = record.pose
+    return {
+        "timestamp": time_of(record.stamp_ns),
+        "frame_id": WORLD_FRAME,
+        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
+    }
 
 
 @dataclass(frozen=True, slots=True)

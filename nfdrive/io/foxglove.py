@@ -16,10 +16,10 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import foxglove.messages as _sdk
 import numpy as np
 
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.foxglove_schemas import constant
 from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = [
@@ -30,12 +30,12 @@ __all__ = [
     "OBSTACLE_COLOR",
     "ORIGIN_POSE",
     "RING_DTYPE",
-    "ZERO_VECTOR",
     "capsule",
     "contiguous",
     "delete_all",
     "entity",
     "frame_transform",
+    "frame_transforms",
     "line",
     "orientation",
     "planar_pose",
@@ -45,6 +45,8 @@ __all__ = [
     "ring_points",
     "ring_values",
     "rotation_from_quaternion",
+    "sdk_pose",
+    "sdk_time",
     "sphere",
     "stamp_of",
     "time_of",
@@ -64,12 +66,9 @@ LINE_LIST = 2
 #: Colours of the scenes: obstacles, and the goal drawn as a translucent sphere.
 OBSTACLE_COLOR: Message = {"r": 0.45, "g": 0.45, "b": 0.5, "a": 1.0}
 GOAL_COLOR: Message = {"r": 0.1, "g": 0.8, "b": 0.2, "a": 0.5}
-_IDENTITY: Message = constant({"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0})
-#: The pose of a frame's origin, and a zero translation.
-ORIGIN_POSE: Message = constant(
-    {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": dict(_IDENTITY)}
-)
-ZERO_VECTOR: Message = constant({"x": 0.0, "y": 0.0, "z": 0.0})
+_IDENTITY: Message = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+#: The pose of a frame's origin.
+ORIGIN_POSE: Message = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY}
 
 
 def time_of(stamp_ns: int) -> dict[str, int]:
@@ -251,27 +250,52 @@ def delete_all(stamp_ns: int) -> list[Message]:
     return [{"timestamp": time_of(stamp_ns), "type": 1, "id": ""}]
 
 
+# --- typed messages of every tick -------------------------------------------------------------
+# The messages written every tick are built as foxglove-sdk's types straight away (a dict, then
+# the generic conversion in nfdrive.io.foxglove_schemas, costs twice as much per tick).
+
+FoxgloveMessage = Any  # one of foxglove.messages' types: what ChannelSpec.encode takes as is
+
+
+def sdk_time(stamp_ns: int) -> Any:
+    """``foxglove.messages.Timestamp`` of a stamp (negative: clamped to 0, as :func:`time_of`)."""
+    sec, nsec = divmod(max(int(stamp_ns), 0), _NS_PER_S)
+    return _sdk.Timestamp(sec, nsec)
+
+
+def sdk_pose(pose: Message) -> Any:
+    """``foxglove.messages.Pose`` of a pose dict (:func:`pose`, :func:`planar_pose`)."""
+    return _sdk.Pose(
+        position=_sdk.Vector3(**pose["position"]),
+        orientation=_sdk.Quaternion(**pose["orientation"]),
+    )
+
+
 def frame_transform(
     stamp_ns: int,
     parent: str,
     child: str,
     translation: Sequence[float],
     rotation: Message | None = None,
-) -> Message:
+) -> FoxgloveMessage:
     """``foxglove.FrameTransform`` of ``child`` in ``parent`` (rotation None: not turned)."""
     x, y, z = (float(v) for v in translation)
-    return {
-        "timestamp": time_of(stamp_ns),
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": ZERO_VECTOR if x == y == z == 0.0 else {"x": x, "y": y, "z": z},
-        "rotation": rotation or _IDENTITY,
-    }
+    return _sdk.FrameTransform(
+        timestamp=sdk_time(stamp_ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=_sdk.Vector3(x=x, y=y, z=z),
+        rotation=_sdk.Quaternion(**(rotation or _IDENTITY)),
+    )
 
 
-#: foxglove.PackedElementField.NumericType
-_FLOAT32 = 7
-_FLOAT64 = 8
+def frame_transforms(transforms: list[FoxgloveMessage]) -> FoxgloveMessage:
+    """``foxglove.FrameTransforms`` of :func:`frame_transform` items."""
+    return _sdk.FrameTransforms(transforms=transforms)
+
+
+_FLOAT32 = _sdk.PackedElementFieldNumericType.Float32
+_FLOAT64 = _sdk.PackedElementFieldNumericType.Float64
 #: The values a field ring carries per neuron, as float64 fields after the float32 position.
 RING_VALUES = ("activation", "stimulus")
 #: One point of a field ring: position (float32) and the neuron's activation and stimulus.
@@ -289,16 +313,15 @@ def ring_points(points_m: FloatArray) -> np.ndarray[Any, np.dtype[np.void]]:
     return out
 
 
-def _ring_field(name: str, kind: int) -> Message:
+def _ring_field(name: str, kind: Any) -> Any:
     fields = RING_DTYPE.fields
     assert fields is not None  # a structured dtype
-    return {"name": name, "offset": fields[name][1], "type": kind}
+    return _sdk.PackedElementField(name=name, offset=fields[name][1], type=kind)
 
 
-_RING_FIELDS: list[Message] = constant(
-    [_ring_field(name, _FLOAT32) for name in "xyz"]
-    + [_ring_field(name, _FLOAT64) for name in RING_VALUES]
-)
+_RING_FIELDS = [_ring_field(name, _FLOAT32) for name in "xyz"] + [
+    _ring_field(name, _FLOAT64) for name in RING_VALUES
+]
 
 
 def ring_cloud(
@@ -308,20 +331,20 @@ def ring_cloud(
     points: np.ndarray[Any, np.dtype[np.void]],
     activation: FloatArray,
     stimulus: FloatArray,
-) -> Message:
+) -> FoxgloveMessage:
     """``foxglove.PointCloud`` of a field as a ring: ``points`` (from :func:`ring_points`) with
     the field's ``activation`` and ``stimulus`` as float64 fields, placed at ``origin`` (a Pose)
     in ``frame_id``. Foxglove colours the points by the field chosen (the activation first)."""
     points["activation"] = activation
     points["stimulus"] = stimulus
-    return {
-        "timestamp": time_of(stamp_ns),
-        "frame_id": frame_id,
-        "pose": origin,
-        "point_stride": RING_DTYPE.itemsize,
-        "fields": _RING_FIELDS,
-        "data": points.tobytes(),
-    }
+    return _sdk.PointCloud(
+        timestamp=sdk_time(stamp_ns),
+        frame_id=frame_id,
+        pose=sdk_pose(origin),
+        point_stride=RING_DTYPE.itemsize,
+        fields=_RING_FIELDS,
+        data=points.tobytes(),
+    )
 
 
 def ring_values(cloud: Message) -> tuple[FloatArray, FloatArray]:

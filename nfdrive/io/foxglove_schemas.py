@@ -29,7 +29,6 @@ from google.protobuf.message import Message as PbMessage
 __all__ = [
     "FOXGLOVE_SDK_VERSION",
     "PROTOBUF",
-    "constant",
     "decode",
     "encode",
     "message_class",
@@ -101,32 +100,11 @@ def _plan(name: str) -> tuple[Any, dict[str, tuple[str, Any, bool]]]:
     return getattr(_fox, name.partition(".")[2]), fields
 
 
-#: Parts of messages that never change (see :func:`constant`), by id, kept alive here; and what
-#: they were built into, by (id, message type).
-_CONSTANTS: dict[int, object] = {}
-_BUILT: dict[tuple[int, str], Any] = {}
-
-
-def constant(value: Any) -> Any:
-    """Mark a module-level sub-message dict (or list of them) as never changing: it is built into
-    the SDK's type once and reused (the same ``foxglove.Pose`` at the origin in every scan...).
-    Returns ``value``."""
-    _CONSTANTS[id(value)] = value
-    return value
-
-
-def _part(name: str, value: Any, repeated: bool) -> Any:
-    key = id(value)
-    if key in _CONSTANTS:
-        built = _BUILT.get((key, name))
-        if built is None:
-            built = _BUILT[(key, name)] = _part_of(name, value, repeated)
-        return built
-    return _part_of(name, value, repeated)
-
-
 def _part_of(name: str, value: Any, repeated: bool) -> Any:
-    return [_build(name, v) for v in value] if repeated else _build(name, value)
+    # A part already of foxglove-sdk's types (see nfdrive.io.foxglove) goes in as it is.
+    if repeated:
+        return [_build(name, v) if isinstance(v, Mapping) else v for v in value]
+    return _build(name, value) if isinstance(value, Mapping) else value
 
 
 def _build(name: str, data: Mapping[str, Any]) -> Any:
@@ -137,7 +115,7 @@ def _build(name: str, data: Mapping[str, Any]) -> Any:
         if kind == "scalar":
             kwargs[key] = value.tolist() if isinstance(value, np.ndarray) else value
         elif kind == "message":
-            kwargs[key] = _part(how, value, repeated)
+            kwargs[key] = _part_of(how, value, repeated)
         elif kind == "time":
             kwargs[key] = how(int(value["sec"]), int(value["nsec"]))
         else:
@@ -145,11 +123,13 @@ def _build(name: str, data: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-def encode(name: str, data: Mapping[str, Any]) -> bytes:
-    """``data`` (a dict in the fields of ``foxglove.<Name>``) as protobuf bytes, through
-    foxglove-sdk's own types (several times faster than filling protobuf messages in Python).
-    KeyError for a field the schema does not have, TypeError/ValueError for a wrong value."""
-    out: bytes = _build(name, data).encode()
+def encode(name: str, data: Any) -> bytes:
+    """``data`` (a dict in the fields of ``foxglove.<Name>``, or already that SDK type) as
+    protobuf bytes, through foxglove-sdk's own types (several times faster than filling protobuf
+    messages in Python). KeyError for a field the schema does not have, TypeError/ValueError for
+    a wrong value."""
+    message = _build(name, data) if isinstance(data, Mapping) else data
+    out: bytes = message.encode()
     return out
 
 

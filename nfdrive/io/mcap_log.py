@@ -100,6 +100,9 @@ class _Sink(io.RawIOBase):
         self.stream.flush()
 
 
+#: The zstd level of the recorder's chunks.
+ZSTD_LEVEL = 1
+
 _COMPRESSION: dict[CompressionType, MCAPCompression | None] = {
     CompressionType.ZSTD: MCAPCompression.Zstd,
     CompressionType.LZ4: MCAPCompression.Lz4,
@@ -158,7 +161,8 @@ class McapRecorder:
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
 
-        zstd compresses these logs to about 40 %; ``LZ4`` costs less and compresses less.
+        zstd (level 1) compresses these logs to about 40 %; ``LZ4`` costs about as much and
+        compresses less.
 
         ``max_bytes`` and ``max_duration_s`` split the log into pieces (:func:`piece_path`):
         a piece ends before the first tick that finds it at least that big (it may pass the
@@ -214,6 +218,9 @@ class McapRecorder:
                 profile="",
                 chunk_size=chunk_size,
                 compression_threads=0,  # no thread pool of its own: this thread is the writer
+                # zstd level 1: the files as small as at its default (3), a quarter faster (the
+                # field's float64 values hardly compress at any level): nfdrive.io.benchmark.
+                compression_level=ZSTD_LEVEL if compression is CompressionType.ZSTD else 0,
             )
             self._writer = foxglove.open_mcap(
                 self._sink, context=self._context, writer_options=options

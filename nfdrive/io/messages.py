@@ -129,8 +129,9 @@ class ChannelSpec:
             return foxglove_schemas.official_schema(self.schema_name)
         return orjson.dumps(self.schema)
 
-    def encode(self, message: Message) -> bytes:
-        """The bytes of a message on this channel."""
+    def encode(self, message: Any) -> bytes:
+        """The bytes of a message on this channel: a dict, or (Foxglove's channels) already one
+        of foxglove-sdk's types."""
         if self.schema is None:
             return foxglove_schemas.encode(self.schema_name, message)
         return encode(message)

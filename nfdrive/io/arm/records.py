@@ -39,11 +39,13 @@ from nfdrive.io.foxglove import (
     GOAL_COLOR,
     LINE_STRIP,
     OBSTACLE_COLOR,
+    FoxgloveMessage,
     capsule,
     contiguous,
     delete_all,
     entity,
     frame_transform,
+    frame_transforms,
     line,
     orientation,
     pose,
@@ -260,7 +262,7 @@ def flange_message(tick: ArmTickRecord) -> Message:
 JOINT_FRAMES = ("shoulder", "elbow", "wrist", "flange")
 
 
-def tf_message(tick: ArmTickRecord) -> Message:
+def tf_message(tick: ArmTickRecord) -> FoxgloveMessage:
     """``foxglove.FrameTransforms``: each joint's frame in ``world`` (the base frame). The record
     carries the joints' positions and the flange's orientation: shoulder, elbow and wrist frames
     are placed at their joints, world-aligned; the flange frame is placed and turned."""
@@ -271,7 +273,7 @@ def tf_message(tick: ArmTickRecord) -> Message:
     ]
     turn = orientation(tick.flange_rotation)
     frames.append(frame_transform(stamp, WORLD_FRAME, JOINT_FRAMES[-1], points[-1], turn))
-    return {"transforms": frames}
+    return frame_transforms(frames)
 
 
 def joints_message(tick: ArmTickRecord) -> Message:

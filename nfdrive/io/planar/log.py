@@ -26,9 +26,9 @@ from nfdrive.io.planar.records import (
     TickRecord,
     beams_evenly_spaced,
     decode_run_header,
+    laser_scan,
     pose_message,
     run_header_message,
-    scan_message,
     scene_message,
     state_message,
     tf_message,
@@ -125,7 +125,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
             stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
         )
         return [
-            (Topic.SCAN, scan_message(record)),
+            (Topic.SCAN, laser_scan(record)),
             (Topic.TF, tf_message(record)),
             (Topic.POSE, pose_message(record)),
             (Topic.STATE, state_message(record, beams_even=self._last_angles_even)),

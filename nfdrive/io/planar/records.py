@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import foxglove.messages as _sdk
 import numpy as np
 
 from nfdrive import __version__
@@ -30,12 +31,16 @@ from nfdrive.io.foxglove import (
     LINE_LOOP,
     OBSTACLE_COLOR,
     ORIGIN_POSE,
+    FoxgloveMessage,
     contiguous,
     delete_all,
     entity,
     frame_transform,
+    frame_transforms,
     line,
     planar_pose,
+    sdk_pose,
+    sdk_time,
     stamp_of,
     time_of,
     yaw_of,
@@ -60,6 +65,7 @@ __all__ = [
     "decode_scan",
     "decode_tick",
     "field_message",
+    "laser_scan",
     "pose_from_pose_message",
     "pose_message",
     "run_header_message",
@@ -125,14 +131,14 @@ class TickRecord(LoopHealth):
 # --- encoding -------------------------------------------------------------------------------
 
 
-def pose_message(tick: TickRecord) -> Message:
+def pose_message(tick: TickRecord) -> FoxgloveMessage:
     """``foxglove.PoseInFrame`` of the robot in the world frame."""
     pose = tick.pose
-    return {
-        "timestamp": time_of(tick.stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
-    }
+    return _sdk.PoseInFrame(
+        timestamp=sdk_time(tick.stamp_ns),
+        frame_id=WORLD_FRAME,
+        pose=sdk_pose(planar_pose(pose.x_m, pose.y_m, pose.yaw_rad)),
+    )
 
 
 def scan_message(tick: TickRecord) -> Message:
@@ -156,20 +162,35 @@ def scan_message(tick: TickRecord) -> Message:
     }
 
 
-def tf_message(tick: TickRecord) -> Message:
+def tf_message(tick: TickRecord) -> FoxgloveMessage:
     """``foxglove.FrameTransforms``: ``base_link`` in ``world`` (the robot's pose) and ``laser``
     on ``base_link`` (the sensor at the robot's centre, as the scan's angles are taken)."""
-    pose = tick.pose
-    half = 0.5 * pose.yaw_rad
-    turn = {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)}
-    return {
-        "transforms": [
-            frame_transform(
-                tick.stamp_ns, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn
-            ),
-            frame_transform(tick.stamp_ns, BASE_FRAME, LASER_FRAME, (0.0, 0.0, 0.0)),
+    pose, stamp = tick.pose, tick.stamp_ns
+    turn = planar_pose(0.0, 0.0, pose.yaw_rad)["orientation"]
+    return frame_transforms(
+        [
+            frame_transform(stamp, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn),
+            frame_transform(stamp, BASE_FRAME, LASER_FRAME, (0.0, 0.0, 0.0)),
         ]
-    }
+    )
+
+
+def laser_scan(tick: TickRecord) -> FoxgloveMessage:
+    """:func:`scan_message` as foxglove-sdk's ``LaserScan`` (what the log and the live view
+    write every tick; Zenoh sends the dict as JSON)."""
+    angles = tick.scan.angles_rad
+    count = len(angles)
+    return _sdk.LaserScan(
+        timestamp=sdk_time(tick.stamp_ns),
+        frame_id=LASER_FRAME,
+        pose=_ORIGIN,
+        start_angle=float(angles[0]) if count else 0.0,
+        end_angle=float(angles[-1]) if count else 0.0,
+        ranges=tick.scan.ranges_m.tolist(),
+    )
+
+
+_ORIGIN = sdk_pose(ORIGIN_POSE)
 
 
 def beams_evenly_spaced(angles_rad: FloatArray) -> bool:
@@ -182,8 +203,9 @@ def beams_evenly_spaced(angles_rad: FloatArray) -> bool:
 
 
 def _min_range(ranges_m: FloatArray) -> float | None:
-    finite = ranges_m[np.isfinite(ranges_m)]
-    return float(finite.min()) if finite.size else None
+    # fmin skips nan; no hit is inf: the nearest hit, or None when there is none.
+    nearest = float(np.fmin.reduce(ranges_m)) if ranges_m.size else math.inf
+    return nearest if math.isfinite(nearest) else None
 
 
 def _goal_message(goal: Goal2D) -> Message:
