@@ -34,7 +34,7 @@ from nfdrive.field import (
 )
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
-from nfdrive.io.benchmark import benchmark_recorder
+from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
 from nfdrive.kinematics import (
     IIWA14,
     Obstacles,
@@ -310,16 +310,18 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
 
     rates: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        recorder = benchmark_recorder(Path(tmp) / "recorder.mcap", ticks=500 if quick else 3000)
-        results["recorder writer thread, per tick (360 neurons, 360 beams)"] = {
-            "median_us": recorder.writer_us_per_tick,
-            "p99_us": math.nan,
-            "calls": recorder.ticks,
-        }
+        recorders = compare_recorders(ticks=300 if quick else 2000, rounds=1 if quick else 3)
+        for label, recorder in recorders.items():
+            results[f"recorder writer thread, per tick (360 neurons, 360 beams), {label}"] = {
+                "median_us": recorder.writer_us_per_tick,
+                "p99_us": math.nan,
+                "calls": recorder.ticks,
+            }
+        ours = recorders[CURRENT_RECORDER]
         results["recorder.record() on the loop's side"] = {
-            "median_us": recorder.caller_us_per_record,
+            "median_us": ours.caller_us_per_record,
             "p99_us": math.nan,
-            "calls": recorder.ticks,
+            "calls": ours.ticks,
         }
         for label, log in (("no log", None), ("recording", Path(tmp) / "bench.mcap")):
             service = Service(config, VirtualClock(), log_path=log)
@@ -338,7 +340,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         (n for n in table if all(table[m][1] < table[m][0] for m in table if m >= n)), None
     )
     out["kernel_apply_us"] = {str(n): {"dense": d, "fft": f} for n, (d, f) in table.items()}
-    out["ratios"] = {"field N=5760 / N=360": ratio_n}
+    ratio_recorder = recorders[REFERENCE_RECORDER].writer_us_per_tick / ours.writer_us_per_tick
+    out["ratios"] = {"field N=5760 / N=360": ratio_n, "recorder before / now": ratio_recorder}
 
     print("| case | median (us) | p99 (us) |")
     print("| --- | ---: | ---: |")
@@ -360,7 +363,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     print()
     print(
         f"field step N=5760 / N=360: {ratio_n:.1f}x; FFT cheaper from N={crossover} here "
-        f"(the table in nfdrive/field/kernel.py switches at N={CIRCULANT_MIN_NEURONS})"
+        f"(the table in nfdrive/field/kernel.py switches at N={CIRCULANT_MIN_NEURONS}); "
+        f"recorder writer, before / now: {ratio_recorder:.1f}x"
     )
     if json_path is not None:
         json_path.write_text(json.dumps(out, indent=2), encoding="utf-8")

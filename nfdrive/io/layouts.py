@@ -10,7 +10,9 @@ kind's :class:`RunLog`. Each kind has one (:mod:`nfdrive.io.planar.log`,
 writing lives as long as one recorder and may keep state between ticks.
 
 Reading: the messages of a tick are matched by their ``tick`` (topics in ``tick_topics``) or,
-for Foxglove's messages that carry none, by log time and sequence (``stamp_topics``); a tick is
+for Foxglove's messages that carry none, by the log time and sequence of the tick's first
+``tick_topics`` message (``stamp_topics``: one message per tick on every channel, so the
+per-channel sequences agree); a tick is
 complete when every topic of ``required`` is there (the field, written last, implies the rest in
 a cut-off log).
 """
@@ -29,12 +31,14 @@ from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
 from nfdrive.io.messages import (
     EVENT_TOPIC,
+    LOG_TOPIC,
     ChannelSpec,
     EventRecord,
     Lifecycle,
     Message,
     decode_event,
-    encode,
+    event_message,
+    log_message,
 )
 
 __all__ = [
@@ -53,9 +57,6 @@ IntArray = npt.NDArray[np.int64]
 #: ``stamp_ns``) on a channel of the layout.
 AddMessage = Callable[[str, int, bytes, int], None]
 
-#: MCAP ``sequence`` is 32 bits; ticks wrap there (at 1 kHz after 49 days).
-SEQUENCE_MASK = 0xFFFF_FFFF
-
 
 class _Header(Protocol):
     """What every kind's run header has."""
@@ -63,6 +64,11 @@ class _Header(Protocol):
     @property
     def start_stamp_ns(self) -> int:
         """The loop clock when the run began."""
+        ...
+
+    @property
+    def robot_id(self) -> str:
+        """Identifier of the robot."""
         ...
 
 
@@ -187,11 +193,14 @@ class LogLayout(abc.ABC, Generic[H, R]):
     stamp_topics: ClassVar[tuple[str, ...]] = ()
     #: The topics a tick needs to count as complete.
     required: ClassVar[tuple[str, ...]]
-    #: Topic of ``EventRecord`` messages (one of ``channels``).
+    #: Topic of ``EventRecord`` messages (one of ``channels``), and of the same as
+    #: ``foxglove.Log`` for Foxglove's Log panel.
     event_topic: ClassVar[str] = EVENT_TOPIC
+    log_topic: ClassVar[str] = LOG_TOPIC
 
     def __init__(self, header: H) -> None:
         self.header = header
+        self._specs = {spec.topic.value: spec for spec in self.channels}
 
     @property
     def start_stamp_ns(self) -> int:
@@ -206,17 +215,30 @@ class LogLayout(abc.ABC, Generic[H, R]):
     def tick_messages(self, record: R) -> list[tuple[str, Message]]:
         """The messages of one tick, by topic, in the order written (the field last)."""
 
-    def write_start(self, add: AddMessage) -> None:
-        """Write what comes once, at the start stamp."""
-        stamp = self.start_stamp_ns
+    def encode(self, topic: str, message: Message) -> bytes:
+        """The bytes of ``message`` on ``topic`` (protobuf or JSON, as its channel says)."""
+        return self._specs[topic].encode(message)
+
+    def write_start(self, add: AddMessage, stamp_ns: int | None = None) -> None:
+        """Write what comes once (at the start of each piece of a split log), at ``stamp_ns``
+        (None: the run's start stamp)."""
+        stamp = self.start_stamp_ns if stamp_ns is None else stamp_ns
         for topic, message in self.start_messages():
-            add(topic, stamp, encode(message), 0)
+            add(topic, stamp, self.encode(topic, message), 0)
 
     def write_tick(self, add: AddMessage, record: R) -> None:
         """Write the messages of one tick at its stamp, its tick as their sequence."""
         stamp, tick = record.stamp_ns, record.tick
         for topic, message in self.tick_messages(record):
-            add(topic, stamp, encode(message), tick)
+            add(topic, stamp, self.encode(topic, message), tick)
+
+    def write_event(self, add: AddMessage, event: EventRecord) -> None:
+        """Write an event at its stamp: ``nfdrive.Event`` and ``foxglove.Log``."""
+        add(
+            self.event_topic, event.stamp_ns, self.encode(self.event_topic, event_message(event)), 0
+        )
+        log = log_message(event, self.header.robot_id)
+        add(self.log_topic, event.stamp_ns, self.encode(self.log_topic, log), 0)
 
     @staticmethod
     @abc.abstractmethod
@@ -236,10 +258,16 @@ class LogLayout(abc.ABC, Generic[H, R]):
         events: list[EventRecord] = []
         by_tick: dict[str, dict[int, Message]] = {topic: {} for topic in cls.tick_topics}
         by_stamp: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in cls.stamp_topics}
+        first = cls.tick_topics[0]
+        # A tick's messages share log time and sequence; its first tick topic says which.
+        keys: dict[int, tuple[int, int]] = {}
         for raw in raws:
             topic = raw.topic
             if topic in by_tick:
-                by_tick[topic].setdefault(message_tick(path, raw), raw.message)
+                tick = message_tick(path, raw)
+                by_tick[topic].setdefault(tick, raw.message)
+                if topic == first:
+                    keys.setdefault(tick, (raw.log_time, raw.sequence))
             elif topic in by_stamp:
                 by_stamp[topic].setdefault((raw.log_time, raw.sequence), raw.message)
             elif topic == cls.event_topic:
@@ -249,12 +277,11 @@ class LogLayout(abc.ABC, Generic[H, R]):
         if header is None:
             why = f" ({detail})" if detail else ""
             raise LogError(f"{path!r} holds no readable {cls.header_name}{why}")
-        first = cls.tick_topics[0]
         complete: list[dict[str, Message]] = []
         try:
             for tick, state in by_tick[first].items():
                 parts = {first: state}
-                key = (int(state["stamp_ns"]), tick & SEQUENCE_MASK)
+                key = keys[tick]
                 for topic, messages in by_tick.items():
                     if tick in messages:
                         parts[topic] = messages[tick]

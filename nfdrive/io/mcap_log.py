@@ -1,16 +1,22 @@
 """Recording a run into an MCAP file, off the control thread.
 
 The loop calls ``record(tick)`` and ``event(ev)``: both only put the record on a bounded queue.
-A writer thread encodes (orjson) and writes (``mcap.writer.Writer``, zstd chunks). A full queue
-blocks the caller when ``block_when_full`` (simulation on the virtual clock: lose nothing) and
-otherwise drops the record and counts it (real time: the loop never waits for the disk).
+A writer thread encodes (protobuf for Foxglove's channels, orjson for ours) and writes. A full
+queue blocks the caller when ``block_when_full`` (simulation on the virtual clock: lose nothing)
+and otherwise drops the record and counts it (real time: the loop never waits for the disk).
+
+The MCAP writer is foxglove-sdk's (Rust: chunking, zstd/lz4 and indexes cost a few
+microseconds a message, where mcap's Python writer spent about 10 us a message plus the
+compression; see :mod:`nfdrive.io.benchmark`). It writes through :class:`_Sink`, our file
+object, which keeps the first ``OSError``: the SDK only logs a failed write, so the writer thread
+checks the sink after every message.
 
 A failure of the writer thread (disk full, removed directory, ...) is stored and raised as
 ``LogError`` on the caller's side at the next ``record``/``event``/``close``, never swallowed.
 
-Each completed chunk is written straight to the file, so a writer killed mid-run leaves every
-chunk before the last one readable: see ``nfdrive.io.mcap_read.recover_log``. ``chunk_size``
-bounds what a crash can lose.
+Each completed chunk is written straight to the file (an unbuffered file), so a writer killed
+mid-run leaves every chunk before the last one readable: see
+``nfdrive.io.mcap_read.recover_log``. ``chunk_size`` bounds what a crash can lose.
 
 What goes into the file is the kind's layout (:mod:`nfdrive.io.layouts`): a mobile base's
 (:class:`~nfdrive.io.planar.log.PlanarLayout`, ``TickRecord``) or an arm's
@@ -20,6 +26,7 @@ What goes into the file is the kind's layout (:mod:`nfdrive.io.layouts`): a mobi
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import queue
 import threading
@@ -28,27 +35,79 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import IO, Any, Final
 
-from mcap.writer import CompressionType, Writer
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from mcap.writer import CompressionType
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.io.layouts import SEQUENCE_MASK, LogLayout
-from nfdrive.io.messages import (
-    MESSAGE_ENCODING,
-    SCHEMA_ENCODING,
-    EventRecord,
-    encode,
-    event_message,
-)
+from nfdrive.io.layouts import LogLayout
+from nfdrive.io.messages import EventRecord
 
-__all__ = ["McapRecorder", "RecorderStats"]
+__all__ = ["McapRecorder", "RecorderStats", "piece_path"]
 
 #: Event kind written at close when records were dropped.
 DROPPED_EVENT_KIND = "log_dropped"
 
 
+def piece_path(path: str, index: int) -> str:
+    """Where piece ``index`` of a split log goes: the path itself first, then ``run.1.mcap``,
+    ``run.2.mcap``... beside ``run.mcap``."""
+    if index == 0:
+        return path
+    stem, suffix = os.path.splitext(path)
+    return f"{stem}.{index}{suffix}"
+
+
 class _Stop:
     """Queue sentinel: finish the file and end the writer thread."""
+
+
+class _Sink(io.RawIOBase):
+    """The file the SDK's MCAP writer writes to: the stream, keeping the first write error (the
+    SDK logs a failed write and carries on; the writer thread raises it instead)."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        super().__init__()
+        self.stream = stream
+        self.error: OSError | None = None
+        self.written = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, data: Any) -> int:
+        try:
+            written = self.stream.write(data)
+        except OSError as exc:
+            if self.error is None:
+                self.error = exc
+            raise
+        count = len(data) if written is None else written
+        self.written += count
+        return count
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return self.stream.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self.stream.tell()
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+#: The zstd level of the recorder's chunks.
+ZSTD_LEVEL = 1
+
+_COMPRESSION: dict[CompressionType, MCAPCompression | None] = {
+    CompressionType.ZSTD: MCAPCompression.Zstd,
+    CompressionType.LZ4: MCAPCompression.Lz4,
+    CompressionType.NONE: None,
+}
 
 
 _STOP: Final = _Stop()
@@ -97,11 +156,18 @@ class McapRecorder:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: CompressionType = CompressionType.ZSTD,
         stream: IO[bytes] | None = None,
+        max_bytes: int | None = None,
+        max_duration_s: float | None = None,
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
 
-        zstd (level 3, as mcap writes it) compresses these logs to about 40 %; it runs without
-        the GIL, so on a second core it does not slow the loop. ``LZ4`` costs a third of it.
+        zstd (level 1) compresses these logs to about 40 %; ``LZ4`` costs about as much and
+        compresses less.
+
+        ``max_bytes`` and ``max_duration_s`` split the log into pieces (:func:`piece_path`):
+        a piece ends before the first tick that finds it at least that big (it may pass the
+        size by up to a chunk) or that long; each piece is a whole MCAP file that starts with
+        the run header and scene, and every tick is in exactly one piece.
         """
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
@@ -119,37 +185,88 @@ class McapRecorder:
         self._events_written = 0
         self._busy_ns = 0
         self._last_stamp_ns = layout.start_stamp_ns
-        if stream is None:
-            try:
-                stream = open(self._path, "wb")  # noqa: SIM115 - owned until close()
-            except OSError as exc:
-                raise LogError(f"cannot create log {self._path!r}: {exc.strerror}") from exc
-        self._stream: IO[bytes] = stream
-        try:
-            self._writer = Writer(stream, chunk_size=chunk_size, compression=compression)
-            self._writer.start(profile="", library=f"nfdrive {__version__}")
-            self._channel_ids: dict[str, int] = {}
-            # Channels sharing a schema (the arm's two SceneUpdate topics) share its record.
-            schema_ids: dict[tuple[str, bytes], int] = {}
-            for spec in self._layout.channels:
-                key = (spec.schema_name, spec.schema_bytes())
-                if key not in schema_ids:
-                    schema_ids[key] = self._writer.register_schema(key[0], SCHEMA_ENCODING, key[1])
-                self._channel_ids[spec.topic.value] = self._writer.register_channel(
-                    spec.topic.value, MESSAGE_ENCODING, schema_ids[key]
-                )
-            self._layout.write_start(self._add)
-            # The first chunk holds schemas, channels and the header: flush it now so that even
-            # a log cut short right after the start can be read.
-            self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
-        except (OSError, ValueError) as exc:
-            with contextlib.suppress(OSError):  # closing flushes too, and fails the same way
-                stream.close()
-            raise LogError(f"cannot start log {self._path!r}: {exc}") from exc
+        self._options = (compression, chunk_size)
+        self._max_bytes = max_bytes
+        self._max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
+        self._paths: list[str] = []
+        self._open_piece(stream, layout.start_stamp_ns)
         self._thread = threading.Thread(
             target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
         )
         self._thread.start()
+
+    def _open_piece(self, stream: IO[bytes] | None, start_ns: int) -> None:
+        """Open the next piece (the first: ``stream`` or the path) and write its start."""
+        path = piece_path(self._path, len(self._paths))
+        if stream is None:
+            try:
+                # Unbuffered: what the writer hands over is in the file, a SIGKILL loses no more.
+                stream = open(path, "wb", buffering=0)  # noqa: SIM115 - owned until close()
+            except OSError as exc:
+                raise LogError(f"cannot create log {path!r}: {exc.strerror}") from exc
+        self._paths.append(path)
+        self._stream: IO[bytes] = stream
+        self._sink = _Sink(stream)
+        self._piece_start_ns = start_ns
+        self._piece_ticks = 0
+        # A context of our own: the channels reach this file only (never a global sink).
+        self._context = foxglove.Context()
+        compression, chunk_size = self._options
+        try:
+            options = MCAPWriteOptions(
+                compression=_COMPRESSION[compression],
+                profile="",
+                chunk_size=chunk_size,
+                compression_threads=0,  # no thread pool of its own: this thread is the writer
+                # zstd level 1: the files as small as at its default (3), a quarter faster (the
+                # field's float64 values hardly compress at any level): nfdrive.io.benchmark.
+                compression_level=ZSTD_LEVEL if compression is CompressionType.ZSTD else 0,
+            )
+            self._writer = foxglove.open_mcap(
+                self._sink, context=self._context, writer_options=options
+            )
+            self._writer.write_metadata(
+                "nfdrive", {"version": __version__, "piece": str(len(self._paths) - 1)}
+            )
+            self._channels = {
+                spec.topic.value: foxglove.Channel(
+                    spec.topic.value,
+                    message_encoding=spec.message_encoding,
+                    schema=foxglove.Schema(
+                        name=spec.schema_name,
+                        encoding=spec.schema_encoding,
+                        data=spec.schema_bytes(),
+                    ),
+                    context=self._context,
+                )
+                for spec in self._layout.channels
+            }
+            self._layout.write_start(self._add, start_ns)
+            # The first chunk holds schemas, channels and the header: flush it now so that even
+            # a log cut short right after the start can be read.
+            self._writer.flush()
+            self._check_sink()
+        except (OSError, ValueError, RuntimeError) as exc:
+            with contextlib.suppress(OSError):
+                stream.close()
+            raise LogError(f"cannot start log {path!r}: {exc}") from exc
+
+    def _finish_piece(self) -> None:
+        try:
+            self._writer.close()
+        except RuntimeError:
+            self._check_sink()  # the write error itself, if that was it
+            raise
+        self._check_sink()
+        self._stream.close()
+
+    def _rotation_due(self, stamp_ns: int) -> bool:
+        if not self._piece_ticks:
+            return False
+        if self._max_bytes is not None and self._sink.written >= self._max_bytes:
+            return True
+        limit = self._max_duration_ns
+        return limit is not None and stamp_ns - self._piece_start_ns >= limit
 
     # --- caller side ----------------------------------------------------------------------
 
@@ -157,6 +274,11 @@ class McapRecorder:
     def path(self) -> str:
         """The file being written."""
         return self._path
+
+    @property
+    def paths(self) -> list[str]:
+        """Every piece written so far (one unless the log is split), in order."""
+        return list(self._paths)
 
     @property
     def dropped(self) -> int:
@@ -243,17 +365,26 @@ class McapRecorder:
     # --- writer thread --------------------------------------------------------------------
 
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
-        self._writer.add_message(
-            self._channel_ids[topic], stamp_ns, data, stamp_ns, sequence & SEQUENCE_MASK
-        )
+        # The SDK numbers each channel's messages from 1: one message per tick and channel, so a
+        # tick's messages share their sequence (what reading matches them by).
+        self._channels[topic].log(data, log_time=stamp_ns)
+        self._check_sink()
+
+    def _check_sink(self) -> None:
+        if self._sink.error is not None:
+            raise self._sink.error
 
     def _write_tick(self, tick: Any) -> None:
+        if self._rotation_due(tick.stamp_ns):
+            self._finish_piece()
+            self._open_piece(None, tick.stamp_ns)
         self._layout.write_tick(self._add, tick)
         self._last_stamp_ns = tick.stamp_ns
         self._ticks_written += 1
+        self._piece_ticks += 1
 
     def _write_event(self, event: EventRecord) -> None:
-        self._add(self._layout.event_topic, event.stamp_ns, encode(event_message(event)))
+        self._layout.write_event(self._add, event)
         self._events_written += 1
 
     def _write_loop(self) -> None:
@@ -272,8 +403,7 @@ class McapRecorder:
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))
-        self._writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
-        self._stream.close()
+        self._finish_piece()
 
     def _run(self) -> None:
         try:

@@ -123,6 +123,7 @@ class ArmKind(
     driver_base = ArmDriver
     config_type = ArmConfig
     tables = ()
+    layout_type = ArmLayout
     telemetry: ClassVar[Mapping[str, Callable[[Any], Message]]] = {
         "state": live_state_message,
         "field": arm_field_message,

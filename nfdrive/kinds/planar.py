@@ -183,6 +183,7 @@ class PlanarKind(
     driver_base = PlanarDriver
     config_type = PlanarConfig
     tables = ("robot", "plus", "workspace")
+    layout_type = PlanarLayout
     telemetry: ClassVar[Mapping[str, Callable[[Any], Message]]] = {
         "state": state_message,
         "field": field_message,

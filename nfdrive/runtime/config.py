@@ -7,8 +7,11 @@ Tables every config has (see ``configs/default.toml`` for every key with its def
     [controller]   the kind's controller parameters
     [driver]       name = "<registered driver>", and a table [driver.<name>] of its options
     [goal]         the kind's goal (optional where the driver's world brings one)
-    [log]          path of an MCAP log (optional), queue_size
+    [log]          path of an MCAP log (optional), queue_size, max_bytes and max_duration_s
+                   (split the log into pieces: run.mcap, run.1.mcap, ...)
     [zenoh]        session mode, endpoints, publish rates, payload limit, authentication, ACL
+    [foxglove]     listen = "127.0.0.1:8765": serve a live view (Foxglove WebSocket) on
+                   loopback, off by default
 
 The driver's class says the robot kind (a mobile base, an arm), and the kind parses the rest:
 a mobile base's ``[robot]``, ``[plus]``, ``[workspace]`` and range source
@@ -37,6 +40,7 @@ from nfdrive.drivers.registry import (
 )
 from nfdrive.errors import ConfigError, DriverInitializationError
 from nfdrive.interfaces import RobotSpec, require
+from nfdrive.io.live import loopback_address
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.resources import config_file
 from nfdrive.runtime.schema import Where, json_schema, parse_dataclass, unparse_dataclass
@@ -89,9 +93,44 @@ class LogConfig:
     path: Path | None = None
     #: Records waiting for the writer thread; past this the real-time loop drops and counts.
     queue_size: int = 8192
+    #: Split the log into a new piece once one holds this many bytes (None: never).
+    max_bytes: int | None = None
+    #: Split the log into a new piece once one covers this long a run (None: never).
+    max_duration_s: float | None = None
 
     def __post_init__(self) -> None:
         require(self.queue_size >= 16, "queue_size", "an integer >= 16", self.queue_size)
+        require(
+            self.max_bytes is None or self.max_bytes >= MIN_LOG_PIECE_BYTES,
+            "max_bytes",
+            f"an integer >= {MIN_LOG_PIECE_BYTES} (a piece holds at least a chunk)",
+            self.max_bytes,
+        )
+        require(
+            self.max_duration_s is None or self.max_duration_s >= 1.0,
+            "max_duration_s",
+            "a duration >= 1 s",
+            self.max_duration_s,
+        )
+
+
+#: The smallest ``[log] max_bytes``: one MCAP chunk (the recorder's default chunk size).
+MIN_LOG_PIECE_BYTES = 1024 * 1024
+
+
+@dataclass(frozen=True, slots=True)
+class FoxgloveConfig:
+    """The live view: a Foxglove WebSocket server (nfdrive.io.live) with the log's channels."""
+
+    #: ``"127.0.0.1:8765"``: serve on this loopback address (port 0: any free port); None: off.
+    listen: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.listen is not None:
+            try:
+                loopback_address(self.listen)
+            except ValueError as exc:
+                raise ValueError(f"listen: {exc} (the live view serves loopback only)") from None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,6 +149,8 @@ class Config:
     driver_options: Any
     log: LogConfig
     zenoh: ZenohSettings
+    #: ``[foxglove]``: the live view (off by default).
+    foxglove: FoxgloveConfig = FoxgloveConfig()
 
     @property
     def driven_robot(self) -> RobotSpec | None:
@@ -134,7 +175,7 @@ class Config:
 
 
 #: The tables every config may have; each kind adds its own (``robot``, ``workspace``, ...).
-COMMON_TABLES = ("service", "controller", "driver", "goal", "log", "zenoh")
+COMMON_TABLES = ("service", "controller", "driver", "goal", "log", "zenoh", "foxglove")
 
 
 def default_config_path() -> Path:
@@ -213,6 +254,9 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config:
         "driver": driver_name,
         "driver_options": driver_options,
         "log": parse_dataclass(LogConfig, table.get("log", {}), where.child("log")),
+        "foxglove": parse_dataclass(
+            FoxgloveConfig, table.get("foxglove", {}), where.child("foxglove")
+        ),
         "zenoh": zenoh,
     }
     config: Config = kind.parse_config(ConfigTables(table, where, common, ranges))

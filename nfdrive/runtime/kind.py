@@ -174,6 +174,8 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
     #: Its config's class, and the top-level tables it takes besides the common ones.
     config_type: ClassVar[type[Config]]
     tables: ClassVar[tuple[str, ...]]
+    #: Its log's layout (the channels of the log and of the live view).
+    layout_type: ClassVar[type[LogLayout[Any, Any]]]
     #: Its tick record's messages on Zenoh, by key (``state``, ``field``, ``scan``).
     telemetry: ClassVar[Mapping[str, Callable[[Any], Message]]]
     #: The outcome's detail when the robot touches an obstacle.

@@ -159,6 +159,8 @@ class Service:
             self.desk.take_goals(self.kind.goals(self.goal), self.goal)
             if self.use_zenoh:
                 self.telemetry.open_link(self.desk.submit, dict(self.kind.telemetry))
+            if self.config.foxglove.listen is not None:
+                self.telemetry.open_live(self.kind.layout_type)
             self.driver.activate()
             self.state = Lifecycle.ACTIVE
             self.telemetry.driver_notes(self.clock.now_ns(), self.driver)

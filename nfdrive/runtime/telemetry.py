@@ -30,6 +30,7 @@ from typing import Any, Protocol
 from nfdrive.drivers.base import Driver
 from nfdrive.errors import ConfigError, LogError
 from nfdrive.io.layouts import LogLayout
+from nfdrive.io.live import LiveView
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
 from nfdrive.io.zenoh_link import QueryHandler, ZenohLink
@@ -117,6 +118,8 @@ class Telemetry:
         self.stats = PeriodStats()
         self.recorder: McapRecorder | None = None
         self.link: ZenohLink | None = None
+        #: ``[foxglove] listen``: the live view (the log's channels on a Foxglove WebSocket).
+        self.live: LiveView | None = None
         #: Why recording stopped, if it failed (the run goes on without a log).
         self.log_error: str | None = None
         self._waiting: list[EventRecord] = []
@@ -141,6 +144,8 @@ class Telemetry:
             self._to_log(lambda recorder: recorder.event(record))
         elif self.log_path is not None:
             self._waiting.append(record)
+        if self.live is not None:
+            self.live.event(record)
         if self.link is not None:
             self.link.offer_event(record)
         if self.on_event is not None:
@@ -168,14 +173,22 @@ class Telemetry:
         goal: Any,
     ) -> None:
         """A tick record: into the log (opened now, on the kind's layout with the run header,
-        at the first one) and to Zenoh's publisher."""
-        if self.recorder is None and self.log_path is not None:
+        at the first one), to the live view and to Zenoh's publisher."""
+        to_open = self.recorder is None and self.log_path is not None
+        to_start = self.live is not None and not self.live.started
+        if to_open or to_start:
             clock = ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME
-            try:
-                self._open(kind.layout(observation, goal, record.stamp_ns, clock))
-            except LogError as exc:
-                self._failed(exc)
+            layout = kind.layout(observation, goal, record.stamp_ns, clock)
+            if self.live is not None and to_start:
+                self.live.start(layout.header)
+            if to_open:
+                try:
+                    self._open(layout)
+                except LogError as exc:
+                    self._failed(exc)
         self.log(record)
+        if self.live is not None:
+            self.live.offer(record)
         if self.link is not None:
             self.link.offer(record)
 
@@ -195,6 +208,12 @@ class Telemetry:
         if counters and counters != self._counters:
             self._counters = counters
             self.event(now_ns, "driver_counters", json.dumps(counters, sort_keys=True))
+
+    def open_live(self, layout_type: type[LogLayout[Any, Any]]) -> None:
+        """The live view on ``[foxglove] listen``, with the channels of ``layout_type``."""
+        listen = self.config.foxglove.listen
+        assert listen is not None
+        self.live = LiveView(listen, layout_type, name=self.config.service.robot_id)
 
     # -- Zenoh ---------------------------------------------------------------------------------
     def open_link(
@@ -281,6 +300,8 @@ class Telemetry:
             layout,
             block_when_full=self.virtual,
             queue_size=self.config.log.queue_size,
+            max_bytes=self.config.log.max_bytes,
+            max_duration_s=self.config.log.max_duration_s,
         )
         for event in self._waiting:
             recorder.event(event)
@@ -306,10 +327,16 @@ class Telemetry:
         self.event(self.clock.now_ns(), "log_failed", f"recording stopped: {exc}")
 
     def close(self) -> None:
-        """The link, then the log (what failed at closing is reported, never raised)."""
+        """The link, the live view, then the log (what failed at closing is reported, never
+        raised)."""
         try:
             if self.link is not None:
                 self.link.close()
+            if self.live is not None:
+                try:
+                    self.live.close()
+                except LogError as exc:
+                    self.event(self.clock.now_ns(), "live_view_failed", str(exc))
         finally:
             if self.recorder is not None:
                 try:
