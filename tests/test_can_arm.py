@@ -153,8 +153,17 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
     # (at 12.5 Hz and full speed one step is 3.2 cm, more than the 2 cm clearance kept: it
     # collided once in four runs). The run ends at its outcome; the duration is a no-hang bound
     # of four times the run at full rate (about 5 s), in the machine's own time.
+    # The stale-data limit is 50 ticks here, not the config's 10: this test is about reaching
+    # the goal, and on a loaded machine one late reading (0.101 s against 0.100 s) faulted it;
+    # the stale-data fault has tests of its own.
     scale = time_scale(interface)
     config = arm_config(cruise_speed_mps=0.4 / scale)
+    config = dataclasses.replace(
+        config,
+        service=dataclasses.replace(
+            config.service, max_observation_age_s=50 / config.service.rate_hz
+        ),
+    )
     with arm_rig(config, interface) as r:
         service = Service(r.config, MonotonicClock(), driver=r.driver)
         # The run ends at its outcome (a daemon would hold the arm at the goal: hold_at_goal).
