@@ -166,23 +166,35 @@ def blocked_directions(
     d = ranges_m[close]
     if d.size == 0:
         return np.zeros(n, dtype=np.bool_)
-    phi = world_angles_rad[close]
-    half = np.arcsin(np.clip(radius_m / d, 0.0, 1.0))
+    # In place, call for call the operations of np.clip and of the expressions they replace.
+    half = radius_m / d
+    np.maximum(half, 0.0, out=half)
+    np.minimum(half, 1.0, out=half)
+    np.arcsin(half, out=half)
     if widths_rad is not None:
         half = np.minimum(half + 0.5 * widths_rad[close], math.pi)
     step = TWO_PI / n
-    centre = np.mod(phi, TWO_PI) / step
-    width = half / step
+    centre = np.mod(world_angles_rad[close], TWO_PI)
+    centre /= step
+    half /= step  # the interval's half-width in steps
     # Indices on the unrolled line [0, 3n): an interval never spans more than n/2 neurons on
     # either side of its centre.
-    lo = np.ceil(centre - width - 1e-9).astype(np.int64) + n
-    hi = np.floor(centre + width + 1e-9).astype(np.int64) + n
-    keep = lo <= hi
-    lo, hi = lo[keep], hi[keep]
+    edge = centre - half
+    edge -= 1e-9
+    lo = np.ceil(edge, out=edge).astype(np.int64)
+    lo += n
+    edge = centre + half
+    edge += 1e-9
+    hi = np.floor(edge, out=edge).astype(np.int64)
+    hi += n + 1  # one past the interval's end
+    # An empty interval (lo > hi) becomes lo == hi: its two marks cancel.
+    np.maximum(hi, lo, out=hi)
     size = 3 * n + 1
-    marks = np.bincount(lo, minlength=size)[:size] - np.bincount(hi + 1, minlength=size)[:size]
-    covered = np.cumsum(marks)
-    folded = covered[:n] + covered[n : 2 * n] + covered[2 * n : 3 * n]
+    marks = np.bincount(lo, minlength=size)[:size]
+    marks -= np.bincount(hi, minlength=size)[:size]
+    covered = np.cumsum(marks, out=marks)
+    folded = covered[:n] + covered[n : 2 * n]
+    folded += covered[2 * n : 3 * n]
     return folded > 0
 
 

@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from nfdrive.control.planar import (
     PlanarController,
@@ -47,6 +48,8 @@ from nfdrive.interfaces import (
     RobotSpec,
     require,
 )
+
+IntArray = npt.NDArray[np.int64]
 
 #: Sectors (beams with a width) are spread into rays this far apart for the obstacle memory.
 SECTOR_RAY_STEP_RAD = math.radians(1.0)
@@ -114,24 +117,140 @@ def free_travel(
     radius_m: float,
     horizon_m: float,
 ) -> FloatArray:
-    """Per unit direction, how far a disk of ``radius_m`` at the origin travels before it
-    touches one of ``points`` (``(k, 2)``, relative to the disk's centre), capped at
-    ``horizon_m``. A point already inside the disk stops every direction that approaches it."""
-    out = np.full(directions.shape[0], horizon_m)
+    """Per direction of a uniform circle (``directions`` is ``circle_codebook(n)``), how far a
+    disk of ``radius_m`` at the origin travels before it touches one of ``points`` (``(k, 2)``,
+    relative to the disk's centre), capped at ``horizon_m``. A point already inside the disk
+    stops every direction that approaches it. :func:`free_travels` for several radii at once."""
+    return free_travels(directions, points, (radius_m,), horizon_m)[0]
+
+
+#: A point's interval of directions is widened by this on either side, rad: far more than the
+#: rounding of its angle and half-width (a few 1e-16 rad), so that every direction the exact
+#: test below counts as hit lies inside it (the test then decides, as before).
+_INTERVAL_MARGIN_RAD = 1e-6
+
+
+def free_travels(
+    directions: FloatArray,
+    points: FloatArray,
+    radii_m: tuple[float, ...],
+    horizon_m: float,
+    work: FloatArray | None = None,
+) -> list[FloatArray]:
+    """:func:`free_travel` for each of ``radii_m``, sharing the work.
+
+    A disk of radius ``r`` moving along ``u`` touches a point ``p`` at ``d = |p|`` when
+    ``u . p > 0`` and ``d^2 - (u . p)^2 < r^2``, after ``u . p - sqrt(r^2 - d^2 + (u . p)^2)``.
+    Only directions within ``asin(r / d)`` of the point's (all of the half circle facing it for
+    ``d <= r``) can pass the test, so each point is tested against the directions of that
+    interval alone (a tenth of ``n`` on average in the BARN worlds), not all of them: an angular
+    index instead of the ``(n, k)`` test of every pair. The dot products are still the one
+    matrix product of every direction with every point (``work``, if big enough, holds it):
+    BLAS computes them with fused multiply-adds, and a gathered product would differ from it
+    in the last bit; the test and the travel are the same operations on the same numbers, and
+    the minimum over a point set does not depend on the order: the same result bit for bit.
+    """
+    n = directions.shape[0]
+    outs = [np.full(n, horizon_m) for _ in radii_m]
     if points.shape[0] == 0:
-        return out
+        return outs
     dist2 = np.einsum("ij,ij->i", points, points)
-    near = dist2 < (horizon_m + radius_m) ** 2
+    widest = max(radii_m)
+    near = dist2 < (horizon_m + widest) ** 2
     pts = points[near]
-    if pts.shape[0] == 0:
-        return out
-    along = directions @ pts.T  # (n, k)
-    perp2 = dist2[near][None, :] - along * along
-    lateral = radius_m * radius_m - perp2
-    hit = (lateral > 0.0) & (along > 0.0)
-    travel = np.where(hit, along - np.sqrt(np.maximum(lateral, 0.0)), np.inf)
-    np.minimum(out, np.maximum(travel.min(axis=1), 0.0), out=out)
-    return out
+    k = pts.shape[0]
+    if k == 0:
+        return outs
+    d2 = dist2[near]
+    if work is not None and work.shape[0] >= n * k:
+        along_all = np.matmul(directions, pts.T, out=work[: n * k].reshape(n, k))
+    else:
+        along_all = directions @ pts.T
+    # Each point's interval of directions, in units of the codebook's step.
+    steps_per_rad = n / (2.0 * math.pi)
+    half = np.sqrt(d2)
+    np.maximum(half, widest, out=half)
+    np.divide(widest, half, out=half)
+    np.arcsin(half, out=half)
+    half += _INTERVAL_MARGIN_RAD
+    half *= steps_per_rad
+    centre = np.arctan2(pts[:, 1], pts[:, 0])
+    centre *= steps_per_rad
+    lo = np.floor(centre - half).astype(np.int64)
+    count = np.ceil(centre + half).astype(np.int64)
+    count -= lo - 1
+    np.minimum(count, n, out=count)
+    # Every pair (direction, point) of those intervals, point by point: the direction's index
+    # ``(lo + j) mod n`` and the pair's place in the row-major product.
+    starts = np.cumsum(count)
+    starts -= count
+    index = np.arange(int(starts[-1] + count[-1]))
+    index += np.repeat(lo - starts, count)
+    index %= n
+    point = np.repeat(np.arange(k), count)
+    flat = index * k
+    flat += point
+    along = along_all.reshape(-1).take(flat)
+    perp2 = d2.take(point)
+    perp2 -= along * along
+    ahead = along > 0.0
+    for radius, out in zip(radii_m, outs, strict=True):
+        lateral = radius * radius - perp2
+        hit = lateral > 0.0
+        hit &= ahead
+        if radius != widest:  # the points farther than before for this radius
+            hit &= (d2 < (horizon_m + radius) ** 2).take(point)
+        # lateral > 0 where hit: the root as before, without the clamp at 0 it needed there.
+        travel = np.sqrt(lateral[hit])
+        np.subtract(along[hit], travel, out=travel)
+        nearest = np.full(n, np.inf)
+        np.minimum.at(nearest, index[hit], travel)
+        np.maximum(nearest, 0.0, out=nearest)
+        np.minimum(out, nearest, out=out)
+    return outs
+
+
+#: :func:`first_per_cell` marks the cells' bounding box in a table when it has at most this
+#: many cells per row (a BARN memory: at most 160 x 160), else it sorts.
+_CELL_TABLE_PER_ROW = 64
+
+
+def first_per_cell(cells: IntArray) -> IntArray:
+    """The index of the first row of each distinct row of ``cells`` (``(m, 2)`` integers), in
+    the rows' lexicographic order: ``np.unique(cells, axis=0, return_index=True)[1]``.
+
+    The two columns become one key that sorts the same way (the row's offset in the bounding
+    box of the cells, row-major). Where the box is small against the rows, each key's first row
+    is the minimum row index written into a table of the box, read back in key order; else a
+    stable sort keeps each key's first row. Either way the same result as ``np.unique``,
+    without its structured-array sort.
+    """
+    m = cells.shape[0]
+    if m == 0:
+        return np.zeros(0, dtype=np.int64)
+    ix, iy = cells[:, 0], cells[:, 1]
+    x0, y0 = int(ix.min()), int(iy.min())  # (a column's reduction: axis=0 is slower)
+    width = int(iy.max()) - y0 + 1
+    size = float(int(ix.max()) - x0 + 1) * width
+    if size >= 2.0**62:  # a key would overflow: the general way
+        first: IntArray = np.unique(cells, axis=0, return_index=True)[1]
+        return first
+    key = ix - x0
+    key *= width
+    key += iy
+    key -= y0
+    if size <= _CELL_TABLE_PER_ROW * m:
+        table = np.full(int(size), m, dtype=np.int64)
+        np.minimum.at(table, key, np.arange(m))
+        kept: IntArray = table[table < m]
+        return kept
+    order = np.argsort(key, kind="stable")
+    ordered = key[order]
+    new = np.empty(m, dtype=np.bool_)
+    new[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=new[1:])
+    sorted_first: IntArray = order[new]
+    return sorted_first
 
 
 class PlanarPlusController(PlanarController):
@@ -152,6 +271,10 @@ class PlanarPlusController(PlanarController):
         self._visits: dict[tuple[int, int], float] = {}
         self.free_m = np.full(params.neurons, self.plus.horizon_m)
         self._brake_free = self.free_m
+        # Where each direction's visit lookup lands, relative to the robot (the same numbers
+        # every tick), and the room for the free travel's dot products.
+        self._ahead = self.codebook * self.plus.visit_lookahead_m
+        self._work = np.empty(0)
 
     def reset(self) -> None:
         """Forget the peak, the last command and both memories."""
@@ -182,8 +305,7 @@ class PlanarPlusController(PlanarController):
         points, seen = points[keep], seen[keep]
         # One point per grid cell, the newest (fresh points come first, np.unique keeps the
         # first occurrence).
-        cells = np.floor(points / q.memory_cell_m).astype(np.int64)
-        _, first = np.unique(cells, axis=0, return_index=True)
+        first = first_per_cell(np.floor(points / q.memory_cell_m).astype(np.int64))
         self._points, self._seen_ns = points[first], seen[first]
         return self._points
 
@@ -193,14 +315,36 @@ class PlanarPlusController(PlanarController):
             return None
         here = (math.floor(x_m / q.visit_cell_m), math.floor(y_m / q.visit_cell_m))
         self._visits[here] = self._visits.get(here, 0.0) + period_s
-        ahead = self.codebook * q.visit_lookahead_m
-        ix = np.floor((x_m + ahead[:, 0]) / q.visit_cell_m).astype(np.int64)
-        iy = np.floor((y_m + ahead[:, 1]) / q.visit_cell_m).astype(np.int64)
-        spent = np.array(
-            [self._visits.get((int(a), int(b)), 0.0) for a, b in zip(ix, iy, strict=True)]
-        )
+        ix = np.floor((x_m + self._ahead[:, 0]) / q.visit_cell_m).astype(np.int64)
+        iy = np.floor((y_m + self._ahead[:, 1]) / q.visit_cell_m).astype(np.int64)
+        spent = self._time_spent(ix, iy)
         penalty: FloatArray = q.visit_gain * spent / (spent + q.visit_half_s)
         return penalty
+
+    def _time_spent(self, ix: IntArray, iy: IntArray) -> FloatArray:
+        """The time spent in each cell ``(ix[i], iy[i])``: the directions' cells lie in a small
+        box around the robot (a few cells for the default look-ahead), so the memory is read
+        once per cell of the box (or per visited cell, if fewer) into a table, not once per
+        direction."""
+        x0, y0 = int(ix.min()), int(iy.min())
+        height, width = int(ix.max()) - x0 + 1, int(iy.max()) - y0 + 1
+        visits = self._visits
+        if height * width > ix.shape[0]:  # a look-ahead of many cells: a lookup per direction
+            pairs = zip(ix.tolist(), iy.tolist(), strict=True)
+            return np.array([visits.get(cell, 0.0) for cell in pairs])
+        table = np.zeros(height * width)
+        if len(visits) < height * width:
+            for (a, b), spent_s in visits.items():
+                if 0 <= a - x0 < height and 0 <= b - y0 < width:
+                    table[(a - x0) * width + b - y0] = spent_s
+        else:
+            for a in range(height):
+                for b in range(width):
+                    table[a * width + b] = visits.get((x0 + a, y0 + b), 0.0)
+        key = (ix - x0) * width
+        key += iy
+        key -= y0
+        return table.take(key)
 
     def _fill_stimulus(
         self, observation: PlanarObservation, distance_m: float, now_ns: int, period_s: float
@@ -215,27 +359,36 @@ class PlanarPlusController(PlanarController):
         points = self._remember(observation, now_ns)
         relative = points - np.array([pose.x_m, pose.y_m])
         radius = self.robot.radius_m + p.inflation_m
-        free = free_travel(self.codebook, relative, radius, q.horizon_m)
+        narrow = q.narrow_weight > 0.0
+        radii = (radius, self.robot.radius_m + q.narrow_margin_m) if narrow else (radius,)
+        if self._work.shape[0] < relative.shape[0] * p.neurons:  # room for the products
+            self._work = np.empty(2 * relative.shape[0] * p.neurons)
+        travels = free_travels(self.codebook, relative, radii, q.horizon_m, self._work)
+        free = travels[0]
         self.free_m = free
         reach = max(min(q.horizon_m, distance), q.stop_distance_m + 1e-6)
-        grade = np.clip((free - q.stop_distance_m) / (reach - q.stop_distance_m), 0.0, 1.0)
-        if q.grade_power != 1.0:
-            grade **= q.grade_power
-        if q.narrow_weight > 0.0:
-            bare = free_travel(
-                self.codebook,
-                relative,
-                self.robot.radius_m + q.narrow_margin_m,
-                q.horizon_m,
-            )
-            bare_grade = np.clip((bare - q.stop_distance_m) / (reach - q.stop_distance_m), 0, 1)
-            if q.grade_power != 1.0:
-                bare_grade **= q.grade_power
-            np.maximum(grade, q.narrow_weight * bare_grade, out=grade)
+        grade = self._grade(free, reach)
+        if narrow:
+            bare = travels[1]
+            bare_grade = self._grade(bare, reach)
+            bare_grade *= q.narrow_weight
+            np.maximum(grade, bare_grade, out=grade)
             free = bare
         np.multiply(self._target, grade, out=self._stimulus)
         self._stimulus[free <= q.stop_distance_m] = p.obstacle_level
         self._brake_free = free
+
+    def _grade(self, free_m: FloatArray, reach_m: float) -> FloatArray:
+        """``clip((L - stop) / (reach - stop), 0, 1) ** grade_power``, in place in a new array
+        (``np.clip``'s values, without its wrapper)."""
+        q = self.plus
+        grade = free_m - q.stop_distance_m
+        grade /= reach_m - q.stop_distance_m
+        np.maximum(grade, 0.0, out=grade)
+        np.minimum(grade, 1.0, out=grade)
+        if q.grade_power != 1.0:
+            grade **= q.grade_power
+        return grade
 
     def _limit_speed(self, yaw_rad: float, speed_mps: float) -> float:
         """Never faster than what stops within the free travel straight ahead."""
