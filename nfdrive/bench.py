@@ -21,6 +21,8 @@ import numpy as np
 
 import nfdrive.control.arm as arm_control
 from nfdrive.control import ArmController, ArmControlParams, PlanarController
+from nfdrive.control.planar_plus import PlanarPlusController
+from nfdrive.control.reference import ReferencePlanarController, ReferencePlanarPlusController
 from nfdrive.field import (
     DEFAULT_FIELD,
     CirculantInteraction,
@@ -45,8 +47,9 @@ from nfdrive.kinematics import (
     link_clearances,
     reference,
 )
+from nfdrive.navbench.runner import default_robot_path
 from nfdrive.runtime.clock import VirtualClock
-from nfdrive.runtime.config import load_config
+from nfdrive.runtime.config import Config, load_config
 from nfdrive.runtime.service import Service, create_driver
 from nfdrive.sim.arm import FIGURE8
 
@@ -171,6 +174,81 @@ def kernel_table(rounds: int) -> dict[int, tuple[float, float]]:
     return out
 
 
+def paper_scene() -> tuple[PlanarObservation, Goal2D]:
+    """The paper controller's benchmark scene: 360 beams, a third of them hits at 5-40 m, and a
+    goal 206 m away (``nfdrive bench``'s planar tick since issue 1)."""
+    rng = np.random.default_rng(0)
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    ranges = np.where(rng.random(360) < 0.3, rng.uniform(5.0, 40.0, 360), np.inf)
+    obs = PlanarObservation(0, Pose2D(0.0, 0.0, 0.3), 0, RangeScan(0, angles, ranges, 50.0))
+    return obs, Goal2D(200.0, 50.0, 3.0)
+
+
+#: The ``plus`` tick is timed after this many ticks of a BARN run, with the memories filled.
+PLUS_SCENE_TICKS = 100
+
+
+def plus_scene(config: Config) -> tuple[list[PlanarObservation], Goal2D]:
+    """The ``plus`` controller's benchmark scene: the observations of the first
+    :data:`PLUS_SCENE_TICKS` ticks of ``config``'s simulated robot (the packaged BARN robot:
+    the BARN sample's first world, 720 beams over 270 degrees) driven by the ``plus``
+    controller, and the arena's goal."""
+    driver = create_driver(config)
+    driver.configure()
+    driver.activate()
+    goal = driver.suggested_goal()
+    assert goal is not None  # a simulated arena has one
+    controller = PlanarPlusController(config.controller, config.robot)
+    period_ns = config.service.period_ns
+    observations = []
+    for tick in range(PLUS_SCENE_TICKS):
+        observation = driver.read(tick * period_ns)
+        observations.append(observation)
+        out = controller.update(observation, goal, tick * period_ns, 1e-9 * period_ns)
+        driver.write(out.command)
+    driver.close()
+    return observations, goal
+
+
+def planar_comparisons(rounds: int) -> list[Comparison]:
+    """The paper controller's tick and the ``plus`` controller's, each against the controller as
+    it was before issue 17 (:mod:`nfdrive.control.reference`)."""
+    config = load_config(None)
+    obs, goal = paper_scene()
+    paper = PlanarController(config.controller, config.robot)
+    paper_before = ReferencePlanarController(config.controller, config.robot)
+    rows = [
+        compare(
+            "paper controller tick, 360 neurons, 360 beams",
+            lambda: paper.update(obs, goal, 0, 0.02),
+            "reference",
+            lambda: paper_before.update(obs, goal, 0, 0.02),
+            rounds,
+        )
+    ]
+    barn = load_config(default_robot_path())
+    observations, barn_goal = plus_scene(barn)
+    period_ns = barn.service.period_ns
+    plus = PlanarPlusController(barn.controller, barn.robot)
+    plus_before = ReferencePlanarPlusController(barn.controller, barn.robot)
+    for controller in (plus, plus_before):  # the same memories in both
+        for tick, observation in enumerate(observations):
+            controller.update(observation, barn_goal, tick * period_ns, 1e-9 * period_ns)
+    last, now_ns, period_s = observations[-1], (len(observations) - 1) * period_ns, 1e-9 * period_ns
+    points = plus._points.shape[0]
+    rows.append(
+        compare(
+            f"plus controller tick, BARN world 0 after {len(observations)} ticks "
+            f"({points} points remembered)",
+            lambda: plus.update(last, barn_goal, now_ns, period_s),
+            "reference",
+            lambda: plus_before.update(last, barn_goal, now_ns, period_s),
+            max(3, rounds // 4),
+        )
+    )
+    return rows
+
+
 def arm_scene(count: int) -> Obstacles:
     """``count`` obstacles ahead of the fig. 8 arm, spheres, boxes and capsules in turn, none
     touching it (``tools/bench_arm.py``'s scene)."""
@@ -278,6 +356,7 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     calls = 500 if quick else 5000
     # Interleaved cases: rounds of 5 calls per case.
     rounds = 40 if quick else 400
+    planar_rows = planar_comparisons(rounds)
     field_rows = field_comparisons(rounds)
     arm_rows = arm_comparisons(max(10, rounds // 8))
     table = kernel_table(rounds)
@@ -287,15 +366,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             results[row.case] = row.case_us
 
     config = load_config(None)
-    controller = PlanarController(config.controller, config.robot)
-    rng = np.random.default_rng(0)
-    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
-    ranges = np.where(rng.random(360) < 0.3, rng.uniform(5.0, 40.0, 360), np.inf)
-    obs = PlanarObservation(0, Pose2D(0.0, 0.0, 0.3), 0, RangeScan(0, angles, ranges, 50.0))
-    goal = Goal2D(200.0, 50.0, 3.0)
-    results["planar controller tick (360 neurons, 360 beams)"] = _time_calls(
-        lambda: controller.update(obs, goal, 0, 0.02), calls
-    )
+    for row in planar_rows:  # the per-call table keeps the controllers' ticks too
+        results[row.case] = row.case_us
 
     driver = create_driver(config)
     driver.configure()
@@ -328,7 +400,7 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
     out: dict[str, object] = {"per_call": results, "rates": rates}
     ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
-    comparisons = [*field_rows, *arm_rows]
+    comparisons = [*planar_rows, *field_rows, *arm_rows]
     out["comparisons"] = [
         {"case": c.case, "baseline": c.baseline, "ratio": c.ratio, "case_us": c.case_us}
         | {"baseline_us": c.baseline_us}

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from nfdrive import compiled
+from nfdrive.compiled import Kernels
 from nfdrive.control.limits import VelocityLimiter
 from nfdrive.field import (
     DEFAULT_FIELD,
@@ -152,6 +154,7 @@ def blocked_directions(
     radius_m: float,
     threshold_m: float,
     widths_rad: FloatArray | None = None,
+    kernels: Kernels | None = None,
 ) -> npt.NDArray[np.bool_]:
     """Eq. 8 with configuration-space growing, for a uniform circle of ``n`` directions.
 
@@ -160,8 +163,21 @@ def blocked_directions(
     that the nearest echo lies somewhere on its arc at ``d``: it is grown as that whole arc,
     blocking the directions within ``w / 2 + asin(r / d)`` of its centre, so that a sector never
     blocks less than the rays inside it would. Beams may come at any angles and in any number.
-    Cost O(n + beams): each beam marks an index interval in a difference array.
+    Cost O(n + beams): each beam marks an index interval in a difference array (or, with
+    ``kernels`` from :func:`nfdrive.compiled.kernels`, directly, compiled).
     """
+    widths = widths_rad if widths_rad is not None else ranges_m
+    if (
+        kernels is not None
+        and world_angles_rad.dtype == ranges_m.dtype == widths.dtype == np.float64
+        and world_angles_rad.shape == ranges_m.shape == widths.shape
+        and ranges_m.ndim == 1
+    ):
+        out = np.zeros(n, dtype=np.bool_)
+        kernels.blocked(
+            world_angles_rad, ranges_m, radius_m, threshold_m, widths, widths_rad is not None, out
+        )
+        return out
     close = ranges_m < threshold_m
     d = ranges_m[close]
     if d.size == 0:
@@ -208,11 +224,18 @@ class PlanarController:
         self.codebook = circle_codebook(n)
         self.directions_rad = circle_angles(n)
         self.field = NeuralField(params.field, circle_interaction(n, params.field.kernel), n)
+        self.kernels = compiled.kernels()
         self._limiter = VelocityLimiter(robot)
         self._target = np.empty(n)
         self._stimulus = np.empty(n)
         self._goal_vec = np.empty(2)
         self._fresh = True
+
+    def use_kernels(self, kernels: Kernels | None) -> None:
+        """Run on these compiled kernels, or on numpy alone (None): for the tests and the
+        benchmark, which compare both paths."""
+        self.kernels = kernels
+        self.field.kernels = kernels
 
     def reset(self) -> None:
         """Forget the peak and the last command (after a stop or a new goal)."""
@@ -236,6 +259,7 @@ class PlanarController:
             self.robot.radius_m + p.inflation_m,
             min(distance_m, scan.range_max_m),
             scan.widths_rad,
+            self.kernels,
         )
         apply_obstacles(self._target, blocked, p.obstacle_level, out=self._stimulus)
 

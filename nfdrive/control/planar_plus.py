@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from nfdrive.compiled import Kernels
 from nfdrive.control.planar import (
     PlanarController,
     PlanarParams,
@@ -127,7 +128,7 @@ def free_travel(
 #: A point's interval of directions is widened by this on either side, rad: far more than the
 #: rounding of its angle and half-width (a few 1e-16 rad), so that every direction the exact
 #: test below counts as hit lies inside it (the test then decides, as before).
-_INTERVAL_MARGIN_RAD = 1e-6
+_MARGIN = 1e-6
 
 
 def free_travels(
@@ -136,6 +137,9 @@ def free_travels(
     radii_m: tuple[float, ...],
     horizon_m: float,
     work: FloatArray | None = None,
+    *,
+    kernels: Kernels | None = None,
+    fused: bool = False,
 ) -> list[FloatArray]:
     """:func:`free_travel` for each of ``radii_m``, sharing the work.
 
@@ -162,17 +166,29 @@ def free_travels(
     if k == 0:
         return outs
     d2 = dist2[near]
+    if kernels is not None and fused and k >= 2:  # the products where needed, compiled
+        travels = _travels_array(radii_m, n, horizon_m)
+        kernels.free_travel_fused(
+            directions, pts, d2, *_radii_bounds(radii_m, horizon_m), widest, _MARGIN, travels
+        )
+        return list(travels)
     if work is not None and work.shape[0] >= n * k:
         along_all = np.matmul(directions, pts.T, out=work[: n * k].reshape(n, k))
     else:
         along_all = directions @ pts.T
+    if kernels is not None:  # the same test, compiled
+        travels = _travels_array(radii_m, n, horizon_m)
+        kernels.free_travel(
+            along_all, pts, d2, *_radii_bounds(radii_m, horizon_m), widest, _MARGIN, travels
+        )
+        return list(travels)
     # Each point's interval of directions, in units of the codebook's step.
     steps_per_rad = n / (2.0 * math.pi)
     half = np.sqrt(d2)
     np.maximum(half, widest, out=half)
     np.divide(widest, half, out=half)
     np.arcsin(half, out=half)
-    half += _INTERVAL_MARGIN_RAD
+    half += _MARGIN
     half *= steps_per_rad
     centre = np.arctan2(pts[:, 1], pts[:, 0])
     centre *= steps_per_rad
@@ -213,6 +229,32 @@ def free_travels(
 #: :func:`first_per_cell` marks the cells' bounding box in a table when it has at most this
 #: many cells per row (a BARN memory: at most 160 x 160), else it sorts.
 _CELL_TABLE_PER_ROW = 64
+
+
+def _travels_array(radii_m: tuple[float, ...], n: int, horizon_m: float) -> FloatArray:
+    return np.full((len(radii_m), n), horizon_m)
+
+
+def _radii_bounds(radii_m: tuple[float, ...], horizon_m: float) -> tuple[FloatArray, FloatArray]:
+    """The radii, and the squared distance within which a point counts for each (as above)."""
+    bounds = [(horizon_m + radius) ** 2 for radius in radii_m]
+    return np.array(radii_m, dtype=np.float64), np.array(bounds)
+
+
+def fused_products_match(directions: FloatArray, kernels: Kernels | None) -> bool:
+    """Whether the compiled dot products (``fma_products`` of :mod:`nfdrive._numba_kernels`)
+    are this machine's BLAS product ``directions @ points.T`` bit for bit, checked on random
+    point sets of every size up to 33 and some larger ones (two and more points: a single one
+    is a matrix-vector product, summed the other way round). Only then does
+    :func:`free_travels` compute the products where it needs them (``fused=True``)."""
+    if kernels is None:
+        return False
+    rng = np.random.default_rng(0)
+    for k in (*range(2, 34), 64, 173, 500, 2049):
+        points = rng.normal(0.0, 2.0, (k, 2))
+        if not np.array_equal(directions @ points.T, kernels.fma_products(directions, points)):
+            return False
+    return True
 
 
 def first_per_cell(cells: IntArray) -> IntArray:
@@ -274,7 +316,13 @@ class PlanarPlusController(PlanarController):
         # Where each direction's visit lookup lands, relative to the robot (the same numbers
         # every tick), and the room for the free travel's dot products.
         self._ahead = self.codebook * self.plus.visit_lookahead_m
+        self._fused = fused_products_match(self.codebook, self.kernels)
         self._work = np.empty(0)
+
+    def use_kernels(self, kernels: Kernels | None) -> None:
+        """As the paper controller's, and the free travel's products checked again."""
+        super().use_kernels(kernels)
+        self._fused = fused_products_match(self.codebook, kernels)
 
     def reset(self) -> None:
         """Forget the peak, the last command and both memories."""
@@ -292,9 +340,26 @@ class PlanarPlusController(PlanarController):
         hit = np.isfinite(scan_ranges)
         angles = scan_angles[hit] + pose.yaw_rad
         ranges = scan_ranges[hit]
-        fresh = np.stack(
-            [pose.x_m + ranges * np.cos(angles), pose.y_m + ranges * np.sin(angles)], axis=1
-        )
+        cos, sin = np.cos(angles), np.sin(angles)
+        if q.memory_s > 0.0 and self.kernels is not None:  # the same merge, compiled
+            merged, points, seen = self.kernels.remember(
+                ranges,
+                cos,
+                sin,
+                pose.x_m,
+                pose.y_m,
+                self._points,
+                self._seen_ns,
+                now_ns,
+                q.memory_s * 1e9,
+                q.memory_radius_m,
+                q.memory_cell_m,
+                _CELL_TABLE_PER_ROW,
+            )
+            if merged:
+                self._points, self._seen_ns = points, seen
+                return self._points
+        fresh = np.stack([pose.x_m + ranges * cos, pose.y_m + ranges * sin], axis=1)
         if q.memory_s <= 0.0:
             return fresh
         points = np.vstack([fresh, self._points])
@@ -363,7 +428,15 @@ class PlanarPlusController(PlanarController):
         radii = (radius, self.robot.radius_m + q.narrow_margin_m) if narrow else (radius,)
         if self._work.shape[0] < relative.shape[0] * p.neurons:  # room for the products
             self._work = np.empty(2 * relative.shape[0] * p.neurons)
-        travels = free_travels(self.codebook, relative, radii, q.horizon_m, self._work)
+        travels = free_travels(
+            self.codebook,
+            relative,
+            radii,
+            q.horizon_m,
+            self._work,
+            kernels=self.kernels,
+            fused=self._fused,
+        )
         free = travels[0]
         self.free_m = free
         reach = max(min(q.horizon_m, distance), q.stop_distance_m + 1e-6)

@@ -17,10 +17,10 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from nfdrive.control.planar import TWO_PI, PlanarController
-from nfdrive.control.planar_plus import SECTOR_RAY_STEP_RAD, PlanarPlusController
+from nfdrive.control.planar import TWO_PI, PlanarController, PlanarParams
+from nfdrive.control.planar_plus import SECTOR_RAY_STEP_RAD, PlanarPlusController, PlusParams
 from nfdrive.field import apply_obstacles
-from nfdrive.interfaces import FloatArray, PlanarObservation
+from nfdrive.interfaces import FloatArray, PlanarObservation, RobotSpec
 
 
 def reference_blocked_directions(
@@ -81,7 +81,14 @@ def reference_free_travel(
 
 
 class ReferencePlanarPlusController(PlanarPlusController):
-    """The ``plus`` controller with the memories and the free travel as they were."""
+    """The ``plus`` controller with the memories and the free travel as they were, on numpy
+    alone (the field too)."""
+
+    def __init__(
+        self, params: PlanarParams, robot: RobotSpec, plus: PlusParams | None = None
+    ) -> None:
+        super().__init__(params, robot, plus)
+        self.use_kernels(None)
 
     def _remember(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
         q = self.plus
@@ -157,7 +164,11 @@ class ReferencePlanarPlusController(PlanarPlusController):
 
 
 class ReferencePlanarController(PlanarController):
-    """The paper's controller with the beams' intervals as they were."""
+    """The paper's controller with the beams' intervals as they were, on numpy alone."""
+
+    def __init__(self, params: PlanarParams, robot: RobotSpec) -> None:
+        super().__init__(params, robot)
+        self.use_kernels(None)
 
     def _fill_stimulus(
         self, observation: PlanarObservation, distance_m: float, now_ns: int, period_s: float

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nfdrive import compiled
 from nfdrive.field.kernel import Interaction, KernelParams
 from nfdrive.interfaces import FloatArray, require
 
@@ -91,6 +92,8 @@ class NeuralField:
         self._output_function: Callable[[], FloatArray] = (
             self._step_output if params.output is OutputFunction.STEP else self._sigmoid
         )
+        #: The compiled loops (``nfdrive.compiled``), or None: the numpy passes.
+        self.kernels = compiled.kernels()
 
     def reset(self) -> None:
         """Return every neuron to the resting level (no peak)."""
@@ -107,6 +110,9 @@ class NeuralField:
         # 1 / (1 + exp(-beta u)) in place, no temporaries. Only the upper clip of exp's argument
         # (at 60) matters: below -60, 1 + exp(x) is 1.0 exactly with or without it.
         out = self._output
+        if self.kernels is not None:  # the same operations in one pass
+            self.kernels.sigmoid(self.activation, self._minus_beta, out)
+            return out
         np.multiply(self.activation, self._minus_beta, out=out)
         np.minimum(out, 60.0, out=out)
         np.exp(out, out=out)
@@ -119,6 +125,14 @@ class NeuralField:
         if not 0.0 < ratio <= 1.0 or not math.isfinite(ratio):
             raise ValueError(f"Euler step dt/tau must be in (0, 1], got {ratio}")
         lateral = self.interaction.apply(self._output_function())
+        activation = self.activation
+        if (
+            self.kernels is not None
+            and stimulus.dtype == np.float64
+            and stimulus.shape == activation.shape
+        ):  # the same operations in one pass
+            self.kernels.euler(activation, stimulus, self._resting_level, lateral, ratio)
+            return activation
         rate = self._rate
         np.subtract(stimulus, self.activation, out=rate)
         rate -= self._resting_level

@@ -1,0 +1,269 @@
+# mypy: disable-error-code="call-arg,call-overload,no-untyped-call,var-annotated,unreachable"
+# (numba's decorators and intrinsics are typed for Python callers, not for kernels that call
+# each other; the kernels' arithmetic is checked by the tests against the numpy paths.)
+"""The numba kernels of :mod:`nfdrive.compiled` (imported only through it, numba installed).
+
+Each names the numpy code it replaces; the order of the floating-point operations is that
+code's, so the results are the same bit for bit (numba contracts nothing into fused
+multiply-adds unless told to, and calls the C library's ``exp``, ``asin`` and ``atan2``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba.extending import intrinsic
+
+_F8 = numba.float64
+_VECTOR = _F8[:]
+_MATRIX = _F8[:, :]
+#: Inputs are read-only arrays (a writable one converts): scans come read-only.
+_IN = numba.types.Array(_F8, 1, "A", readonly=True)
+_IN2 = numba.types.Array(_F8, 2, "A", readonly=True)
+_IN_INT = numba.types.Array(numba.int64, 1, "A", readonly=True)
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``: the instruction, or libm's fma)."""
+    del typingctx
+    signature = numba.float64(numba.float64, numba.float64, numba.float64)
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        double = ir.DoubleType()
+        fma = builder.module.declare_intrinsic(
+            "llvm.fma", [double], ir.FunctionType(double, [double, double, double])
+        )
+        return builder.call(fma, args)
+
+    return signature, codegen
+
+
+@numba.njit(_F8[:, :](_IN2, _IN2), cache=True, nogil=True, error_model="numpy")
+def fma_products(directions, points):  # type: ignore[no-untyped-def]
+    """``directions @ points.T`` as OpenBLAS's dgemm computes each element of a product with
+    two columns on a CPU with FMA: ``fma(d1, p1, d0 p0)``. Compared with the BLAS product
+    before it replaces it (:func:`nfdrive.control.planar_plus.fused_products_match`)."""
+    out = np.empty((directions.shape[0], points.shape[0]))
+    for i in range(directions.shape[0]):
+        for j in range(points.shape[0]):
+            out[i, j] = _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
+    return out
+
+
+@numba.njit(numba.void(_IN, _F8, _VECTOR), cache=True, nogil=True, error_model="numpy")
+def sigmoid(activation, minus_beta, out):  # type: ignore[no-untyped-def]
+    """``NeuralField._sigmoid``: ``1 / (1 + exp(min(-beta u, 60)))`` into ``out``."""
+    for i in range(activation.shape[0]):
+        x = activation[i] * minus_beta
+        if x > 60.0:
+            x = 60.0
+        out[i] = 1.0 / (math.exp(x) + 1.0)
+
+
+@numba.njit(numba.void(_VECTOR, _IN, _F8, _IN, _F8), cache=True, nogil=True, error_model="numpy")
+def euler(activation, stimulus, resting_level, lateral, ratio):  # type: ignore[no-untyped-def]
+    """``NeuralField.step``'s update: ``u += (((s - u) - h) + lateral) * ratio``."""
+    for i in range(activation.shape[0]):
+        activation[i] += (((stimulus[i] - activation[i]) - resting_level) + lateral[i]) * ratio
+
+
+@numba.njit(
+    numba.void(_IN, _IN, _F8, _F8, _IN, numba.boolean, numba.boolean[:]),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
+    """``nfdrive.control.planar.blocked_directions`` into ``out`` (``n`` booleans, all false
+    on entry): each close beam marks its index interval directly instead of by a difference
+    array; the intervals are computed as there."""
+    n = out.shape[0]
+    two_pi = 2.0 * math.pi
+    step = two_pi / n
+    for b in range(ranges.shape[0]):
+        d = ranges[b]
+        if not d < threshold:
+            continue
+        ratio = radius / d
+        if ratio < 0.0:
+            ratio = 0.0
+        if ratio > 1.0:
+            ratio = 1.0
+        half = math.asin(ratio)
+        if has_widths:
+            half = min(half + 0.5 * widths[b], math.pi)
+        # np.mod's result (the C fmod, moved into the divisor's sign; +0 for 0): Python's
+        # float modulo, which numba implements as CPython does.
+        centre = angles[b] % two_pi
+        centre = centre / step
+        width = half / step
+        low, high = centre - width - 1e-9, centre + width + 1e-9
+        if not (math.isfinite(low) and math.isfinite(high)):
+            raise ValueError("a beam's angle or width is not finite")
+        lo = math.ceil(low) + n
+        hi = math.floor(high) + n
+        for index in range(lo, hi + 1):
+            out[index % n] = True
+
+
+@numba.njit(
+    numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _MATRIX),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # type: ignore[no-untyped-def]
+    """``nfdrive.control.planar_plus.free_travels``' test over each point's interval of
+    directions, for every radius ``radii[r]`` (points with ``dist2 >= bounds[r]`` are beyond
+    that radius's reach) into ``outs[r]`` (the horizon on entry). ``along`` is the BLAS
+    product of the directions and the points (kept: a product here would differ in the last
+    bit from its fused multiply-adds)."""
+    n = along.shape[0]
+    count_r = radii.shape[0]
+    steps_per_rad = n / (2.0 * math.pi)
+    nearest = np.full((count_r, n), np.inf)
+    for j in range(points.shape[0]):
+        d2 = dist2[j]
+        distance = math.sqrt(d2)
+        half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
+        centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
+        lo = math.floor(centre - half)
+        count = min(math.ceil(centre + half) - lo + 1, n)
+        for c in range(count):
+            i = (lo + c) % n
+            a = along[i, j]
+            if not a > 0.0:
+                continue
+            perp2 = d2 - a * a
+            for r in range(count_r):
+                lateral = radii[r] * radii[r] - perp2
+                if lateral > 0.0 and d2 < bounds[r]:
+                    travel = a - math.sqrt(lateral)
+                    if travel < nearest[r, i]:
+                        nearest[r, i] = travel
+    for r in range(count_r):
+        for i in range(n):
+            travel = nearest[r, i]
+            if travel < 0.0:
+                travel = 0.0
+            if travel < outs[r, i]:
+                outs[r, i] = travel
+
+
+@numba.njit(
+    numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _MATRIX),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def free_travel_fused(directions, points, dist2, radii, bounds, widest, margin, outs):  # type: ignore[no-untyped-def]
+    """:func:`free_travel` with each dot product computed where it is needed, as BLAS does
+    (:func:`fma_products`), instead of read from the whole product."""
+    n = directions.shape[0]
+    count_r = radii.shape[0]
+    steps_per_rad = n / (2.0 * math.pi)
+    nearest = np.full((count_r, n), np.inf)
+    for j in range(points.shape[0]):
+        d2 = dist2[j]
+        distance = math.sqrt(d2)
+        half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
+        centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
+        lo = math.floor(centre - half)
+        count = min(math.ceil(centre + half) - lo + 1, n)
+        for c in range(count):
+            i = (lo + c) % n
+            a = _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
+            if not a > 0.0:
+                continue
+            perp2 = d2 - a * a
+            for r in range(count_r):
+                lateral = radii[r] * radii[r] - perp2
+                if lateral > 0.0 and d2 < bounds[r]:
+                    travel = a - math.sqrt(lateral)
+                    if travel < nearest[r, i]:
+                        nearest[r, i] = travel
+    for r in range(count_r):
+        for i in range(n):
+            travel = nearest[r, i]
+            if travel < 0.0:
+                travel = 0.0
+            if travel < outs[r, i]:
+                outs[r, i] = travel
+
+
+@numba.njit(
+    numba.types.Tuple((numba.boolean, _MATRIX, numba.int64[:]))(
+        _IN,
+        _IN,
+        _IN,
+        _F8,
+        _F8,
+        _IN2,
+        _IN_INT,
+        numba.int64,
+        _F8,
+        _F8,
+        _F8,
+        numba.int64,
+    ),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def remember(  # type: ignore[no-untyped-def]
+    ranges, cos, sin, x, y, old_points, old_seen, now_ns, max_age_ns, radius, cell, per_row
+):
+    """``PlanarPlusController._remember``'s merge: this scan's points (``x + r cos``,
+    ``y + r sin``) before the remembered ones, those too old or too far dropped, one per grid
+    cell (the first) in the cells' lexicographic order, through a table of the cells' box.
+    ``(False, ...)`` when the box has more than ``per_row`` cells per point (the caller then
+    sorts, as :func:`~nfdrive.control.planar_plus.first_per_cell` does)."""
+    fresh = ranges.shape[0]
+    total = fresh + old_points.shape[0]
+    px = np.empty(total)
+    py = np.empty(total)
+    seen = np.empty(total, dtype=np.int64)
+    ix = np.empty(total, dtype=np.int64)
+    iy = np.empty(total, dtype=np.int64)
+    kept = 0
+    for i in range(total):
+        if i < fresh:
+            a, b, s = x + ranges[i] * cos[i], y + ranges[i] * sin[i], now_ns
+        else:
+            a, b, s = old_points[i - fresh, 0], old_points[i - fresh, 1], old_seen[i - fresh]
+        if (now_ns - s) <= max_age_ns and math.hypot(a - x, b - y) <= radius:
+            px[kept], py[kept], seen[kept] = a, b, s
+            ix[kept], iy[kept] = math.floor(a / cell), math.floor(b / cell)
+            kept += 1
+    if kept == 0:
+        return True, np.empty((0, 2)), np.empty(0, dtype=np.int64)
+    x0, x1, y0, y1 = ix[0], ix[0], iy[0], iy[0]
+    for t in range(kept):
+        x0, x1 = min(x0, ix[t]), max(x1, ix[t])
+        y0, y1 = min(y0, iy[t]), max(y1, iy[t])
+    width = y1 - y0 + 1
+    if float(x1 - x0 + 1) * float(width) > per_row * kept:
+        return False, np.empty((0, 2)), np.empty(0, dtype=np.int64)
+    size = (x1 - x0 + 1) * width
+    table = np.full(size, kept, dtype=np.int64)
+    for t in range(kept):
+        key = (ix[t] - x0) * width + iy[t] - y0
+        if table[key] == kept:
+            table[key] = t
+    count = 0
+    for key in range(size):
+        if table[key] < kept:
+            count += 1
+    points = np.empty((count, 2))
+    stamps = np.empty(count, dtype=np.int64)
+    row = 0
+    for key in range(size):
+        t = table[key]
+        if t < kept:
+            points[row, 0], points[row, 1], stamps[row] = px[t], py[t], seen[t]
+            row += 1
+    return True, points, stamps
