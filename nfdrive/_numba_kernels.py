@@ -126,20 +126,27 @@ def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # t
     count_r = radii.shape[0]
     steps_per_rad = n / (2.0 * math.pi)
     nearest = np.full((count_r, n), np.inf)
-    for j in range(points.shape[0]):
+    # Nearest points first: a pair whose travel cannot beat the nearest so far is skipped
+    # before its root (the minimum does not depend on the order).
+    for j in np.argsort(dist2):
         d2 = dist2[j]
         distance = math.sqrt(d2)
         half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
         centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
         lo = math.floor(centre - half)
         count = min(math.ceil(centre + half) - lo + 1, n)
-        for c in range(count):
-            i = (lo + c) % n
+        i = lo % n - 1
+        for _ in range(count):
+            i = i + 1 if i + 1 < n else 0  # (lo + c) mod n, without a division per pair
             a = along[i, j]
             if not a > 0.0:
                 continue
             perp2 = d2 - a * a
             for r in range(count_r):
+                # The root is at most about the radius (a rounding above it, far below 1e-9):
+                # no travel here below a - radius - 1e-9.
+                if a - radii[r] - 1e-9 >= nearest[r, i]:
+                    continue
                 lateral = radii[r] * radii[r] - perp2
                 if lateral > 0.0 and d2 < bounds[r]:
                     travel = a - math.sqrt(lateral)
@@ -167,20 +174,27 @@ def free_travel_fused(directions, points, dist2, radii, bounds, widest, margin, 
     count_r = radii.shape[0]
     steps_per_rad = n / (2.0 * math.pi)
     nearest = np.full((count_r, n), np.inf)
-    for j in range(points.shape[0]):
+    # Nearest points first: a pair whose travel cannot beat the nearest so far is skipped
+    # before its root (the minimum does not depend on the order).
+    for j in np.argsort(dist2):
         d2 = dist2[j]
         distance = math.sqrt(d2)
         half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
         centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
         lo = math.floor(centre - half)
         count = min(math.ceil(centre + half) - lo + 1, n)
-        for c in range(count):
-            i = (lo + c) % n
+        i = lo % n - 1
+        for _ in range(count):
+            i = i + 1 if i + 1 < n else 0  # (lo + c) mod n, without a division per pair
             a = _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
             if not a > 0.0:
                 continue
             perp2 = d2 - a * a
             for r in range(count_r):
+                # The root is at most about the radius (a rounding above it, far below 1e-9):
+                # no travel here below a - radius - 1e-9.
+                if a - radii[r] - 1e-9 >= nearest[r, i]:
+                    continue
                 lateral = radii[r] * radii[r] - perp2
                 if lateral > 0.0 and d2 < bounds[r]:
                     travel = a - math.sqrt(lateral)
@@ -267,3 +281,14 @@ def remember(  # type: ignore[no-untyped-def]
             points[row, 0], points[row, 1], stamps[row] = px[t], py[t], seen[t]
             row += 1
     return True, points, stamps
+
+
+@numba.njit(numba.void(_IN, _IN, _MATRIX), cache=True, nogil=True, error_model="numpy")
+def library_functions(x, y, out):  # type: ignore[no-untyped-def]
+    """The C library functions the kernels call, on ``x`` (and ``y``), into the rows of
+    ``out``: exp, asin, hypot, atan2 (compared with numpy's by :mod:`nfdrive.compiled`)."""
+    for i in range(x.shape[0]):
+        out[0, i] = math.exp(x[i])
+        out[1, i] = math.asin(y[i])
+        out[2, i] = math.hypot(x[i], y[i])
+        out[3, i] = math.atan2(y[i], x[i])

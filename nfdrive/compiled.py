@@ -19,7 +19,12 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+from collections.abc import Callable
 from types import SimpleNamespace
+
+import numpy as np
+
+from nfdrive.interfaces import FloatArray
 
 #: The compiled kernels, by name (the functions of ``nfdrive._numba_kernels``).
 Kernels = SimpleNamespace
@@ -37,6 +42,8 @@ def kernels() -> Kernels | None:
         return None
     from nfdrive import _numba_kernels
 
+    if not _same_library_functions(_numba_kernels.library_functions):
+        return None
     return Kernels(
         sigmoid=_numba_kernels.sigmoid,
         euler=_numba_kernels.euler,
@@ -45,4 +52,27 @@ def kernels() -> Kernels | None:
         free_travel_fused=_numba_kernels.free_travel_fused,
         fma_products=_numba_kernels.fma_products,
         remember=_numba_kernels.remember,
+    )
+
+
+def _same_library_functions(
+    compiled_functions: Callable[[FloatArray, FloatArray, FloatArray], None],
+) -> bool:
+    """Whether the C library functions the kernels call give numpy's float64 results here.
+
+    numpy calls the C library for these on most machines, but has its own vectorised
+    versions on some (AVX-512): there its results differ in the last bit, and the kernels
+    would not be the numpy paths' equals. Checked on 20000 values over the ranges the paths
+    use; any difference turns every kernel off.
+    """
+    rng = np.random.default_rng(17)
+    x = np.concatenate([rng.uniform(-60.0, 60.0, 10000), rng.uniform(-8.0, 8.0, 10000)])
+    y = rng.uniform(-1.0, 1.0, size=(x.shape[0],))
+    out = np.empty((4, x.shape[0]))
+    compiled_functions(x, y, out)
+    return bool(
+        np.array_equal(out[0], np.exp(x))
+        and np.array_equal(out[1], np.arcsin(y))
+        and np.array_equal(out[2], np.hypot(x, y))
+        and np.array_equal(out[3], np.arctan2(y, x))
     )
