@@ -8,13 +8,18 @@ holds on a shared, noisy machine.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import json
 import math
+import socket
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -341,6 +346,113 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
     ]
 
 
+# -- the daemon in real time --------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class DaemonRun:
+    """One ``nfdrive run`` of the embedded default robot: its loop as the summary reports it."""
+
+    label: str
+    rate_hz: float
+    seconds: float
+    ticks: int
+    overruns: int
+    period_median_ms: float
+    period_p99_ms: float
+    period_max_ms: float
+
+
+def free_port() -> int:
+    """A free TCP port on loopback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def daemon_config_text(rate_hz: float, state_hz: float) -> str:
+    """The embedded default config at another loop and state rate, its arena path absolute."""
+    configs = resources.files("nfdrive") / "configs"
+    text = (configs / "default.toml").read_text(encoding="utf-8")
+    text = text.replace("rate_hz = 50.0", f"rate_hz = {rate_hz}")
+    text = text.replace("state_hz = 20.0", f"state_hz = {state_hz}")
+    arena = configs / "arenas" / "paper_fig2.toml"
+    return text.replace('"arenas/paper_fig2.toml"', f'"{arena}"')
+
+
+def daemon_command(
+    folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool, endpoint: str
+) -> list[str]:
+    """``nfdrive run`` of the default robot at ``rate_hz`` for ``seconds``, printing its JSON
+    summary: with an MCAP log and Zenoh listening on ``endpoint`` (a loopback address; the
+    session never scouts), or with neither."""
+    config = folder / f"daemon-{rate_hz:g}-{'on' if log_and_zenoh else 'off'}.toml"
+    config.write_text(daemon_config_text(rate_hz, min(rate_hz, 100.0)), encoding="utf-8")
+    args = [sys.executable, "-m", "nfdrive", "run", str(config), "--duration", str(seconds)]
+    args += ["--json", "--listen", endpoint]
+    if log_and_zenoh:
+        return [*args, "--log", str(folder / f"daemon-{rate_hz:g}.mcap")]
+    return [*args, "--no-zenoh"]
+
+
+def daemon_summary(output: str) -> dict[str, object]:
+    """The JSON summary ``nfdrive run --json`` prints last."""
+    summary: dict[str, object] = json.loads(output.strip().splitlines()[-1])
+    return summary
+
+
+def daemon_run(folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool) -> DaemonRun:
+    """One daemon run as its own process (:func:`daemon_command`)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = daemon_command(folder, rate_hz, seconds, log_and_zenoh=log_and_zenoh, endpoint=endpoint)
+    done = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 120.0, check=True)
+    summary = daemon_summary(done.stdout)
+    loop = summary["loop"]
+    assert isinstance(loop, dict)
+    ticks, overruns = summary["ticks"], summary["overruns"]
+    assert isinstance(ticks, int)
+    assert isinstance(overruns, int)
+    return DaemonRun(
+        "log and Zenoh" if log_and_zenoh else "neither",
+        rate_hz,
+        seconds,
+        ticks,
+        overruns,
+        float(loop["period_median_ms"]),
+        float(loop["period_p99_ms"]),
+        float(loop["period_max_ms"]),
+    )
+
+
+def daemon_comparison(seconds: float, rate_hz: float = 500.0) -> tuple[DaemonRun, DaemonRun]:
+    """The daemon at ``rate_hz`` with an MCAP log and Zenoh on loopback, and its baseline in
+    the same run: the same daemon with neither (one after the other: side by side they
+    would share the two cores)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        case = daemon_run(folder, rate_hz, seconds, log_and_zenoh=True)
+        base = daemon_run(folder, rate_hz, seconds, log_and_zenoh=False)
+    return case, base
+
+
+def _daemon_table(case: DaemonRun, base: DaemonRun) -> None:
+    period_ms = 1e3 / case.rate_hz
+    print(
+        f"| daemon at {case.rate_hz:g} Hz, {case.seconds:g} s | ticks | overruns "
+        "| period median (ms) | p99 (ms) | max (ms) | p99 over the period |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for run in (case, base):
+        print(
+            f"| {run.label} | {run.ticks} | {run.overruns} | {run.period_median_ms:.3f} | "
+            f"{run.period_p99_ms:.3f} | {run.period_max_ms:.3f} | "
+            f"{run.period_p99_ms / period_ms - 1.0:+.1%} |"
+        )
+    print(
+        f"log and Zenoh against neither: overruns {case.overruns} against {base.overruns}, "
+        f"p99 period {case.period_p99_ms / base.period_p99_ms:.2f}x"
+    )
+
+
 def _comparison_table(rows: list[Comparison]) -> None:
     print("| case | median (us) | p99 (us) | baseline, same run | its median (us) | ratio |")
     print("| --- | ---: | ---: | --- | ---: | ---: |")
@@ -349,6 +461,10 @@ def _comparison_table(rows: list[Comparison]) -> None:
             f"| {row.case} | {row.case_us['median_us']:.1f} | {row.case_us['p99_us']:.1f} | "
             f"{row.baseline} | {row.baseline_us['median_us']:.1f} | {row.ratio:.2f}x |"
         )
+
+
+#: How long each daemon run of :func:`run_benchmarks` lasts (``--quick``, full), s.
+DAEMON_SECONDS = (8.0, 60.0)
 
 
 def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dict[str, object]:
@@ -398,7 +514,9 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             service = Service(config, VirtualClock(), log_path=log)
             result = service.run()
             rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
+    daemon, daemon_base = daemon_comparison(DAEMON_SECONDS[0] if quick else DAEMON_SECONDS[1])
     out: dict[str, object] = {"per_call": results, "rates": rates}
+    out["daemon"] = [dataclasses.asdict(daemon), dataclasses.asdict(daemon_base)]
     ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
     comparisons = [*planar_rows, *field_rows, *arm_rows]
     out["comparisons"] = [
@@ -425,6 +543,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         print(f"| {name} | {value:.0f} |")
     print()
     _comparison_table(comparisons)
+    print()
+    _daemon_table(daemon, daemon_base)
     print()
     print("| neurons | dense kernel (us) | FFT (us) |")
     print("| ---: | ---: | ---: |")

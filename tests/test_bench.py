@@ -42,3 +42,26 @@ def test_the_kernel_table_has_both_costs_for_every_size() -> None:
     table = bench.kernel_table(rounds=2)
     assert set(table) == {64, 90, 128, 180, 256, 360, 512}
     assert all(dense > 0.0 and fft > 0.0 for dense, fft in table.values())
+
+
+def test_both_planar_ticks_are_timed_beside_the_reference_controllers() -> None:
+    rows = bench.planar_comparisons(rounds=2)
+    assert [row.case.split(",")[0] for row in rows] == [
+        "paper controller tick",
+        "plus controller tick",
+    ]
+    assert "points remembered" in rows[1].case  # timed with its memory filled
+    for row in rows:
+        assert row.baseline == "reference"
+        assert row.case_us["calls"] == row.baseline_us["calls"] > 0
+        assert math.isfinite(row.ratio)
+
+
+def test_the_daemon_case_runs_the_daemon_with_and_without_log_and_zenoh() -> None:
+    case, base = bench.daemon_comparison(seconds=1.0, rate_hz=100.0)
+    assert (case.label, base.label) == ("log and Zenoh", "neither")
+    for run in (case, base):
+        # One second at 100 Hz: about 100 ticks; a loaded machine may skip some.
+        assert 0 < run.ticks <= 110
+        assert run.overruns >= 0
+        assert 0.0 < run.period_median_ms <= run.period_p99_ms <= run.period_max_ms

@@ -13,52 +13,24 @@ Runs ``nfdrive run`` as a separate process on the embedded default robot and rep
 from __future__ import annotations
 
 import argparse
-import json
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from nfdrive.bench import daemon_command, daemon_summary, free_port
 from nfdrive.client import Robot
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    """A free TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-def config_text(rate_hz: float, state_hz: float) -> str:
-    """The default config at another rate, arena path absolute."""
-    text = (REPO / "configs" / "default.toml").read_text()
-    text = text.replace("rate_hz = 50.0", f"rate_hz = {rate_hz}")
-    text = text.replace("state_hz = 20.0", f"state_hz = {state_hz}")
-    arena = REPO / "configs" / "arenas" / "paper_fig2.toml"
-    return text.replace('"arenas/paper_fig2.toml"', f'"{arena}"')
 
 
 def run_daemon(
     folder: Path, rate_hz: float, seconds: float, on: bool, latency: list[float] | None
 ) -> dict[str, object]:
-    """One daemon run; returns its final summary (and fills ``latency`` in ms if given)."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    config = folder / f"bench-{rate_hz}-{on}.toml"
-    config.write_text(config_text(rate_hz, min(rate_hz, 100.0)))
-    args = [sys.executable, "-m", "nfdrive", "run", str(config), "--duration", str(seconds)]
-    args += ["--json", "--listen", endpoint]
-    if on:
-        args += ["--log", str(folder / f"bench-{rate_hz}.mcap")]
-    else:
-        args += ["--no-zenoh"]
+    """One daemon run (``nfdrive.bench.daemon_command``); returns its final summary (and fills
+    ``latency`` in ms if given)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = daemon_command(folder, rate_hz, seconds, log_and_zenoh=on, endpoint=endpoint)
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     robot = None
     if latency is not None:
@@ -73,8 +45,7 @@ def run_daemon(
     out, _ = proc.communicate(timeout=seconds + 60)
     if robot is not None:
         robot.close()
-    summary: dict[str, object] = json.loads(out.strip().splitlines()[-1])
-    return summary
+    return daemon_summary(out)
 
 
 def main() -> None:
