@@ -292,3 +292,61 @@ def library_functions(x, y, out):  # type: ignore[no-untyped-def]
         out[1, i] = math.asin(y[i])
         out[2, i] = math.hypot(x[i], y[i])
         out[3, i] = math.atan2(y[i], x[i])
+
+
+@numba.njit(
+    numba.types.UniTuple(numba.int64, 4)(_IN2, _F8, _F8, _F8, numba.int64[:], numba.int64[:]),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def visit_cells(ahead, x, y, cell, ix, iy):  # type: ignore[no-untyped-def]
+    """``PlanarPlusController._visit_penalty``'s cells: ``floor((x + ahead) / cell)`` per
+    direction into ``ix``, ``iy``; returns their box ``(x0, x1, y0, y1)``."""
+    for i in range(ahead.shape[0]):
+        ix[i] = math.floor((x + ahead[i, 0]) / cell)
+        iy[i] = math.floor((y + ahead[i, 1]) / cell)
+    x0, x1, y0, y1 = ix[0], ix[0], iy[0], iy[0]
+    for i in range(ahead.shape[0]):
+        x0, x1 = min(x0, ix[i]), max(x1, ix[i])
+        y0, y1 = min(y0, iy[i]), max(y1, iy[i])
+    return x0, x1, y0, y1
+
+
+@numba.njit(
+    numba.void(_IN, _IN_INT, _IN_INT, numba.int64, numba.int64, numba.int64, _F8, _F8, _VECTOR),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def visit_penalty(table, ix, iy, x0, y0, width, gain, half_s, target):  # type: ignore[no-untyped-def]
+    """``target = max(target - gain spent / (spent + half), 0)`` with ``spent`` read from the
+    box's ``table`` at each direction's cell."""
+    for i in range(target.shape[0]):
+        spent = table[(ix[i] - x0) * width + iy[i] - y0]
+        value = target[i] - gain * spent / (spent + half_s)
+        target[i] = value if value > 0.0 else 0.0
+
+
+@numba.njit(
+    numba.void(_IN, _IN, _IN, numba.boolean, _F8, _F8, _F8, _F8, _VECTOR),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def plus_stimulus(target, free, bare, narrow, denominator, stop, weight, level, out):  # type: ignore[no-untyped-def]
+    """``PlanarPlusController._fill_stimulus``' last step for ``grade_power == 1``: the graded
+    target ``target clip((L - stop) / denominator, 0, 1)``, at least ``weight`` times the bare
+    robot's grade where ``narrow``, and ``level`` where the free travel (the bare robot's, if
+    ``narrow``) is at most ``stop``."""
+    for i in range(out.shape[0]):
+        grade = (free[i] - stop) / denominator
+        grade = min(max(grade, 0.0), 1.0)
+        room = free[i]
+        if narrow:
+            bare_grade = (bare[i] - stop) / denominator
+            bare_grade = weight * min(max(bare_grade, 0.0), 1.0)
+            if bare_grade > grade:
+                grade = bare_grade
+            room = bare[i]
+        out[i] = level if room <= stop else target[i] * grade

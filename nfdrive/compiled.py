@@ -52,6 +52,9 @@ def kernels() -> Kernels | None:
         free_travel_fused=_numba_kernels.free_travel_fused,
         fma_products=_numba_kernels.fma_products,
         remember=_numba_kernels.remember,
+        visit_cells=_numba_kernels.visit_cells,
+        visit_penalty=_numba_kernels.visit_penalty,
+        plus_stimulus=_numba_kernels.plus_stimulus,
     )
 
 

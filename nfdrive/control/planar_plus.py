@@ -316,6 +316,8 @@ class PlanarPlusController(PlanarController):
         # Where each direction's visit lookup lands, relative to the robot (the same numbers
         # every tick), and the room for the free travel's dot products.
         self._ahead = self.codebook * self.plus.visit_lookahead_m
+        self._visit_ix = np.empty(params.neurons, dtype=np.int64)
+        self._visit_iy = np.empty(params.neurons, dtype=np.int64)
         self._fused = fused_products_match(self.codebook, self.kernels)
         self._work = np.empty(0)
 
@@ -386,6 +388,42 @@ class PlanarPlusController(PlanarController):
         penalty: FloatArray = q.visit_gain * spent / (spent + q.visit_half_s)
         return penalty
 
+    def _visit_penalty_compiled(self, x_m: float, y_m: float, period_s: float) -> None:
+        """:meth:`_visit_penalty` and its use on the target, on the compiled kernels: the
+        cells and their box in one pass, the table of the box from the memory, the penalty in
+        one more."""
+        q, kernels = self.plus, self.kernels
+        assert kernels is not None
+        here = (math.floor(x_m / q.visit_cell_m), math.floor(y_m / q.visit_cell_m))
+        self._visits[here] = self._visits.get(here, 0.0) + period_s
+        ix, iy = self._visit_ix, self._visit_iy
+        x0, x1, y0, y1 = kernels.visit_cells(self._ahead, x_m, y_m, q.visit_cell_m, ix, iy)
+        height, width = x1 - x0 + 1, y1 - y0 + 1
+        if height * width > ix.shape[0]:  # a look-ahead of many cells: as before
+            spent = self._time_spent(ix, iy)
+            penalty = q.visit_gain * spent / (spent + q.visit_half_s)
+            np.maximum(self._target - penalty, 0.0, out=self._target)
+            return
+        table = self._spent_table(x0, y0, height, width)
+        kernels.visit_penalty(
+            table, ix, iy, x0, y0, width, q.visit_gain, q.visit_half_s, self._target
+        )
+
+    def _spent_table(self, x0: int, y0: int, height: int, width: int) -> FloatArray:
+        """The time spent in each cell of the box from ``(x0, y0)``, row-major: read once per
+        cell of the box, or per visited cell if fewer."""
+        visits = self._visits
+        table = np.zeros(height * width)
+        if len(visits) < height * width:
+            for (a, b), spent_s in visits.items():
+                if 0 <= a - x0 < height and 0 <= b - y0 < width:
+                    table[(a - x0) * width + b - y0] = spent_s
+        else:
+            for a in range(height):
+                for b in range(width):
+                    table[a * width + b] = visits.get((x0 + a, y0 + b), 0.0)
+        return table
+
     def _time_spent(self, ix: IntArray, iy: IntArray) -> FloatArray:
         """The time spent in each cell ``(ix[i], iy[i])``: the directions' cells lie in a small
         box around the robot (a few cells for the default look-ahead), so the memory is read
@@ -397,15 +435,7 @@ class PlanarPlusController(PlanarController):
         if height * width > ix.shape[0]:  # a look-ahead of many cells: a lookup per direction
             pairs = zip(ix.tolist(), iy.tolist(), strict=True)
             return np.array([visits.get(cell, 0.0) for cell in pairs])
-        table = np.zeros(height * width)
-        if len(visits) < height * width:
-            for (a, b), spent_s in visits.items():
-                if 0 <= a - x0 < height and 0 <= b - y0 < width:
-                    table[(a - x0) * width + b - y0] = spent_s
-        else:
-            for a in range(height):
-                for b in range(width):
-                    table[a * width + b] = visits.get((x0 + a, y0 + b), 0.0)
+        table = self._spent_table(x0, y0, height, width)
         key = (ix - x0) * width
         key += iy
         key -= y0
@@ -418,9 +448,12 @@ class PlanarPlusController(PlanarController):
         p, q = self.params, self.plus
         pose = observation.pose
         distance = distance_m
-        penalty = self._visit_penalty(pose.x_m, pose.y_m, period_s)
-        if penalty is not None:
-            np.maximum(self._target - penalty, 0.0, out=self._target)
+        if self.kernels is not None and q.visit_gain > 0.0:  # the same penalty, compiled
+            self._visit_penalty_compiled(pose.x_m, pose.y_m, period_s)
+        else:
+            penalty = self._visit_penalty(pose.x_m, pose.y_m, period_s)
+            if penalty is not None:
+                np.maximum(self._target - penalty, 0.0, out=self._target)
         points = self._remember(observation, now_ns)
         relative = points - np.array([pose.x_m, pose.y_m])
         radius = self.robot.radius_m + p.inflation_m
@@ -440,6 +473,21 @@ class PlanarPlusController(PlanarController):
         free = travels[0]
         self.free_m = free
         reach = max(min(q.horizon_m, distance), q.stop_distance_m + 1e-6)
+        if self.kernels is not None and q.grade_power == 1.0:  # the same stimulus, compiled
+            bare = travels[1] if narrow else free
+            self.kernels.plus_stimulus(
+                self._target,
+                free,
+                bare,
+                narrow,
+                reach - q.stop_distance_m,
+                q.stop_distance_m,
+                q.narrow_weight,
+                p.obstacle_level,
+                self._stimulus,
+            )
+            self._brake_free = bare
+            return
         grade = self._grade(free, reach)
         if narrow:
             bare = travels[1]
