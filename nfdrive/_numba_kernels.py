@@ -71,16 +71,11 @@ def euler(activation, stimulus, resting_level, lateral, ratio):  # type: ignore[
         activation[i] += (((stimulus[i] - activation[i]) - resting_level) + lateral[i]) * ratio
 
 
-@numba.njit(
-    numba.void(_IN, _IN, _F8, _F8, _IN, numba.boolean, numba.boolean[:]),
-    cache=True,
-    nogil=True,
-    error_model="numpy",
-)
-def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
-    """``nfdrive.control.planar.blocked_directions`` into ``out`` (``n`` booleans, all false
-    on entry): each close beam marks its index interval directly instead of by a difference
-    array; the intervals are computed as there."""
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mark_blocked(angles, yaw, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
+    """``nfdrive.control.planar.blocked_directions`` of the beams at ``angles + yaw`` into
+    ``out`` (``n`` booleans, all false on entry): each close beam marks its index interval
+    directly instead of by a difference array; the intervals are computed as there."""
     n = out.shape[0]
     two_pi = 2.0 * math.pi
     step = two_pi / n
@@ -98,7 +93,7 @@ def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type
             half = min(half + 0.5 * widths[b], math.pi)
         # np.mod's result (the C fmod, moved into the divisor's sign; +0 for 0): Python's
         # float modulo, which numba implements as CPython does.
-        centre = angles[b] % two_pi
+        centre = (angles[b] + yaw) % two_pi
         centre = centre / step
         width = half / step
         low, high = centre - width - 1e-9, centre + width + 1e-9
@@ -108,6 +103,34 @@ def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type
         hi = math.floor(high) + n
         for index in range(lo, hi + 1):
             out[index % n] = True
+
+
+@numba.njit(
+    numba.void(_IN, _IN, _F8, _F8, _IN, numba.boolean, numba.boolean[:]),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
+    """:func:`_mark_blocked` of world-frame angles."""
+    _mark_blocked(angles, 0.0, ranges, radius, threshold, widths, has_widths, out)
+
+
+@numba.njit(
+    numba.void(_IN, _IN, _F8, _IN, _F8, _F8, _IN, numba.boolean, _F8, _VECTOR),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def paper_stimulus(  # type: ignore[no-untyped-def]
+    target, angles, yaw, ranges, radius, threshold, widths, has_widths, level, out
+):
+    """``PlanarController._fill_stimulus``: the target term, ``level`` where a beam at
+    ``angles + yaw`` blocks (:func:`_mark_blocked`)."""
+    blocked = np.zeros(out.shape[0], dtype=np.bool_)
+    _mark_blocked(angles, yaw, ranges, radius, threshold, widths, has_widths, blocked)
+    for i in range(out.shape[0]):
+        out[i] = level if blocked[i] else target[i]
 
 
 @numba.njit(

@@ -48,6 +48,7 @@ def kernels() -> Kernels | None:
         sigmoid=_numba_kernels.sigmoid,
         euler=_numba_kernels.euler,
         blocked=_numba_kernels.blocked,
+        paper_stimulus=_numba_kernels.paper_stimulus,
         free_travel=_numba_kernels.free_travel,
         free_travel_fused=_numba_kernels.free_travel_fused,
         fma_products=_numba_kernels.fma_products,

@@ -203,12 +203,21 @@ def test_a_barn_run_of_the_plus_controller_is_the_reference_run(
 
 
 def test_a_scan_with_sectors_gives_the_reference_stimulus() -> None:
-    # Coarse sectors (a proximity sensor): the memory spreads them into rays.
+    # Coarse sectors (a proximity sensor): the paper controller grows them as arcs, the
+    # memory spreads them into rays.
     config = _barn()
     params = PlanarParams(cruise_speed_mps=0.5, inflation_m=0.05)
     robot = config.robot
-    reference = ReferencePlanarPlusController(params, robot)
-    candidates = _both_paths(lambda: PlanarPlusController(params, robot))
+    pairs: list[tuple[PlanarController, list[PlanarController]]] = [
+        (
+            ReferencePlanarController(params, robot),
+            _both_paths(lambda: PlanarController(params, robot)),
+        ),
+        (
+            ReferencePlanarPlusController(params, robot),
+            _both_paths(lambda: PlanarPlusController(params, robot)),
+        ),
+    ]
     driver = create_driver(config)
     driver.configure()
     driver.activate()
@@ -219,9 +228,10 @@ def test_a_scan_with_sectors_gives_the_reference_stimulus() -> None:
         observation.scan, widths_rad=np.full(observation.scan.ranges_m.shape, math.radians(5.0))
     )
     sectors = dataclasses.replace(observation, scan=scan)
-    want = reference.update(sectors, goal, 0, 0.05)
-    for candidate in candidates:
-        got = candidate.update(sectors, goal, 0, 0.05)
-        np.testing.assert_array_equal(got.stimulus, want.stimulus)
-        np.testing.assert_array_equal(got.activation, want.activation)
+    for reference, candidates in pairs:
+        want = reference.update(sectors, goal, 0, 0.05)
+        for candidate in candidates:
+            got = candidate.update(sectors, goal, 0, 0.05)
+            np.testing.assert_array_equal(got.stimulus, want.stimulus)
+            np.testing.assert_array_equal(got.activation, want.activation)
     driver.close()

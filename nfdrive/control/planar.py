@@ -147,6 +147,17 @@ def wrap_angle(angle_rad: float) -> float:
     return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
+def _compiled_scan(angles: FloatArray, ranges: FloatArray, widths: FloatArray | None) -> bool:
+    """Whether a scan's arrays suit the compiled kernels (float64 vectors of one length;
+    anything else takes the numpy path and its errors)."""
+    return (
+        angles.dtype == ranges.dtype == np.float64
+        and angles.shape == ranges.shape
+        and ranges.ndim == 1
+        and (widths is None or (widths.dtype == np.float64 and widths.shape == ranges.shape))
+    )
+
+
 def blocked_directions(
     n: int,
     world_angles_rad: FloatArray,
@@ -166,14 +177,9 @@ def blocked_directions(
     Cost O(n + beams): each beam marks an index interval in a difference array (or, with
     ``kernels`` from :func:`nfdrive.compiled.kernels`, directly, compiled).
     """
-    widths = widths_rad if widths_rad is not None else ranges_m
-    if (
-        kernels is not None
-        and world_angles_rad.dtype == ranges_m.dtype == widths.dtype == np.float64
-        and world_angles_rad.shape == ranges_m.shape == widths.shape
-        and ranges_m.ndim == 1
-    ):
+    if kernels is not None and _compiled_scan(world_angles_rad, ranges_m, widths_rad):
         out = np.zeros(n, dtype=np.bool_)
+        widths = widths_rad if widths_rad is not None else ranges_m
         kernels.blocked(
             world_angles_rad, ranges_m, radius_m, threshold_m, widths, widths_rad is not None, out
         )
@@ -252,6 +258,22 @@ class PlanarController:
         del now_ns, period_s  # the paper's stimulus has no memory
         p = self.params
         scan = observation.scan
+        kernels = self.kernels
+        if kernels is not None and _compiled_scan(scan.angles_rad, scan.ranges_m, scan.widths_rad):
+            widths = scan.widths_rad
+            kernels.paper_stimulus(
+                self._target,
+                scan.angles_rad,
+                observation.pose.yaw_rad,
+                scan.ranges_m,
+                self.robot.radius_m + p.inflation_m,
+                min(distance_m, scan.range_max_m),
+                scan.ranges_m if widths is None else widths,
+                widths is not None,
+                p.obstacle_level,
+                self._stimulus,
+            )
+            return
         blocked = blocked_directions(
             p.neurons,
             scan.angles_rad + observation.pose.yaw_rad,
