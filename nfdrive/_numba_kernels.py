@@ -42,15 +42,26 @@ def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
     return signature, codegen
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _blas_dot(directions, i, points, j, single):  # type: ignore[no-untyped-def]
+    """Row ``i`` of ``directions`` dot row ``j`` of ``points`` as OpenBLAS computes it in
+    ``directions @ points.T`` on a CPU with FMA: ``fma(d1, p1, d0 p0)`` in a product with two
+    columns and more (dgemm), ``fma(d0, p0, d1 p1)`` with a single one (dgemv, which numpy
+    calls for it)."""
+    if single:
+        return _fma(directions[i, 0], points[j, 0], directions[i, 1] * points[j, 1])
+    return _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
+
+
 @numba.njit(_F8[:, :](_IN2, _IN2), cache=True, nogil=True, error_model="numpy")
 def fma_products(directions, points):  # type: ignore[no-untyped-def]
-    """``directions @ points.T`` as OpenBLAS's dgemm computes each element of a product with
-    two columns on a CPU with FMA: ``fma(d1, p1, d0 p0)``. Compared with the BLAS product
-    before it replaces it (:func:`nfdrive.control.planar_plus.fused_products_match`)."""
+    """``directions @ points.T`` by :func:`_blas_dot`. Compared with the BLAS product before
+    it replaces it (:func:`nfdrive.control.planar_plus.fused_products_match`)."""
     out = np.empty((directions.shape[0], points.shape[0]))
+    single = points.shape[0] == 1
     for i in range(directions.shape[0]):
         for j in range(points.shape[0]):
-            out[i, j] = _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
+            out[i, j] = _blas_dot(directions, i, points, j, single)
     return out
 
 
@@ -185,15 +196,23 @@ def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # t
 
 
 @numba.njit(
-    numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _MATRIX),
+    numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _F8, _MATRIX),
     cache=True,
     nogil=True,
     error_model="numpy",
 )
-def free_travel_fused(directions, points, dist2, radii, bounds, widest, margin, outs):  # type: ignore[no-untyped-def]
-    """:func:`free_travel` with each dot product computed where it is needed, as BLAS does
-    (:func:`fma_products`), instead of read from the whole product."""
+def free_travel_fused(  # type: ignore[no-untyped-def]
+    directions, points, dist2, radii, bounds, bounds_widest, widest, margin, outs
+):
+    """:func:`free_travel` over all ``points``, those with ``dist2 >= bounds_widest`` (the
+    widest radius's bound) skipped here, with each dot product computed where it is needed, as
+    BLAS does (:func:`fma_products`), instead of read from the whole product."""
     n = directions.shape[0]
+    near = 0
+    for j in range(points.shape[0]):
+        if dist2[j] < bounds_widest:
+            near += 1
+    single = near == 1  # the product the reference takes is then a matrix-vector one
     count_r = radii.shape[0]
     steps_per_rad = n / (2.0 * math.pi)
     nearest = np.full((count_r, n), np.inf)
@@ -201,6 +220,8 @@ def free_travel_fused(directions, points, dist2, radii, bounds, widest, margin, 
     # before its root (the minimum does not depend on the order).
     for j in np.argsort(dist2):
         d2 = dist2[j]
+        if not d2 < bounds_widest:  # beyond the horizon for every radius
+            continue
         distance = math.sqrt(d2)
         half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
         centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
@@ -209,7 +230,7 @@ def free_travel_fused(directions, points, dist2, radii, bounds, widest, margin, 
         i = lo % n - 1
         for _ in range(count):
             i = i + 1 if i + 1 < n else 0  # (lo + c) mod n, without a division per pair
-            a = _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
+            a = _blas_dot(directions, i, points, j, single)
             if not a > 0.0:
                 continue
             perp2 = d2 - a * a
@@ -255,8 +276,9 @@ def remember(  # type: ignore[no-untyped-def]
     ranges, cos, sin, x, y, old_points, old_seen, now_ns, max_age_ns, radius, cell, per_row
 ):
     """``PlanarPlusController._remember``'s merge: this scan's points (``x + r cos``,
-    ``y + r sin``) before the remembered ones, those too old or too far dropped, one per grid
-    cell (the first) in the cells' lexicographic order, through a table of the cells' box.
+    ``y + r sin`` of its finite ranges) before the remembered ones, those too old or too far
+    dropped, one per grid cell (the first) in the cells' lexicographic order, through a table
+    of the cells' box.
     ``(False, ...)`` when the box has more than ``per_row`` cells per point (the caller then
     sorts, as :func:`~nfdrive.control.planar_plus.first_per_cell` does)."""
     fresh = ranges.shape[0]
@@ -269,6 +291,8 @@ def remember(  # type: ignore[no-untyped-def]
     kept = 0
     for i in range(total):
         if i < fresh:
+            if not math.isfinite(ranges[i]):  # a miss: no point
+                continue
             a, b, s = x + ranges[i] * cos[i], y + ranges[i] * sin[i], now_ns
         else:
             a, b, s = old_points[i - fresh, 0], old_points[i - fresh, 1], old_seen[i - fresh]

@@ -95,6 +95,20 @@ def test_free_travel_is_the_reference_one(kernels: Kernels | None, fused: bool, 
         np.testing.assert_array_equal(travel, want)
 
 
+@pytest.mark.parametrize(("kernels", "fused"), TRAVEL_PATHS)
+def test_free_travel_with_one_point_in_reach_is_the_reference_one(
+    kernels: Kernels | None, fused: bool
+) -> None:
+    # One point within the horizon: the reference's product is a matrix-vector one.
+    directions = circle_codebook(360)
+    points = np.array([[0.9, 0.35], [40.0, -3.0], [-25.0, 7.0]])
+    got = free_travels(directions, points, (0.3, 0.26), 2.0, kernels=kernels, fused=fused)
+    for radius, travel in zip((0.3, 0.26), got, strict=True):
+        want = reference_free_travel(directions, points, radius, 2.0)
+        np.testing.assert_array_equal(travel, want)
+        assert travel.min() < 1.0  # the point blocks some directions
+
+
 def test_the_compiled_products_are_checked_against_blas_before_use() -> None:
     # Without kernels there is nothing to check; with them, the check must run BLAS itself
     # (a product of two points and more, as the free travel uses it).

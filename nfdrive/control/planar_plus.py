@@ -160,18 +160,20 @@ def free_travels(
         return outs
     dist2 = np.einsum("ij,ij->i", points, points)
     widest = max(radii_m)
-    near = dist2 < (horizon_m + widest) ** 2
+    bound = (horizon_m + widest) ** 2
+    if kernels is not None and fused:  # the products where needed, compiled
+        travels = _travels_array(radii_m, n, horizon_m)
+        radii, bounds = _radii_bounds(radii_m, horizon_m)
+        kernels.free_travel_fused(
+            directions, points, dist2, radii, bounds, bound, widest, _MARGIN, travels
+        )
+        return list(travels)
+    near = dist2 < bound
     pts = points[near]
     k = pts.shape[0]
     if k == 0:
         return outs
     d2 = dist2[near]
-    if kernels is not None and fused and k >= 2:  # the products where needed, compiled
-        travels = _travels_array(radii_m, n, horizon_m)
-        kernels.free_travel_fused(
-            directions, pts, d2, *_radii_bounds(radii_m, horizon_m), widest, _MARGIN, travels
-        )
-        return list(travels)
     if work is not None and work.shape[0] >= n * k:
         along_all = np.matmul(directions, pts.T, out=work[: n * k].reshape(n, k))
     else:
@@ -244,13 +246,13 @@ def _radii_bounds(radii_m: tuple[float, ...], horizon_m: float) -> tuple[FloatAr
 def fused_products_match(directions: FloatArray, kernels: Kernels | None) -> bool:
     """Whether the compiled dot products (``fma_products`` of :mod:`nfdrive._numba_kernels`)
     are this machine's BLAS product ``directions @ points.T`` bit for bit, checked on random
-    point sets of every size up to 33 and some larger ones (two and more points: a single one
-    is a matrix-vector product, summed the other way round). Only then does
-    :func:`free_travels` compute the products where it needs them (``fused=True``)."""
+    point sets of every size up to 33 and some larger ones (a single point is a matrix-vector
+    product, summed the other way round). Only then does :func:`free_travels` compute the
+    products where it needs them (``fused=True``)."""
     if kernels is None:
         return False
     rng = np.random.default_rng(0)
-    for k in (*range(2, 34), 64, 173, 500, 2049):
+    for k in (*range(1, 34), 64, 173, 500, 2049):
         points = rng.normal(0.0, 2.0, (k, 2))
         if not np.array_equal(directions @ points.T, kernels.fma_products(directions, points)):
             return False
@@ -339,15 +341,12 @@ class PlanarPlusController(PlanarController):
         pose = observation.pose
         # A sector of a coarse sensor stands for the arc of points it may hold.
         scan_angles, scan_ranges = observation.scan.rays(SECTOR_RAY_STEP_RAD)
-        hit = np.isfinite(scan_ranges)
-        angles = scan_angles[hit] + pose.yaw_rad
-        ranges = scan_ranges[hit]
-        cos, sin = np.cos(angles), np.sin(angles)
         if q.memory_s > 0.0 and self.kernels is not None:  # the same merge, compiled
+            world = scan_angles + pose.yaw_rad  # every beam's: the kernel skips the misses
             merged, points, seen = self.kernels.remember(
-                ranges,
-                cos,
-                sin,
+                scan_ranges,
+                np.cos(world),
+                np.sin(world),
                 pose.x_m,
                 pose.y_m,
                 self._points,
@@ -361,6 +360,10 @@ class PlanarPlusController(PlanarController):
             if merged:
                 self._points, self._seen_ns = points, seen
                 return self._points
+        hit = np.isfinite(scan_ranges)
+        angles = scan_angles[hit] + pose.yaw_rad
+        ranges = scan_ranges[hit]
+        cos, sin = np.cos(angles), np.sin(angles)
         fresh = np.stack([pose.x_m + ranges * cos, pose.y_m + ranges * sin], axis=1)
         if q.memory_s <= 0.0:
             return fresh
