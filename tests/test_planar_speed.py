@@ -55,7 +55,8 @@ PATHS = [
 def test_blocked_directions_are_the_reference_ones(kernels: Kernels | None, seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = int(rng.choice([8, 36, 90, 360, 361]))
-    beams = int(rng.integers(0, 400))
+    # Mostly a few beams, whose intervals seldom cover each other's edges; some full scans.
+    beams = int(rng.integers(0, 400 if seed % 4 == 0 else 12))
     angles = rng.uniform(-3 * math.pi, 3 * math.pi, beams)
     ranges = np.where(rng.random(beams) < 0.2, np.inf, rng.uniform(0.0, 8.0, beams))
     ranges[: min(3, beams)] = rng.uniform(0.0, 0.2, min(3, beams))  # inside the robot
