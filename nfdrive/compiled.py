@@ -40,7 +40,10 @@ def kernels() -> Kernels | None:
         return None
     if importlib.util.find_spec("numba") is None:
         return None
-    from nfdrive import _numba_kernels
+    try:
+        from nfdrive import _numba_kernels
+    except ImportError:  # a numba that does not work with this numpy: numpy does the job
+        return None
 
     if not _same_library_functions(_numba_kernels.library_functions):
         return None
