@@ -3,6 +3,11 @@
 # each other; the kernels' arithmetic is checked by the tests against the numpy paths.)
 """The numba kernels of :mod:`nfdrive.compiled` (imported only through it, numba installed).
 
+They keep the GIL (no ``nogil``), as numpy does on arrays this small: a kernel of a few
+microseconds that released it would wait, to take it back, for whichever thread took it
+meanwhile (up to the interpreter's 5 ms switch interval): in the CAN arm's real-time tests
+that made the controller's tick 2 ms and the joint positions stale.
+
 Each names the numpy code it replaces; the order of the floating-point operations is that
 code's, so the results are the same bit for bit (numba contracts nothing into fused
 multiply-adds unless told to, and calls the C library's ``exp``, ``asin`` and ``atan2``).
@@ -42,7 +47,7 @@ def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
     return signature, codegen
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy")
 def _blas_dot(directions, i, points, j, single):  # type: ignore[no-untyped-def]
     """Row ``i`` of ``directions`` dot row ``j`` of ``points`` as OpenBLAS computes it in
     ``directions @ points.T`` on a CPU with FMA: ``fma(d1, p1, d0 p0)`` in a product with two
@@ -53,7 +58,7 @@ def _blas_dot(directions, i, points, j, single):  # type: ignore[no-untyped-def]
     return _fma(directions[i, 1], points[j, 1], directions[i, 0] * points[j, 0])
 
 
-@numba.njit(_F8[:, :](_IN2, _IN2), cache=True, nogil=True, error_model="numpy")
+@numba.njit(_F8[:, :](_IN2, _IN2), cache=True, error_model="numpy")
 def fma_products(directions, points):  # type: ignore[no-untyped-def]
     """``directions @ points.T`` by :func:`_blas_dot`. Compared with the BLAS product before
     it replaces it (:func:`nfdrive.control.planar_plus.fused_products_match`)."""
@@ -65,7 +70,7 @@ def fma_products(directions, points):  # type: ignore[no-untyped-def]
     return out
 
 
-@numba.njit(numba.void(_IN, _F8, _VECTOR), cache=True, nogil=True, error_model="numpy")
+@numba.njit(numba.void(_IN, _F8, _VECTOR), cache=True, error_model="numpy")
 def sigmoid(activation, minus_beta, out):  # type: ignore[no-untyped-def]
     """``NeuralField._sigmoid``: ``1 / (1 + exp(min(-beta u, 60)))`` into ``out``."""
     for i in range(activation.shape[0]):
@@ -75,14 +80,14 @@ def sigmoid(activation, minus_beta, out):  # type: ignore[no-untyped-def]
         out[i] = 1.0 / (math.exp(x) + 1.0)
 
 
-@numba.njit(numba.void(_VECTOR, _IN, _F8, _IN, _F8), cache=True, nogil=True, error_model="numpy")
+@numba.njit(numba.void(_VECTOR, _IN, _F8, _IN, _F8), cache=True, error_model="numpy")
 def euler(activation, stimulus, resting_level, lateral, ratio):  # type: ignore[no-untyped-def]
     """``NeuralField.step``'s update: ``u += (((s - u) - h) + lateral) * ratio``."""
     for i in range(activation.shape[0]):
         activation[i] += (((stimulus[i] - activation[i]) - resting_level) + lateral[i]) * ratio
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy")
 def _mark_blocked(angles, yaw, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
     """``nfdrive.control.planar.blocked_directions`` of the beams at ``angles + yaw`` into
     ``out`` (``n`` booleans, all false on entry): each close beam marks its index interval
@@ -119,7 +124,6 @@ def _mark_blocked(angles, yaw, ranges, radius, threshold, widths, has_widths, ou
 @numba.njit(
     numba.void(_IN, _IN, _F8, _F8, _IN, numba.boolean, numba.boolean[:]),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
@@ -130,7 +134,6 @@ def blocked(angles, ranges, radius, threshold, widths, has_widths, out):  # type
 @numba.njit(
     numba.void(_IN, _IN, _F8, _IN, _F8, _F8, _IN, numba.boolean, _F8, _VECTOR),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def paper_stimulus(  # type: ignore[no-untyped-def]
@@ -147,7 +150,6 @@ def paper_stimulus(  # type: ignore[no-untyped-def]
 @numba.njit(
     numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _MATRIX),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # type: ignore[no-untyped-def]
@@ -198,7 +200,6 @@ def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # t
 @numba.njit(
     numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _F8, _MATRIX),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def free_travel_fused(  # type: ignore[no-untyped-def]
@@ -269,7 +270,6 @@ def free_travel_fused(  # type: ignore[no-untyped-def]
         numba.int64,
     ),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def remember(  # type: ignore[no-untyped-def]
@@ -330,7 +330,7 @@ def remember(  # type: ignore[no-untyped-def]
     return True, points, stamps
 
 
-@numba.njit(numba.void(_IN, _IN, _MATRIX), cache=True, nogil=True, error_model="numpy")
+@numba.njit(numba.void(_IN, _IN, _MATRIX), cache=True, error_model="numpy")
 def library_functions(x, y, out):  # type: ignore[no-untyped-def]
     """The C library functions the kernels call, on ``x`` (and ``y``), into the rows of
     ``out``: exp, asin, hypot, atan2 (compared with numpy's by :mod:`nfdrive.compiled`)."""
@@ -344,7 +344,6 @@ def library_functions(x, y, out):  # type: ignore[no-untyped-def]
 @numba.njit(
     numba.types.UniTuple(numba.int64, 4)(_IN2, _F8, _F8, _F8, numba.int64[:], numba.int64[:]),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def visit_cells(ahead, x, y, cell, ix, iy):  # type: ignore[no-untyped-def]
@@ -363,7 +362,6 @@ def visit_cells(ahead, x, y, cell, ix, iy):  # type: ignore[no-untyped-def]
 @numba.njit(
     numba.void(_IN, _IN_INT, _IN_INT, numba.int64, numba.int64, numba.int64, _F8, _F8, _VECTOR),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def visit_penalty(table, ix, iy, x0, y0, width, gain, half_s, target):  # type: ignore[no-untyped-def]
@@ -378,7 +376,6 @@ def visit_penalty(table, ix, iy, x0, y0, width, gain, half_s, target):  # type: 
 @numba.njit(
     numba.void(_IN, _IN, _IN, numba.boolean, _F8, _F8, _F8, _F8, _VECTOR),
     cache=True,
-    nogil=True,
     error_model="numpy",
 )
 def plus_stimulus(target, free, bare, narrow, denominator, stop, weight, level, out):  # type: ignore[no-untyped-def]
