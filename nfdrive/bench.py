@@ -8,19 +8,27 @@ holds on a shared, noisy machine.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import json
 import math
+import socket
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 import nfdrive.control.arm as arm_control
 from nfdrive.control import ArmController, ArmControlParams, PlanarController
+from nfdrive.control.planar_plus import PlanarPlusController
+from nfdrive.control.reference import ReferencePlanarController, ReferencePlanarPlusController
+from nfdrive.drivers.base import PlanarDriver
 from nfdrive.field import (
     DEFAULT_FIELD,
     CirculantInteraction,
@@ -35,6 +43,7 @@ from nfdrive.field import (
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
 from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
+from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.kinematics import (
     IIWA14,
     Obstacles,
@@ -44,6 +53,7 @@ from nfdrive.kinematics import (
     link_clearances,
     reference,
 )
+from nfdrive.navbench.runner import default_robot_path
 from nfdrive.runtime.clock import VirtualClock
 from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service, create_driver
@@ -170,6 +180,82 @@ def kernel_table(rounds: int) -> dict[int, tuple[float, float]]:
     return out
 
 
+def paper_scene() -> tuple[PlanarObservation, Goal2D]:
+    """The paper controller's benchmark scene: 360 beams, a third of them hits at 5-40 m, and a
+    goal 206 m away (``nfdrive bench``'s planar tick since issue 1)."""
+    rng = np.random.default_rng(0)
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    ranges = np.where(rng.random(360) < 0.3, rng.uniform(5.0, 40.0, 360), np.inf)
+    obs = PlanarObservation(0, Pose2D(0.0, 0.0, 0.3), 0, RangeScan(0, angles, ranges, 50.0))
+    return obs, Goal2D(200.0, 50.0, 3.0)
+
+
+#: The ``plus`` tick is timed after this many ticks of a BARN run, with the memories filled.
+PLUS_SCENE_TICKS = 100
+
+
+def plus_scene(config: PlanarConfig) -> tuple[list[PlanarObservation], Goal2D]:
+    """The ``plus`` controller's benchmark scene: the observations of the first
+    :data:`PLUS_SCENE_TICKS` ticks of ``config``'s simulated robot (the packaged BARN robot:
+    the BARN sample's first world, 720 beams over 270 degrees) driven by the ``plus``
+    controller, and the arena's goal."""
+    driver = create_driver(config)
+    assert isinstance(driver, PlanarDriver)
+    driver.configure()
+    driver.activate()
+    goal = driver.suggested_goal()
+    assert goal is not None  # a simulated arena has one
+    controller = PlanarPlusController(config.controller, config.robot)
+    period_ns = config.service.period_ns
+    observations = []
+    for tick in range(PLUS_SCENE_TICKS):
+        observation = driver.read(tick * period_ns)
+        observations.append(observation)
+        out = controller.update(observation, goal, tick * period_ns, 1e-9 * period_ns)
+        driver.write(out.command)
+    driver.close()
+    return observations, goal
+
+
+def planar_comparisons(rounds: int) -> list[Comparison]:
+    """The paper controller's tick and the ``plus`` controller's, each against the controller as
+    it was before issue 17 (:mod:`nfdrive.control.reference`)."""
+    config = load_config(None)
+    obs, goal = paper_scene()
+    paper = PlanarController(config.controller, config.robot)
+    paper_before = ReferencePlanarController(config.controller, config.robot)
+    rows = [
+        compare(
+            "paper controller tick, 360 neurons, 360 beams",
+            lambda: paper.update(obs, goal, 0, 0.02),
+            "reference",
+            lambda: paper_before.update(obs, goal, 0, 0.02),
+            rounds,
+        )
+    ]
+    barn = load_config(default_robot_path())
+    observations, barn_goal = plus_scene(barn)
+    period_ns = barn.service.period_ns
+    plus = PlanarPlusController(barn.controller, barn.robot)
+    plus_before = ReferencePlanarPlusController(barn.controller, barn.robot)
+    for controller in (plus, plus_before):  # the same memories in both
+        for tick, observation in enumerate(observations):
+            controller.update(observation, barn_goal, tick * period_ns, 1e-9 * period_ns)
+    last, now_ns, period_s = observations[-1], (len(observations) - 1) * period_ns, 1e-9 * period_ns
+    points = plus._points.shape[0]
+    rows.append(
+        compare(
+            f"plus controller tick, BARN world 0 after {len(observations)} ticks "
+            f"({points} points remembered)",
+            lambda: plus.update(last, barn_goal, now_ns, period_s),
+            "reference",
+            lambda: plus_before.update(last, barn_goal, now_ns, period_s),
+            max(3, rounds // 4),
+        )
+    )
+    return rows
+
+
 def arm_scene(count: int) -> Obstacles:
     """``count`` obstacles ahead of the fig. 8 arm, spheres, boxes and capsules in turn, none
     touching it (``tools/bench_arm.py``'s scene)."""
@@ -262,6 +348,113 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
     ]
 
 
+# -- the daemon in real time --------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class DaemonRun:
+    """One ``nfdrive run`` of the embedded default robot: its loop as the summary reports it."""
+
+    label: str
+    rate_hz: float
+    seconds: float
+    ticks: int
+    overruns: int
+    period_median_ms: float
+    period_p99_ms: float
+    period_max_ms: float
+
+
+def free_port() -> int:
+    """A free TCP port on loopback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def daemon_config_text(rate_hz: float, state_hz: float) -> str:
+    """The embedded default config at another loop and state rate, its arena path absolute."""
+    configs = resources.files("nfdrive") / "configs"
+    text = (configs / "default.toml").read_text(encoding="utf-8")
+    text = text.replace("rate_hz = 50.0", f"rate_hz = {rate_hz}")
+    text = text.replace("state_hz = 20.0", f"state_hz = {state_hz}")
+    arena = configs / "arenas" / "paper_fig2.toml"
+    return text.replace('"arenas/paper_fig2.toml"', f'"{arena}"')
+
+
+def daemon_command(
+    folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool, endpoint: str
+) -> list[str]:
+    """``nfdrive run`` of the default robot at ``rate_hz`` for ``seconds``, printing its JSON
+    summary: with an MCAP log and Zenoh listening on ``endpoint`` (a loopback address; the
+    session never scouts), or with neither."""
+    config = folder / f"daemon-{rate_hz:g}-{'on' if log_and_zenoh else 'off'}.toml"
+    config.write_text(daemon_config_text(rate_hz, min(rate_hz, 100.0)), encoding="utf-8")
+    args = [sys.executable, "-m", "nfdrive", "run", str(config), "--duration", str(seconds)]
+    args += ["--json", "--listen", endpoint]
+    if log_and_zenoh:
+        return [*args, "--log", str(folder / f"daemon-{rate_hz:g}.mcap")]
+    return [*args, "--no-zenoh"]
+
+
+def daemon_summary(output: str) -> dict[str, object]:
+    """The JSON summary ``nfdrive run --json`` prints last."""
+    summary: dict[str, object] = json.loads(output.strip().splitlines()[-1])
+    return summary
+
+
+def daemon_run(folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool) -> DaemonRun:
+    """One daemon run as its own process (:func:`daemon_command`)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = daemon_command(folder, rate_hz, seconds, log_and_zenoh=log_and_zenoh, endpoint=endpoint)
+    done = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 120.0, check=True)
+    summary = daemon_summary(done.stdout)
+    loop = summary["loop"]
+    assert isinstance(loop, dict)
+    ticks, overruns = summary["ticks"], summary["overruns"]
+    assert isinstance(ticks, int)
+    assert isinstance(overruns, int)
+    return DaemonRun(
+        "log and Zenoh" if log_and_zenoh else "neither",
+        rate_hz,
+        seconds,
+        ticks,
+        overruns,
+        float(loop["period_median_ms"]),
+        float(loop["period_p99_ms"]),
+        float(loop["period_max_ms"]),
+    )
+
+
+def daemon_comparison(seconds: float, rate_hz: float = 500.0) -> tuple[DaemonRun, DaemonRun]:
+    """The daemon at ``rate_hz`` with an MCAP log and Zenoh on loopback, and its baseline in
+    the same run: the same daemon with neither (one after the other: side by side they
+    would share the two cores)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        case = daemon_run(folder, rate_hz, seconds, log_and_zenoh=True)
+        base = daemon_run(folder, rate_hz, seconds, log_and_zenoh=False)
+    return case, base
+
+
+def _daemon_table(case: DaemonRun, base: DaemonRun) -> None:
+    period_ms = 1e3 / case.rate_hz
+    print(
+        f"| daemon at {case.rate_hz:g} Hz, {case.seconds:g} s | ticks | overruns "
+        "| period median (ms) | p99 (ms) | max (ms) | p99 over the period |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for run in (case, base):
+        print(
+            f"| {run.label} | {run.ticks} | {run.overruns} | {run.period_median_ms:.3f} | "
+            f"{run.period_p99_ms:.3f} | {run.period_max_ms:.3f} | "
+            f"{run.period_p99_ms / period_ms - 1.0:+.1%} |"
+        )
+    print(
+        f"log and Zenoh against neither: overruns {case.overruns} against {base.overruns}, "
+        f"p99 period {case.period_p99_ms / base.period_p99_ms:.2f}x"
+    )
+
+
 def _comparison_table(rows: list[Comparison]) -> None:
     print("| case | median (us) | p99 (us) | baseline, same run | its median (us) | ratio |")
     print("| --- | ---: | ---: | --- | ---: | ---: |")
@@ -272,11 +465,16 @@ def _comparison_table(rows: list[Comparison]) -> None:
         )
 
 
+#: How long each daemon run of :func:`run_benchmarks` lasts (``--quick``, full), s.
+DAEMON_SECONDS = (8.0, 60.0)
+
+
 def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dict[str, object]:
     """Run every case, print a Markdown table, and return (and optionally write) the results."""
     calls = 500 if quick else 5000
     # Interleaved cases: rounds of 5 calls per case.
     rounds = 40 if quick else 400
+    planar_rows = planar_comparisons(rounds)
     field_rows = field_comparisons(rounds)
     arm_rows = arm_comparisons(max(10, rounds // 8))
     table = kernel_table(rounds)
@@ -286,17 +484,11 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             results[row.case] = row.case_us
 
     config = load_config(None)
-    controller = PlanarController(config.controller, config.robot)
-    rng = np.random.default_rng(0)
-    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
-    ranges = np.where(rng.random(360) < 0.3, rng.uniform(5.0, 40.0, 360), np.inf)
-    obs = PlanarObservation(0, Pose2D(0.0, 0.0, 0.3), 0, RangeScan(0, angles, ranges, 50.0))
-    goal = Goal2D(200.0, 50.0, 3.0)
-    results["planar controller tick (360 neurons, 360 beams)"] = _time_calls(
-        lambda: controller.update(obs, goal, 0, 0.02), calls
-    )
+    for row in planar_rows:  # the per-call table keeps the controllers' ticks too
+        results[row.case] = row.case_us
 
     driver = create_driver(config)
+    assert isinstance(driver, PlanarDriver)
     driver.configure()
     driver.activate()
     clock = [0]
@@ -327,9 +519,11 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             service = Service(config, VirtualClock(), log_path=log)
             result = service.run()
             rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
+    daemon, daemon_base = daemon_comparison(DAEMON_SECONDS[0] if quick else DAEMON_SECONDS[1])
     out: dict[str, object] = {"per_call": results, "rates": rates}
+    out["daemon"] = [dataclasses.asdict(daemon), dataclasses.asdict(daemon_base)]
     ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
-    comparisons = [*field_rows, *arm_rows]
+    comparisons = [*planar_rows, *field_rows, *arm_rows]
     out["comparisons"] = [
         {"case": c.case, "baseline": c.baseline, "ratio": c.ratio, "case_us": c.case_us}
         | {"baseline_us": c.baseline_us}
@@ -355,6 +549,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         print(f"| {name} | {value:.0f} |")
     print()
     _comparison_table(comparisons)
+    print()
+    _daemon_table(daemon, daemon_base)
     print()
     print("| neurons | dense kernel (us) | FFT (us) |")
     print("| ---: | ---: | ---: |")

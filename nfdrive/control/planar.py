@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from nfdrive import compiled
+from nfdrive.compiled import Kernels
 from nfdrive.control.limits import VelocityLimiter
 from nfdrive.field import (
     DEFAULT_FIELD,
@@ -145,6 +147,17 @@ def wrap_angle(angle_rad: float) -> float:
     return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
+def _compiled_scan(angles: FloatArray, ranges: FloatArray, widths: FloatArray | None) -> bool:
+    """Whether a scan's arrays suit the compiled kernels (float64 vectors of one length;
+    anything else takes the numpy path and its errors)."""
+    return (
+        angles.dtype == ranges.dtype == np.float64
+        and angles.shape == ranges.shape
+        and ranges.ndim == 1
+        and (widths is None or (widths.dtype == np.float64 and widths.shape == ranges.shape))
+    )
+
+
 def blocked_directions(
     n: int,
     world_angles_rad: FloatArray,
@@ -152,6 +165,7 @@ def blocked_directions(
     radius_m: float,
     threshold_m: float,
     widths_rad: FloatArray | None = None,
+    kernels: Kernels | None = None,
 ) -> npt.NDArray[np.bool_]:
     """Eq. 8 with configuration-space growing, for a uniform circle of ``n`` directions.
 
@@ -160,29 +174,49 @@ def blocked_directions(
     that the nearest echo lies somewhere on its arc at ``d``: it is grown as that whole arc,
     blocking the directions within ``w / 2 + asin(r / d)`` of its centre, so that a sector never
     blocks less than the rays inside it would. Beams may come at any angles and in any number.
-    Cost O(n + beams): each beam marks an index interval in a difference array.
+    Cost O(n + beams): each beam marks an index interval in a difference array (or, with
+    ``kernels`` from :func:`nfdrive.compiled.kernels`, directly, compiled).
     """
+    if kernels is not None and _compiled_scan(world_angles_rad, ranges_m, widths_rad):
+        out = np.zeros(n, dtype=np.bool_)
+        widths = widths_rad if widths_rad is not None else ranges_m
+        kernels.blocked(
+            world_angles_rad, ranges_m, radius_m, threshold_m, widths, widths_rad is not None, out
+        )
+        return out
     close = ranges_m < threshold_m
     d = ranges_m[close]
     if d.size == 0:
         return np.zeros(n, dtype=np.bool_)
-    phi = world_angles_rad[close]
-    half = np.arcsin(np.clip(radius_m / d, 0.0, 1.0))
+    # In place, call for call the operations of np.clip and of the expressions they replace.
+    half = radius_m / d
+    np.maximum(half, 0.0, out=half)
+    np.minimum(half, 1.0, out=half)
+    np.arcsin(half, out=half)
     if widths_rad is not None:
         half = np.minimum(half + 0.5 * widths_rad[close], math.pi)
     step = TWO_PI / n
-    centre = np.mod(phi, TWO_PI) / step
-    width = half / step
+    centre = np.mod(world_angles_rad[close], TWO_PI)
+    centre /= step
+    half /= step  # the interval's half-width in steps
     # Indices on the unrolled line [0, 3n): an interval never spans more than n/2 neurons on
     # either side of its centre.
-    lo = np.ceil(centre - width - 1e-9).astype(np.int64) + n
-    hi = np.floor(centre + width + 1e-9).astype(np.int64) + n
-    keep = lo <= hi
-    lo, hi = lo[keep], hi[keep]
+    edge = centre - half
+    edge -= 1e-9
+    lo = np.ceil(edge, out=edge).astype(np.int64)
+    lo += n
+    edge = centre + half
+    edge += 1e-9
+    hi = np.floor(edge, out=edge).astype(np.int64)
+    hi += n + 1  # one past the interval's end
+    # An empty interval (lo > hi) becomes lo == hi: its two marks cancel.
+    np.maximum(hi, lo, out=hi)
     size = 3 * n + 1
-    marks = np.bincount(lo, minlength=size)[:size] - np.bincount(hi + 1, minlength=size)[:size]
-    covered = np.cumsum(marks)
-    folded = covered[:n] + covered[n : 2 * n] + covered[2 * n : 3 * n]
+    marks = np.bincount(lo, minlength=size)[:size]
+    marks -= np.bincount(hi, minlength=size)[:size]
+    covered = np.cumsum(marks, out=marks)
+    folded = covered[:n] + covered[n : 2 * n]
+    folded += covered[2 * n : 3 * n]
     return folded > 0
 
 
@@ -196,11 +230,18 @@ class PlanarController:
         self.codebook = circle_codebook(n)
         self.directions_rad = circle_angles(n)
         self.field = NeuralField(params.field, circle_interaction(n, params.field.kernel), n)
+        self.kernels = compiled.kernels()
         self._limiter = VelocityLimiter(robot)
         self._target = np.empty(n)
         self._stimulus = np.empty(n)
         self._goal_vec = np.empty(2)
         self._fresh = True
+
+    def use_kernels(self, kernels: Kernels | None) -> None:
+        """Run on these compiled kernels, or on numpy alone (None): for the tests and the
+        benchmark, which compare both paths."""
+        self.kernels = kernels
+        self.field.kernels = kernels
 
     def reset(self) -> None:
         """Forget the peak and the last command (after a stop or a new goal)."""
@@ -217,6 +258,22 @@ class PlanarController:
         del now_ns, period_s  # the paper's stimulus has no memory
         p = self.params
         scan = observation.scan
+        kernels = self.kernels
+        if kernels is not None and _compiled_scan(scan.angles_rad, scan.ranges_m, scan.widths_rad):
+            widths = scan.widths_rad
+            kernels.paper_stimulus(
+                self._target,
+                scan.angles_rad,
+                observation.pose.yaw_rad,
+                scan.ranges_m,
+                self.robot.radius_m + p.inflation_m,
+                min(distance_m, scan.range_max_m),
+                scan.ranges_m if widths is None else widths,
+                widths is not None,
+                p.obstacle_level,
+                self._stimulus,
+            )
+            return
         blocked = blocked_directions(
             p.neurons,
             scan.angles_rad + observation.pose.yaw_rad,
@@ -224,6 +281,7 @@ class PlanarController:
             self.robot.radius_m + p.inflation_m,
             min(distance_m, scan.range_max_m),
             scan.widths_rad,
+            self.kernels,
         )
         apply_obstacles(self._target, blocked, p.obstacle_level, out=self._stimulus)
 

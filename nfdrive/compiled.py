@@ -1,0 +1,85 @@
+"""Optional compiled loops for the hot paths (the ``fast`` extra: numba), numpy without it.
+
+Each kernel here does, element by element and in the same order, the IEEE operations of the
+numpy code it replaces (``+ - * /``, ``sqrt``, comparisons, and ``exp``, ``asin``, ``atan2``
+from the C library, which numpy also calls for float64 on this project's machines), so its
+results are the numpy path's bit for bit; the tests run both paths and compare them. What a
+kernel saves is numpy's cost per call (about a microsecond on the arrays of a few hundred
+elements these paths use) and the temporaries: ``docs/performance.md`` has the measurements.
+
+:func:`kernels` returns the compiled functions, or None when numba is not installed or
+``NFDRIVE_NUMBA=0`` is set; every caller then takes its numpy path. The kernels are compiled
+on the first call (about two seconds, once per machine: numba caches them beside this file,
+or in its user cache when that is not writable), so a controller asks for them when it is
+built, never inside a tick.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+from collections.abc import Callable
+from types import SimpleNamespace
+
+import numpy as np
+
+from nfdrive.interfaces import FloatArray
+
+#: The compiled kernels, by name (the functions of ``nfdrive._numba_kernels``).
+Kernels = SimpleNamespace
+
+#: Set to ``0`` to run the numpy paths even where numba is installed.
+ENVIRONMENT_SWITCH = "NFDRIVE_NUMBA"
+
+
+@functools.cache
+def kernels() -> Kernels | None:
+    """The compiled kernels, or None (no numba, or switched off): see the module's doc."""
+    if os.environ.get(ENVIRONMENT_SWITCH, "1") == "0":
+        return None
+    if importlib.util.find_spec("numba") is None:
+        return None
+    try:
+        from nfdrive import _numba_kernels
+    except ImportError:  # a numba that does not work with this numpy: numpy does the job
+        return None
+
+    if not _same_library_functions(_numba_kernels.library_functions):
+        return None
+    return Kernels(
+        sigmoid=_numba_kernels.sigmoid,
+        euler=_numba_kernels.euler,
+        blocked=_numba_kernels.blocked,
+        paper_stimulus=_numba_kernels.paper_stimulus,
+        free_travel=_numba_kernels.free_travel,
+        free_travel_fused=_numba_kernels.free_travel_fused,
+        fma_products=_numba_kernels.fma_products,
+        remember=_numba_kernels.remember,
+        visit_cells=_numba_kernels.visit_cells,
+        visit_penalty=_numba_kernels.visit_penalty,
+        plus_stimulus=_numba_kernels.plus_stimulus,
+    )
+
+
+def _same_library_functions(
+    compiled_functions: Callable[[FloatArray, FloatArray, FloatArray], None],
+) -> bool:
+    """Whether the C library functions the kernels call give numpy's float64 results here.
+
+    numpy calls the C library for these on most machines, but has its own vectorised
+    versions on some (AVX-512): there its results differ in the last bit, and the kernels
+    would not be the numpy paths' equals. Checked on 20000 values over the ranges the paths
+    use; any difference turns every kernel off.
+    """
+    rng = np.random.default_rng(17)
+    x = np.concatenate([rng.uniform(-60.0, 60.0, 10000), rng.uniform(-8.0, 8.0, 10000)])
+    y = rng.uniform(-1.0, 1.0, size=(x.shape[0],))
+    out = np.empty((4, x.shape[0]))
+    compiled_functions(x, y, out)
+    return bool(
+        np.array_equal(out[0], np.exp(x))
+        and np.array_equal(out[1], np.arcsin(y))
+        and np.array_equal(out[2], np.hypot(x, y))
+        and np.array_equal(out[3], np.arctan2(y, x))
+    )
