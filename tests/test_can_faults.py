@@ -380,8 +380,9 @@ def test_a_drive_at_its_internal_limit_is_a_warning_then_a_fault(interface: str)
     assert any("node 1 (left wheel): internal limit active" in text for text in warnings)
     # It waited for the limit to persist, and faulted once it had: the drive limits at its
     # next step and reports it after the next SYNC, the driver sees it at the next tick (three
-    # ticks at most), plus a stalled thread's allowance.
+    # ticks at most), plus a stalled thread's allowance (0.5 s of the machine's time: in the
+    # emulated VM under a loaded host the fault came 0.38 s after three ticks, twice).
     period_s = r.config.service.period_ns / 1e9
     limit_s = r.options.limit_fault_s
     elapsed_s = (at_ns - broke_ns) / 1e9
-    assert limit_s <= elapsed_s <= limit_s + 3 * period_s + 0.25 * time_scale(interface)
+    assert limit_s <= elapsed_s <= limit_s + 3 * period_s + 0.5 * time_scale(interface)
