@@ -8,7 +8,7 @@ robot moves only between reads, by the last command, saturated like a real drive
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -25,6 +25,7 @@ from nfdrive.interfaces import (
 )
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.kinematics import integrate_unicycle
+from nfdrive.sim.realism import Actuator, Odometry, RealismConfig, ScanPipeline
 from nfdrive.sim.sensor import RangeSensor
 
 
@@ -45,6 +46,8 @@ class SimConfig:
     noise_std_m: float = 0.0
     #: Longest step between collision checks; the motion itself is integrated exactly.
     physics_dt_s: float = 0.005
+    #: How the base lies like real hardware (:mod:`nfdrive.sim.realism`); all off by default.
+    realism: RealismConfig = field(default_factory=RealismConfig)
 
     def __post_init__(self) -> None:
         require(
@@ -82,7 +85,7 @@ class SimConfig:
 
 
 def range_sensor(config: SimConfig) -> RangeSensor:
-    """The simulated range sensor of ``config``."""
+    """The simulated range sensor of ``config`` (as cast: see :func:`scan_pipeline`)."""
     return RangeSensor(
         beams=config.beams,
         fov_rad=math.radians(config.fov_deg),
@@ -91,6 +94,11 @@ def range_sensor(config: SimConfig) -> RangeSensor:
         noise_std_m=config.noise_std_m,
         seed=config.seed,
     )
+
+
+def scan_pipeline(config: SimConfig, sensor: RangeSensor) -> ScanPipeline:
+    """What ``config``'s realism does to the scans of ``sensor`` (nothing by default)."""
+    return ScanPipeline(config.realism, config.seed, sensor.angles_rad)
 
 
 def arena_geometry(arena: Arena) -> WorldGeometry:
@@ -129,6 +137,10 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
         self._arena = arena
         self._pose = arena.start if arena is not None else None
         self._sensor = range_sensor(config)
+        # Realism (off by default): what the sensor reports, the base's lag, the pose estimate.
+        self._scan_pipeline = scan_pipeline(config, self._sensor)
+        self._actuator = Actuator(config.realism.actuation)
+        self._odometry: Odometry | None = None
         self._command = VelocityCommand.zero()
         self._last_ns: int | None = None
         self._collided = False
@@ -163,7 +175,7 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
 
     @property
     def command(self) -> VelocityCommand:
-        """The command being executed, after saturation."""
+        """The command being executed, after saturation (and latency, when configured)."""
         return self._command
 
     @property
@@ -183,9 +195,11 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
                 f"{self.robot.radius_m} m, got {clearance:.3g} m to the nearest obstacle"
             )
         self._pose = arena.start
+        self._odometry = Odometry(self.config.realism.odometry, arena.start)
 
     def _deactivate(self) -> None:
         self._command = VelocityCommand.zero()
+        self._actuator.stop()
 
     def _write(self, command: VelocityCommand) -> None:
         linear, angular = command.linear_mps, command.angular_radps
@@ -193,53 +207,71 @@ class SimPlanarDriver(Driver[PlanarObservation, VelocityCommand]):
             raise DriverOperationError(f"driver {self.name!r}: non-finite command {command}")
         v_max, w_max = self.robot.max_linear_mps, self.robot.max_angular_radps
         # float() also drops numpy scalars, so observations hold plain floats.
-        self._command = VelocityCommand(
-            float(min(max(linear, -v_max), v_max)), float(min(max(angular, -w_max), w_max))
+        self._command = self._actuator.delay(
+            VelocityCommand(
+                float(min(max(linear, -v_max), v_max)), float(min(max(angular, -w_max), w_max))
+            )
         )
 
     def _read(self, now_ns: int) -> PlanarObservation:
+        dt_s = 0.0
         if self._last_ns is not None:
             if now_ns < self._last_ns:
                 raise DriverOperationError(
                     f"driver {self.name!r}: time went backwards ({now_ns} < {self._last_ns} ns)"
                 )
-            self._advance((now_ns - self._last_ns) * 1e-9)
+            dt_s = (now_ns - self._last_ns) * 1e-9
+            self._advance(dt_s)
         self._last_ns = now_ns
-        pose = self.pose
-        scan = self._sensor.scan(self.arena.world, pose, now_ns)
+        # The scan is cast from the true pose; the controller sees the odometry's estimate.
+        truth = self.pose
+        scan = self._scan_pipeline.apply(self._sensor.scan(self.arena.world, truth, now_ns))
+        assert self._odometry is not None, "read before configure"
+        pose = self._odometry.update(truth, dt_s)
         return PlanarObservation(
             stamp_ns=now_ns, pose=pose, pose_stamp_ns=now_ns, scan=scan, collided=self._collided
         )
 
     # -- physics ------------------------------------------------------------------------------
     def _advance(self, duration_s: float) -> None:
-        """Drive the current command for ``duration_s``, stopping at the first contact."""
+        """Drive the current command for ``duration_s``, stopping at the first contact (in
+        pieces of constant velocity when the base lags)."""
         if self._collided or duration_s <= 0.0:
             return
+        for dt_s, velocity in self._actuator.segments(duration_s, self._command):
+            if not self._move(dt_s, velocity):
+                self._actuator.stop()
+                return
+
+    def _move(self, duration_s: float, velocity: VelocityCommand) -> bool:
+        """Drive ``velocity`` for ``duration_s``, stopping at the first contact; False then."""
         start = self.pose
-        linear, angular = self._command.linear_mps, self._command.angular_radps
+        linear, angular = velocity.linear_mps, velocity.angular_radps
         world, radius = self.arena.world, self.robot.radius_m
         # Turning on the spot cannot make a disk touch anything; and a path shorter than the
         # free margin around the start cannot either, which spares most per-step checks.
         path_m = abs(linear) * duration_s
         if linear == 0.0 or world.clearance(start.x_m, start.y_m) - radius > path_m:
             self._pose = integrate_unicycle(start, linear, angular, duration_s)
-            return
+            return True
         steps = max(1, math.ceil(duration_s / self.config.physics_dt_s))
         free_s = 0.0
         for k in range(1, steps + 1):
             t_s = duration_s * k / steps
             pose = integrate_unicycle(start, linear, angular, t_s)
             if world.collides(pose.x_m, pose.y_m, radius):
-                self._pose = self._contact(start, free_s, t_s)
+                self._pose = self._contact(start, velocity, free_s, t_s)
                 self._collided = True
-                return
+                return False
             free_s = t_s
         self._pose = pose
+        return True
 
-    def _contact(self, start: Pose2D, free_s: float, hit_s: float) -> Pose2D:
+    def _contact(
+        self, start: Pose2D, velocity: VelocityCommand, free_s: float, hit_s: float
+    ) -> Pose2D:
         """The last free pose before contact, by bisection between a free and a hit time."""
-        linear, angular = self._command.linear_mps, self._command.angular_radps
+        linear, angular = velocity.linear_mps, velocity.angular_radps
         world, radius = self.arena.world, self.robot.radius_m
         while abs(linear) * (hit_s - free_s) > self.CONTACT_TOLERANCE_M:
             mid_s = 0.5 * (free_s + hit_s)

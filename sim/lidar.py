@@ -13,7 +13,9 @@ arena), so pose and ranges come from two devices over two paths, as on a real ro
     beams = 360
 
 Its options are the simulated base's (:class:`~nfdrive.sim.driver.SimConfig`: the arena, the
-sensor, the noise and its seed; ``physics_dt_s`` has no use here).
+sensor, the noise and its seed, the scan parts of ``realism``; ``physics_dt_s`` has no use here,
+and the base's parts of ``realism``, odometry and actuation, are refused: the base is another
+device).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from nfdrive.drivers.ranges import RangeSource
+from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Pose2D, RangeScan, RobotSpec, WorldGeometry
 from nfdrive.sim.arena import Arena, load_arena
-from nfdrive.sim.driver import SimConfig, arena_geometry, range_sensor
+from nfdrive.sim.driver import SimConfig, arena_geometry, range_sensor, scan_pipeline
 
 
 class SimLidar(RangeSource):
@@ -34,13 +37,17 @@ class SimLidar(RangeSource):
 
     def __init__(self, config: SimConfig, robot: RobotSpec) -> None:
         super().__init__(config, robot)
+        _refuse_base_realism(config)
         self._arena: Arena | None = None
         self._sensor = range_sensor(config)
+        self._scan_pipeline = scan_pipeline(config, self._sensor)
         self.scans = 0
 
     @classmethod
     def check_config(cls, config: Any) -> None:
-        """Load the arena, so that ``nfdrive check`` finds a missing or broken one."""
+        """Load the arena, so that ``nfdrive check`` finds a missing or broken one; refuse
+        realism that belongs to a base."""
+        _refuse_base_realism(config)
         load_arena(config.arena, config.arena_index)
 
     def open(self) -> None:
@@ -51,7 +58,7 @@ class SimLidar(RangeSource):
         """One sweep from ``pose``, stamped ``now_ns`` (the cast happens now)."""
         assert self._arena is not None, "read before open"
         self.scans += 1
-        return self._sensor.scan(self._arena.world, pose, now_ns)
+        return self._scan_pipeline.apply(self._sensor.scan(self._arena.world, pose, now_ns))
 
     def diagnostics(self) -> dict[str, int | float | str]:
         """Scans cast."""
@@ -60,3 +67,14 @@ class SimLidar(RangeSource):
     def world_geometry(self) -> WorldGeometry | None:
         """The arena's obstacles, start and goal (for the log's scene)."""
         return None if self._arena is None else arena_geometry(self._arena)
+
+
+def _refuse_base_realism(config: SimConfig) -> None:
+    realism = config.realism
+    for part in ("odometry", "actuation"):
+        value = getattr(realism, part)
+        if value != type(value)():
+            raise ConfigError(
+                f"driver.{SimLidar.name}.realism.{part}: a lidar has no {part}; "
+                "set it on the base's driver"
+            )

@@ -21,7 +21,7 @@ def barn_score(success: bool, time_s: float | None, optimal_time_s: float | None
     return optimal_time_s / clipped
 
 
-def _mean(values: Sequence[float]) -> float | None:
+def _mean(values: Sequence[float | None]) -> float | None:
     finite = [v for v in values if v is not None and math.isfinite(v)]
     return sum(finite) / len(finite) if finite else None
 
@@ -29,7 +29,8 @@ def _mean(values: Sequence[float]) -> float | None:
 def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """Totals over runs (each a result dict of the runner): rates of every outcome, mean
     score, and means of time and path length over the successful runs, mean and worst
-    minimum clearance over all runs."""
+    minimum clearance over all runs (the true clearance, in the runner's results), and the
+    mean time spent close to an obstacle per run."""
     rows = list(runs)
     n = len(rows)
     out: dict[str, Any] = {"runs": n}
@@ -44,4 +45,5 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     out["min_clearance_m"] = _mean(clearances)
     finite = [c for c in clearances if c is not None and math.isfinite(c)]
     out["worst_clearance_m"] = min(finite) if finite else None
+    out["near_time_s"] = _mean([r.get("near_time_s") for r in rows])
     return out

@@ -6,8 +6,15 @@ Each run is the product's service (:class:`~nfdrive.runtime.service.Service`) on
 :class:`~nfdrive.control.PlanarController`; for another planner the runner replaces the
 service's ``controller`` attribute after construction and before ``run()`` (any object with
 ``update(observation, goal, now_ns, period_s) -> PlanarOutput``, ``reset()``, ``params`` and
-``directions_rad`` works). The simulated driver is a subclass that also records the true path
-and the true clearance (the sensor sees only its field of view).
+``directions_rad`` works). The simulated driver is a subclass that also records the true path,
+the true clearance (the sensor sees only its field of view, and with odometry the controller
+sees only an estimated pose) and the time spent close to an obstacle.
+
+``--realism`` replaces the robot config's sensing with a named profile of
+:data:`nfdrive.sim.realism.PROFILES` (``ideal``, ``lidar``, ``robot``, ``sectors``); without it
+the config's own settings run, labelled ``config``. ``--scheduler tcp://HOST:PORT`` sends the
+runs to a Dask distributed cluster instead of the local process pool
+(:mod:`nfdrive.navbench.distributed`); the results file is the same.
 
 Runs are spread over the CPU cores with a process pool; a progress bar goes to stderr, the
 table to stdout, everything (per run and totals per planner, field of view and speed) to the
@@ -25,7 +32,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -36,6 +43,7 @@ from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import PlanarObservation, RobotSpec
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
+from nfdrive.navbench.distributed import Cluster
 from nfdrive.navbench.metrics import aggregate, barn_score
 from nfdrive.navbench.worlds import generate_set
 from nfdrive.runtime.clock import VirtualClock
@@ -43,6 +51,7 @@ from nfdrive.runtime.config import Config, load_config
 from nfdrive.runtime.service import Service
 from nfdrive.sim.arena import Arena, load_arena
 from nfdrive.sim.driver import SimConfig, SimPlanarDriver
+from nfdrive.sim.realism import PROFILES, profile
 
 #: The robot of the BARN benchmark (a Jackal as a 0.25 m disk, 0.5 m/s, 270-degree lidar).
 DEFAULT_ROBOT = "barn_nav.toml"
@@ -52,6 +61,10 @@ GENERATED_PREFIX = "generated"
 PATH_STRIDE = 5
 
 PLANNERS = ("paper", "plus", "dwa", "vfh", "apf")
+#: The realism label of a run with the robot config's own sensing (no ``--realism``).
+CONFIG_REALISM = "config"
+#: "Close to an obstacle": true clearance below this (m); the time spent so is reported.
+NEAR_M = 0.05
 
 
 def default_robot_path() -> Path:
@@ -169,29 +182,37 @@ def make_controller(name: str, config: Config, speed_mps: float) -> Any:
 
 # -- one run ----------------------------------------------------------------------------------
 class TracingDriver(SimPlanarDriver):
-    """The simulated base, also recording the true path and the true clearance."""
+    """The simulated base, also recording the true path, the true clearance (at every read)
+    and the time spent within :data:`NEAR_M` of an obstacle (read to read)."""
 
     def __init__(self, config: SimConfig, robot: RobotSpec, *, arena: Arena) -> None:
         super().__init__(config, robot, arena=arena)
         self.path: list[tuple[float, float]] = []
         self.min_clearance_m = math.inf
+        self.near_time_s = 0.0
+        self._last_read_ns: int | None = None
+        self._last_near = False
 
     def _read(self, now_ns: int) -> PlanarObservation:
         observation = super()._read(now_ns)
-        pose = observation.pose
+        pose = self.pose  # the truth, not the (odometry) estimate of the observation
         self.path.append((pose.x_m, pose.y_m))
         clearance = self.arena.world.clearance(pose.x_m, pose.y_m) - self.robot.radius_m
         self.min_clearance_m = min(self.min_clearance_m, clearance)
+        if self._last_read_ns is not None and self._last_near:
+            self.near_time_s += (now_ns - self._last_read_ns) * 1e-9
+        self._last_read_ns, self._last_near = now_ns, clearance < NEAR_M
         return observation
 
 
 @dataclass(frozen=True, slots=True)
 class Case:
-    """One planner, field of view and speed."""
+    """One planner, field of view, speed and realism profile."""
 
     planner: str
     fov_deg: float
     speed_mps: float
+    realism: str = CONFIG_REALISM
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,6 +238,9 @@ def run_job(job: Job) -> dict[str, Any]:
     case = job.case
     config = _config(job.robot_config)
     options = dataclasses.replace(config.driver_options, fov_deg=case.fov_deg, seed=job.run)
+    if case.realism != CONFIG_REALISM:
+        level = profile(case.realism)
+        options = dataclasses.replace(options, noise_std_m=level.noise_std_m, realism=level.realism)
     service_cfg = config.service
     if arena.timeout_s is not None:
         service_cfg = dataclasses.replace(service_cfg, timeout_s=arena.timeout_s)
@@ -228,13 +252,20 @@ def run_job(job: Job) -> dict[str, Any]:
     log_path = None
     if job.log_dir is not None:
         label = case.planner.replace(":", "_").replace("=", "")
+        realism = "" if case.realism == CONFIG_REALISM else f"-{case.realism}"
         log_path = job.log_dir / (
-            f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}-r{job.run}.mcap"
+            f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}{realism}-r{job.run}.mcap"
         )
     service = Service(config, VirtualClock(), log_path=log_path, driver=driver)
     service.controller = make_controller(case.planner, config, case.speed_mps)
     result = service.run()
-    success = result.reached and result.outcome.value == "reached"
+    # Reached by the controller's (estimated) pose and by the true one: with odometry drift
+    # the robot may stop where it only believes the goal is.
+    goal = arena.goal
+    true_goal_m = driver.pose.distance_to(goal.x_m, goal.y_m)
+    success = (
+        result.reached and result.outcome.value == "reached" and true_goal_m <= goal.tolerance_m
+    )
     time_s = result.reach_time_s if result.reach_time_s is not None else result.time_s
     out: dict[str, Any] = {
         "arena": arena.name,
@@ -244,6 +275,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "planner": case.planner,
         "fov_deg": case.fov_deg,
         "speed_mps": case.speed_mps,
+        "realism": case.realism,
         "run": job.run,
         "outcome": result.outcome.value,
         "success": success,
@@ -252,6 +284,8 @@ def run_job(job: Job) -> dict[str, Any]:
         "min_clearance_m": driver.min_clearance_m
         if math.isfinite(driver.min_clearance_m)
         else None,
+        "near_time_s": driver.near_time_s,
+        "true_goal_distance_m": true_goal_m,
         "optimal_time_s": arena.optimal_time_s,
         "score": barn_score(success, time_s, arena.optimal_time_s),
         "ticks": result.ticks,
@@ -298,50 +332,59 @@ class Progress:
         self.stream.flush()
 
 
+def _local(jobs: Sequence[Job], workers: int) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(index, result)`` of every job as it finishes, on ``workers`` processes (in this one
+    for 1)."""
+    if workers <= 1:
+        for i, job in enumerate(jobs):
+            yield i, run_job(job)
+        return
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
+        for future in concurrent.futures.as_completed(futures):
+            yield futures[future], future.result()
+
+
 def run_jobs(
-    jobs: Sequence[Job], workers: int = 1, progress: TextIO | None = None
+    jobs: Sequence[Job],
+    workers: int = 1,
+    progress: TextIO | None = None,
+    cluster: Cluster | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every job, on ``workers`` processes (in this one for 1); results in job order."""
+    """Run every job, on ``workers`` local processes or on a Dask ``cluster``; results in job
+    order either way."""
     bar = Progress(len(jobs), progress)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     failed = 0
-    if workers <= 1:
-        for i, job in enumerate(jobs):
-            results[i] = run_job(job)
-            failed += not results[i]["success"]  # type: ignore[index]
-            bar.update(i + 1, failed)
-    else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-            for done, future in enumerate(concurrent.futures.as_completed(futures), start=1):
-                result = future.result()
-                results[futures[future]] = result
-                failed += not result["success"]
-                bar.update(done, failed)
+    finished = _local(jobs, workers) if cluster is None else cluster.map(run_job, jobs)
+    for done, (i, result) in enumerate(finished, start=1):
+        results[i] = result
+        failed += not result["success"]
+        bar.update(done, failed)
     return [r for r in results if r is not None]
 
 
-def totals(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Aggregates per planner, field of view and speed, in first-seen order."""
-    groups: dict[tuple[str, float, float], list[Mapping[str, Any]]] = {}
+#: The keys of a run that name its case, in the order of the tables.
+CASE_KEYS = ("planner", "fov_deg", "speed_mps", "realism")
+
+
+def _grouped(runs: Iterable[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = {}
     for r in runs:
-        groups.setdefault((r["planner"], r["fov_deg"], r["speed_mps"]), []).append(r)
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
     return [
-        {"planner": p, "fov_deg": f, "speed_mps": s, **aggregate(rows)}
-        for (p, f, s), rows in groups.items()
+        {**dict(zip(keys, key, strict=True)), **aggregate(rows)} for key, rows in groups.items()
     ]
+
+
+def totals(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Aggregates per planner, field of view, speed and realism, in first-seen order."""
+    return _grouped(runs, CASE_KEYS)
 
 
 def per_arena(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Aggregates per arena and case (several runs of one arena)."""
-    groups: dict[tuple[str, str, float, float], list[Mapping[str, Any]]] = {}
-    for r in runs:
-        key = (r["arena"], r["planner"], r["fov_deg"], r["speed_mps"])
-        groups.setdefault(key, []).append(r)
-    return [
-        {"arena": a, "planner": p, "fov_deg": f, "speed_mps": s, **aggregate(rows)}
-        for (a, p, f, s), rows in groups.items()
-    ]
+    return _grouped(runs, ("arena", *CASE_KEYS))
 
 
 def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -351,16 +394,19 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
 
     lines = [
-        "| planner | FOV | speed (m/s) | runs | success | collision | timeout | stopped "
-        "| score | time (s) | path (m) | min clearance (m) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| planner | FOV | speed (m/s) | realism | runs | success | collision | timeout "
+        "| stopped | score | time (s) | path (m) | min clearance (m) "
+        f"| time < {NEAR_M * 100:g} cm (s) |",
+        "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+        "| ---: | ---: |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['planner']} | {r['fov_deg']:g} | {r['speed_mps']:g} | {r['runs']} "
-            f"| {r['success']:.3f} | {r['collision']:.3f} | {r['timeout']:.3f} "
+            f"| {r['planner']} | {r['fov_deg']:g} | {r['speed_mps']:g} | {r['realism']} "
+            f"| {r['runs']} | {r['success']:.3f} | {r['collision']:.3f} | {r['timeout']:.3f} "
             f"| {r['stopped']:.3f} | {r['score']:.3f} | {num(r['time_s'], 1)} "
-            f"| {num(r['path_length_m'], 1)} | {num(r['worst_clearance_m'], 3)} |"
+            f"| {num(r['path_length_m'], 1)} | {num(r['worst_clearance_m'], 3)} "
+            f"| {num(r['near_time_s'], 2)} |"
         )
     return "\n".join(lines)
 
@@ -411,6 +457,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--fov", type=_floats, help="fields of view in degrees, comma-separated")
     p.add_argument("--speed", type=_floats, help="top speeds in m/s, comma-separated")
     p.add_argument("--jobs", type=_positive_int, help="worker processes (default: CPU count)")
+    p.add_argument(
+        "--realism",
+        help=f"sensing and actuation profiles, comma-separated ({', '.join(PROFILES)}; "
+        "default: the robot config's own settings)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on this Dask distributed scheduler instead of local processes",
+    )
     p.add_argument("--paths", action="store_true", help="keep each run's path in the JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -434,7 +490,13 @@ def build_jobs(args: argparse.Namespace) -> list[Job]:
     if args.log_dir is not None and not args.log_dir.is_dir():
         raise ConfigError(f"--log-dir: {args.log_dir} is not a folder")
     refs = subsample(resolve_arenas(args.arenas), args.limit)
-    cases = [Case(p, f, s) for s in speeds for f in fovs for p in planners]
+    realisms = [r for r in (args.realism or CONFIG_REALISM).split(",") if r]
+    for name in realisms:
+        if name != CONFIG_REALISM and name not in PROFILES:
+            raise ConfigError(
+                f"--realism: {name!r}: expected one of {', '.join(PROFILES)}, {CONFIG_REALISM}"
+            )
+    cases = [Case(p, f, s, r) for r in realisms for s in speeds for f in fovs for p in planners]
     return [
         Job(ref, case, run, robot_path, args.log_dir, args.paths)
         for case in cases
@@ -451,9 +513,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"nfdrive: error: {exc}", file=sys.stderr)
         return 2
-    workers = args.jobs or os.cpu_count() or 1
+    progress = None if args.quiet else sys.stderr
     start_ns = time.perf_counter_ns()
-    runs = run_jobs(jobs, workers, None if args.quiet else sys.stderr)
+    if args.scheduler is None:
+        workers = args.jobs or os.cpu_count() or 1
+        runs = run_jobs(jobs, workers, progress)
+    else:
+        try:
+            cluster = Cluster(args.scheduler)
+        except ConfigError as exc:
+            print(f"nfdrive: error: {exc}", file=sys.stderr)
+            return 2
+        with cluster:
+            workers = cluster.workers
+            runs = run_jobs(jobs, workers, progress, cluster)
     wall_s = (time.perf_counter_ns() - start_ns) / 1e9
     summary = totals(runs)
     print(format_table(summary))
@@ -463,6 +536,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "arenas": args.arenas,
             "robot": str(args.robot or default_robot_path()),
             "limit": args.limit,
+            "realism": args.realism or CONFIG_REALISM,
+            "scheduler": args.scheduler,
             "wall_time_s": wall_s,
             "workers": workers,
             "totals": summary,

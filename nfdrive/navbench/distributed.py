@@ -1,0 +1,68 @@
+"""``nfdrive bench nav --scheduler tcp://HOST:PORT``: the runs on a Dask distributed cluster.
+
+Dask distributed (the optional extra ``cluster``) takes a plain function and its arguments,
+pickles them to the workers and hands the results back as they finish: exactly what the local
+process pool does, so a run is the same :func:`~nfdrive.navbench.runner.run_job` here and
+there and the results file is the same. Each worker needs nfdrive installed (the same version)
+and the arena and robot files at the same paths as on the submitting machine (a shared folder,
+or the same checkout); generated worlds (``generated:N:SEED``) need no file at all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from nfdrive.errors import ConfigError
+
+#: How long to wait for the scheduler to answer before giving up (s).
+CONNECT_TIMEOUT_S = 10.0
+
+
+class Cluster:
+    """A connection to a Dask scheduler; a context manager.
+
+    ConfigError when Dask is missing or the scheduler cannot be reached.
+    """
+
+    def __init__(self, address: str) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ConfigError(
+                "--scheduler: needs Dask distributed (pip install 'nfdrive[cluster]')"
+            ) from None
+        self.address = address
+        try:
+            self._client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ConfigError(
+                f"--scheduler: {address}: cannot reach the scheduler: {exc}"
+            ) from None
+
+    @property
+    def workers(self) -> int:
+        """Worker threads of the cluster now (runs that go at once)."""
+        return sum(self._client.nthreads().values())
+
+    def map(
+        self, function: Callable[[Any], dict[str, Any]], jobs: Sequence[Any]
+    ) -> Iterator[tuple[int, dict[str, Any]]]:
+        """``function(job)`` for every job, yielded as ``(index in jobs, result)`` in the order
+        they finish; a run's own error is raised here, as locally."""
+        from distributed import as_completed
+
+        futures = self._client.map(function, list(jobs), pure=False)
+        index = {future.key: i for i, future in enumerate(futures)}
+        for future in as_completed(futures):
+            yield index[future.key], future.result()
+
+    def close(self) -> None:
+        """Disconnect (the cluster keeps running); idempotent."""
+        self._client.close()
+
+    def __enter__(self) -> Cluster:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
