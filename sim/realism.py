@@ -269,15 +269,13 @@ class SectorModel:
         self.sectors = sectors
         width = math.radians(sectors.width_deg)
         centres = sector_centres(sectors)
-        # Offset of each beam from each centre, wrapped to [-pi, pi).
-        offset = np.mod(beam_angles_rad[None, :] - centres[:, None] + math.pi, 2.0 * math.pi)
-        offset -= math.pi
-        inside = (offset >= -0.5 * width) & (offset < 0.5 * width)
-        sector_of_beam = np.full(beam_angles_rad.size, -1, dtype=np.intp)
-        rows, cols = np.nonzero(inside)
-        sector_of_beam[cols] = rows
-        self._beams = np.nonzero(sector_of_beam >= 0)[0]
-        self._sector_of_beam = sector_of_beam[self._beams]
+        # Each beam in exactly one sector: the arcs are [edge + k w, edge + (k + 1) w).
+        first_edge = centres[0] - 0.5 * width
+        k = np.floor(np.mod(beam_angles_rad - first_edge, 2.0 * math.pi) / width).astype(np.intp)
+        if sectors.count * width >= 2.0 * math.pi - 1e-9:
+            k %= sectors.count  # a full ring: the last edge is the first one
+        self._beams = np.nonzero(k < sectors.count)[0]
+        self._sector_of_beam = k[self._beams]
         seen = np.unique(self._sector_of_beam)
         self._seen = seen
         self.angles_rad = centres[seen]
