@@ -36,10 +36,12 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
 
 from nfdrive.control import PlanarController
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
+from nfdrive.control.recovery import RecoveringController
+from nfdrive.control.scan_filter import ScanFilteringController
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import PlanarObservation, RobotSpec
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
@@ -61,6 +63,7 @@ GENERATED_PREFIX = "generated"
 PATH_STRIDE = 5
 
 PLANNERS = ("paper", "plus", "dwa", "vfh", "apf")
+T = TypeVar("T")
 #: The realism label of a run with the robot config's own sensing (no ``--realism``).
 CONFIG_REALISM = "config"
 #: "Close to an obstacle": true clearance below this (m); the time spent so is reported.
@@ -161,7 +164,34 @@ def _plus_params(overrides: str) -> PlusParams:
 
 def make_controller(name: str, config: Config, speed_mps: float) -> Any:
     """A fresh controller for planner ``name`` (one of :data:`PLANNERS`; ``plus`` takes
-    overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``)."""
+    overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``), wrapped by the
+    :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``)."""
+    name, *wrappers = name.split("+")
+    controller = _make_planner(name, config, speed_mps)
+    for wrapper in wrappers:
+        if wrapper not in WRAPPERS:
+            raise ConfigError(f"planner suffix +{wrapper}: expected one of {', '.join(WRAPPERS)}")
+        controller = WRAPPERS[wrapper](controller, config.robot)
+    return controller
+
+
+#: What a planner's ``+SUFFIX`` wraps it in: a scan filter in front, recovery around it.
+WRAPPERS: dict[str, Callable[[Any, RobotSpec], Any]] = {
+    "filter": lambda inner, robot: ScanFilteringController(inner, robot.radius_m),
+    "recover": lambda inner, robot: RecoveringController(inner),
+}
+
+
+def _wrapped(controller: Any, kind: type[T]) -> T | None:
+    """The controller of type ``kind`` in a chain of wrappers (``.inner``), if any."""
+    while controller is not None:
+        if isinstance(controller, kind):
+            return controller
+        controller = getattr(controller, "inner", None)
+    return None
+
+
+def _make_planner(name: str, config: Config, speed_mps: float) -> Any:
     params = dataclasses.replace(config.controller, cruise_speed_mps=speed_mps)
     robot = config.robot
     base, _, overrides = name.partition(":")
@@ -259,6 +289,7 @@ def run_job(job: Job) -> dict[str, Any]:
     service = Service(config, VirtualClock(), log_path=log_path, driver=driver)
     service.controller = make_controller(case.planner, config, case.speed_mps)
     result = service.run()
+    recovering = _wrapped(service.controller, RecoveringController)
     # Reached by the controller's (estimated) pose and by the true one: with odometry drift
     # the robot may stop where it only believes the goal is.
     goal = arena.goal
@@ -285,6 +316,8 @@ def run_job(job: Job) -> dict[str, Any]:
         if math.isfinite(driver.min_clearance_m)
         else None,
         "near_time_s": driver.near_time_s,
+        "recovery_attempts": None if recovering is None else recovering.attempts,
+        "gave_up": None if recovering is None else recovering.gave_up,
         "true_goal_distance_m": true_goal_m,
         "optimal_time_s": arena.optimal_time_s,
         "score": barn_score(success, time_s, arena.optimal_time_s),

@@ -1,0 +1,101 @@
+"""A scan filter in front of a planar controller: what a real lidar stack removes first.
+
+Two rules, each what every 2-D lidar pipeline applies before planning (the footprint and
+speckle filters of laser-filter chains):
+
+* **inside the body**: a return nearer than the robot's own radius cannot be an obstacle (the
+  disk is free space, or the robot has already touched something); it is dust, rain or a mixed
+  pixel, and is dropped;
+* **speckle**: a finite return that neither neighbouring beam confirms (within
+  ``speckle_tolerance_m``) is an isolated echo and is dropped. A real obstacle within the
+  controller's reach spans several beams (a 0.15 m post at 2 m covers 11 beams of 0.375 deg).
+
+Dropped returns read ``inf`` (no return). Scans of sectors (``widths_rad`` set) pass the body
+rule only: neighbouring sectors are not the same surface. The obstacle memory of ``plus`` keeps
+every point for its ``memory_s``: one unfiltered false echo inside the disk blocks the robot's
+way for that long, which is why the filter sits in front of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nfdrive.interfaces import FloatArray, Goal2D, PlanarObservation, RangeScan, require
+
+
+@dataclass(frozen=True, slots=True)
+class ScanFilterParams:
+    """The filter's settings."""
+
+    #: Drop returns nearer than the robot's radius times this (1 is the body's edge).
+    body_factor: float = 1.0
+    #: A return is kept when a neighbouring beam reads within this of it (m); 0 turns the
+    #: speckle rule off.
+    speckle_tolerance_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        require(0.0 <= self.body_factor <= 2.0, "body_factor", "in [0, 2]", self.body_factor)
+        require(
+            0.0 <= self.speckle_tolerance_m < math.inf,
+            "speckle_tolerance_m",
+            "a finite number >= 0",
+            self.speckle_tolerance_m,
+        )
+
+
+def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> RangeScan:
+    """``scan`` without returns inside the body and without isolated echoes."""
+    ranges: FloatArray = np.array(scan.ranges_m, dtype=np.float64)
+    drop = ranges < params.body_factor * radius_m
+    rays = scan.widths_rad is None or not np.any(scan.widths_rad > 0.0)
+    if rays and params.speckle_tolerance_m > 0.0 and ranges.size >= 3:
+        order = np.argsort(scan.angles_rad, kind="stable")
+        r = ranges[order]
+        tol = params.speckle_tolerance_m
+        with np.errstate(invalid="ignore"):  # inf - inf
+            left = np.abs(r - np.roll(r, 1)) <= tol
+            right = np.abs(r - np.roll(r, -1)) <= tol
+        lonely = np.isfinite(r) & ~(left | right)
+        drop[order[lonely]] = True
+    if not np.any(drop):
+        return scan
+    ranges[drop] = math.inf
+    ranges.setflags(write=False)
+    return dataclasses.replace(scan, ranges_m=ranges)
+
+
+class ScanFilteringController:
+    """Any planar controller, fed filtered scans (planner suffix ``+filter`` in the benchmark)."""
+
+    def __init__(self, inner: Any, radius_m: float, params: ScanFilterParams | None = None) -> None:
+        self.inner = inner
+        self.radius_m = radius_m
+        self.filter = params if params is not None else ScanFilterParams()
+
+    @property
+    def params(self) -> Any:
+        """The inner controller's parameters."""
+        return self.inner.params
+
+    @property
+    def directions_rad(self) -> Any:
+        """The inner controller's neuron directions."""
+        return self.inner.directions_rad
+
+    def reset(self) -> None:
+        """Reset the inner controller."""
+        self.inner.reset()
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> Any:
+        """The inner controller's tick on the filtered scan."""
+        scan = filter_scan(observation.scan, self.radius_m, self.filter)
+        if scan is not observation.scan:
+            observation = dataclasses.replace(observation, scan=scan)
+        return self.inner.update(observation, goal, now_ns, period_s)
