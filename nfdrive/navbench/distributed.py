@@ -10,8 +10,7 @@ or the same checkout); generated worlds (``generated:N:SEED``) need no file at a
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+import concurrent.futures
 
 from nfdrive.errors import ConfigError
 
@@ -45,17 +44,12 @@ class Cluster:
         """Worker threads of the cluster now (runs that go at once)."""
         return sum(self._client.nthreads().values())
 
-    def map(
-        self, function: Callable[[Any], dict[str, Any]], jobs: Sequence[Any]
-    ) -> Iterator[tuple[int, dict[str, Any]]]:
-        """``function(job)`` for every job, yielded as ``(index in jobs, result)`` in the order
-        they finish; a run's own error is raised here, as locally."""
-        from distributed import as_completed
-
-        futures = self._client.map(function, list(jobs), pure=False)
-        index = {future.key: i for i, future in enumerate(futures)}
-        for future in as_completed(futures):
-            yield index[future.key], future.result()
+    def executor(self) -> concurrent.futures.Executor:
+        """A :class:`concurrent.futures.Executor` on the cluster (each submission a new task,
+        never taken from the cache: a run is not a pure function of its job's pickle, its
+        files are read where it runs)."""
+        executor: concurrent.futures.Executor = self._client.get_executor(pure=False)
+        return executor
 
     def close(self) -> None:
         """Disconnect (the cluster keeps running); idempotent."""

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import dataclasses
 import functools
 import json
@@ -365,17 +366,18 @@ class Progress:
         self.stream.flush()
 
 
-def _local(jobs: Sequence[Job], workers: int) -> Iterator[tuple[int, dict[str, Any]]]:
-    """``(index, result)`` of every job as it finishes, on ``workers`` processes (in this one
-    for 1)."""
-    if workers <= 1:
+def _finished(
+    jobs: Sequence[Job], executor: concurrent.futures.Executor | None
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(index, result)`` of every job as it finishes, on the executor (in this process
+    without one)."""
+    if executor is None:
         for i, job in enumerate(jobs):
             yield i, run_job(job)
         return
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-        for future in concurrent.futures.as_completed(futures):
-            yield futures[future], future.result()
+    futures = {executor.submit(run_job, job): i for i, job in enumerate(jobs)}
+    for future in concurrent.futures.as_completed(futures):
+        yield futures[future], future.result()
 
 
 def run_jobs(
@@ -384,16 +386,23 @@ def run_jobs(
     progress: TextIO | None = None,
     cluster: Cluster | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every job, on ``workers`` local processes or on a Dask ``cluster``; results in job
-    order either way."""
+    """Run every job, on ``workers`` local processes (in this one for 1) or on a Dask
+    ``cluster``; results in job order either way."""
     bar = Progress(len(jobs), progress)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     failed = 0
-    finished = _local(jobs, workers) if cluster is None else cluster.map(run_job, jobs)
-    for done, (i, result) in enumerate(finished, start=1):
-        results[i] = result
-        failed += not result["success"]
-        bar.update(done, failed)
+    with contextlib.ExitStack() as stack:
+        executor: concurrent.futures.Executor | None = None
+        if cluster is not None:
+            executor = cluster.executor()
+        elif workers > 1:
+            executor = stack.enter_context(
+                concurrent.futures.ProcessPoolExecutor(max_workers=workers)
+            )
+        for done, (i, result) in enumerate(_finished(jobs, executor), start=1):
+            results[i] = result
+            failed += not result["success"]
+            bar.update(done, failed)
     return [r for r in results if r is not None]
 
 
