@@ -6,6 +6,12 @@ process pool does, so a run is the same :func:`~nfdrive.navbench.runner.run_job`
 there and the results file is the same. Each worker needs nfdrive installed (the same version)
 and the arena and robot files at the same paths as on the submitting machine (a shared folder,
 or the same checkout); generated worlds (``generated:N:SEED``) need no file at all.
+
+Why Dask rather than Ray: its client is a :class:`concurrent.futures.Executor`
+(``Client.get_executor``), so the runner keeps the one loop it has for the local process pool;
+it is pure Python from PyPI (Ray ships large native wheels with its own object store, raylet and
+GCS processes, heavy on a two-core machine); and a test cluster is one ``LocalCluster`` bound to
+127.0.0.1 with the dashboard off.
 """
 
 from __future__ import annotations
