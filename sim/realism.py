@@ -38,11 +38,13 @@ class ScanFaults:
     """Beams that return nothing and beams that return a false short echo."""
 
     #: Probability that a beam returns nothing (reads ``inf``): dark or glancing surfaces, glass.
+    #: Realistic: 0.01.
     dropout_prob: float = 0.0
     #: Probability that a beam returns a spurious echo short of the true range: dust, rain,
     #: mixed pixels at edges. The false range is uniform in ``[range_min, min(true, max)]``.
+    #: Realistic: 0.002.
     spurious_prob: float = 0.0
-    #: Farthest spurious echo (m).
+    #: Farthest spurious echo (m). Realistic: 1.
     spurious_max_m: float = 1.0
 
     def __post_init__(self) -> None:
@@ -67,9 +69,10 @@ class Sectors:
     """The scan reduced to coarse sectors, each the nearest return over its arc (as an
     autopilot's OBSTACLE_DISTANCE or a sonar ring reports), centred on the heading."""
 
-    #: Number of sectors; 0 keeps the rays as cast.
+    #: Number of sectors; 0 keeps the rays as cast. OBSTACLE_DISTANCE: 72.
     count: int = 0
     #: Full angular width of each sector (degrees); ``count * width_deg <= 360``.
+    #: OBSTACLE_DISTANCE: 5.
     width_deg: float = 5.0
     #: Ranges are floored to this step (m), e.g. 0.01 for OBSTACLE_DISTANCE's centimetres;
     #: 0 keeps them as measured.
@@ -98,11 +101,13 @@ class OdometryErrors:
     """Pose from wheel odometry (and a gyro), drifting away from the truth."""
 
     #: Relative error of the distance travelled: the estimate moves ``(1 + e)`` times as far
-    #: (wheel radius off, tyre wear, slip).
+    #: (wheel radius off, tyre wear, slip). Realistic: 0.02.
     scale_error: float = 0.0
     #: Heading error gained per metre travelled (rad/m): unequal wheels on a differential drive.
+    #: Realistic: 0.005.
     yaw_drift_rad_per_m: float = 0.0
     #: Heading error gained per second, moving or not (rad/s): a gyro's residual bias.
+    #: Realistic: 0.002.
     yaw_bias_radps: float = 0.0
 
     def __post_init__(self) -> None:
@@ -129,8 +134,10 @@ class ActuationErrors:
     """A base that answers late and slowly."""
 
     #: Time constant of the base's first-order velocity response (s); 0: it follows at once.
+    #: Realistic: 0.15.
     lag_time_constant_s: float = 0.0
     #: Commands take effect this many writes (control ticks) after they were written.
+    #: Realistic: 1.
     latency_ticks: int = 0
 
     def __post_init__(self) -> None:
@@ -150,7 +157,9 @@ class ActuationErrors:
 
 @dataclass(frozen=True, slots=True)
 class RealismConfig:
-    """Every imperfection of the simulated base (``[driver.sim.realism]``); all off by default."""
+    """Every imperfection of the simulated base (``[driver.sim.realism]``); all off by default.
+    The realistic levels in the fields' comments are the ``robot`` profile's; where each comes
+    from is in :data:`PROFILE_SOURCES`."""
 
     scan: ScanFaults = field(default_factory=ScanFaults)
     sectors: Sectors = field(default_factory=Sectors)
