@@ -332,3 +332,15 @@ def test_profiles_grow_from_ideal_to_robot() -> None:
     assert PROFILES["sectors"].realism.sectors.count == 72
     with pytest.raises(ValueError, match="expected one of ideal, lidar, robot"):
         profile("perfect")
+
+
+def test_a_companion_lidar_reports_sectors_too() -> None:
+    config = SimConfig(
+        arena=ARENAS / "gap.toml", realism=RealismConfig(sectors=Sectors(count=72, width_deg=5.0))
+    )
+    lidar = SimLidar(config, ROBOT)
+    lidar.open()
+    scan = lidar.read(0, Pose2D(0.0, 0.0, 0.0))
+    assert scan.angles_rad.size == 72  # a 360-degree sensor fills every sector
+    assert scan.widths_rad is not None
+    assert np.allclose(scan.widths_rad, math.radians(5.0))
