@@ -135,3 +135,24 @@ def test_an_unreachable_scheduler_is_a_clear_error(
     code = main(["generated:1", "--scheduler", "tcp://127.0.0.1:9", "--quiet"])
     assert code == 2
     assert "--scheduler: tcp://127.0.0.1:9: cannot reach the scheduler" in capsys.readouterr().err
+
+
+def test_totals_count_success_on_the_true_pose_and_reached_apart() -> None:
+    from nfdrive.navbench import aggregate
+
+    def row(success: bool) -> dict[str, object]:
+        # Both reached the goal by the controller's estimate; one was truly there.
+        return {
+            "outcome": "reached",
+            "success": success,
+            "score": 0.2 if success else 0.0,
+            "time_s": 20.0,
+            "path_length_m": 10.0,
+            "min_clearance_m": 0.1,
+            "near_time_s": 0.0,
+        }
+
+    out = aggregate([row(True), row(False)])
+    assert out["success"] == 0.5
+    assert out["reached"] == 1.0
+    assert out["time_s"] == 20.0  # over the true successes

@@ -27,7 +27,8 @@ def _mean(values: Sequence[float | None]) -> float | None:
 
 
 def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """Totals over runs (each a result dict of the runner): rates of every outcome, mean
+    """Totals over runs (each a result dict of the runner): the success rate, rates of every
+    outcome, mean
     score, and means of time and path length over the successful runs, mean and worst
     minimum clearance over all runs (the true clearance, in the runner's results), and the
     mean time spent close to an obstacle per run."""
@@ -36,7 +37,9 @@ def aggregate(runs: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"runs": n}
     for outcome in OUTCOMES:
         out[outcome] = sum(1 for r in rows if r["outcome"] == outcome) / n if n else 0.0
-    out["success"] = out.pop("reached")
+    # Success is each run's own verdict (the runner's: reached, and the true pose at the goal);
+    # "reached" is the outcome the service saw, by the pose the controller had.
+    out["success"] = sum(1 for r in rows if r["success"]) / n if n else 0.0
     ok = [r for r in rows if r["success"]]
     out["score"] = sum(r["score"] for r in rows) / n if n else 0.0
     out["time_s"] = _mean([r["time_s"] for r in ok])

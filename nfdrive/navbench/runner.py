@@ -436,16 +436,17 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
 
     lines = [
-        "| planner | FOV | speed (m/s) | realism | runs | success | collision | timeout "
-        "| stopped | score | time (s) | path (m) | min clearance (m) "
+        "| planner | FOV | speed (m/s) | realism | runs | success | reached | collision "
+        "| timeout | stopped | score | time (s) | path (m) | min clearance (m) "
         f"| time < {NEAR_M * 100:g} cm (s) |",
         "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-        "| ---: | ---: |",
+        "| ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
             f"| {r['planner']} | {r['fov_deg']:g} | {r['speed_mps']:g} | {r['realism']} "
-            f"| {r['runs']} | {r['success']:.3f} | {r['collision']:.3f} | {r['timeout']:.3f} "
+            f"| {r['runs']} | {r['success']:.3f} | {r['reached']:.3f} | {r['collision']:.3f} "
+            f"| {r['timeout']:.3f} "
             f"| {r['stopped']:.3f} | {r['score']:.3f} | {num(r['time_s'], 1)} "
             f"| {num(r['path_length_m'], 1)} | {num(r['worst_clearance_m'], 3)} "
             f"| {num(r['near_time_s'], 2)} |"
