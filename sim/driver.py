@@ -8,7 +8,7 @@ robot moves only between reads, by the last command, saturated like a real drive
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -25,6 +25,7 @@ from nfdrive.interfaces import (
     require,
 )
 from nfdrive.sim.arena import Arena, load_arena
+from nfdrive.sim.realism import Actuator, Odometry, RealismConfig, ScanPipeline
 from nfdrive.sim.sensor import RangeSensor
 
 
@@ -55,6 +56,8 @@ class SimConfig:
     noise_std_m: float = 0.0
     #: Longest step between collision checks; the motion itself is integrated exactly.
     physics_dt_s: float = 0.005
+    #: How the base lies like real hardware (:mod:`nfdrive.sim.realism`); all off by default.
+    realism: RealismConfig = field(default_factory=RealismConfig)
 
     def __post_init__(self) -> None:
         require(
@@ -92,7 +95,7 @@ class SimConfig:
 
 
 def range_sensor(config: SimConfig) -> RangeSensor:
-    """The simulated range sensor of ``config``."""
+    """The simulated range sensor of ``config`` (as cast: see :func:`scan_pipeline`)."""
     return RangeSensor(
         beams=config.beams,
         fov_rad=math.radians(config.fov_deg),
@@ -101,6 +104,11 @@ def range_sensor(config: SimConfig) -> RangeSensor:
         noise_std_m=config.noise_std_m,
         seed=config.seed,
     )
+
+
+def scan_pipeline(config: SimConfig, sensor: RangeSensor) -> ScanPipeline:
+    """What ``config``'s realism does to the scans of ``sensor`` (nothing by default)."""
+    return ScanPipeline(config.realism, config.seed, sensor.angles_rad)
 
 
 def arena_geometry(arena: Arena) -> WorldGeometry:
@@ -138,6 +146,10 @@ class SimPlanarDriver(PlanarDriver):
         self._arena = arena
         self._pose = arena.start if arena is not None else None
         self._sensor = range_sensor(config)
+        # Realism (off by default): what the sensor reports, the base's lag, the pose estimate.
+        self._scan_pipeline = scan_pipeline(config, self._sensor)
+        self._actuator = Actuator(config.realism.actuation)
+        self._odometry: Odometry | None = None
         self._command = VelocityCommand.zero()
         self._last_ns: int | None = None
         self._collided = False
@@ -177,7 +189,7 @@ class SimPlanarDriver(PlanarDriver):
 
     @property
     def command(self) -> VelocityCommand:
-        """The command being executed, after saturation."""
+        """The command being executed, after saturation (and latency, when configured)."""
         return self._command
 
     @property
@@ -197,52 +209,70 @@ class SimPlanarDriver(PlanarDriver):
                 f"{self.robot.radius_m} m, got {clearance:.3g} m to the nearest obstacle"
             )
         self._pose = arena.start
+        self._odometry = Odometry(self.config.realism.odometry, arena.start)
 
     def _deactivate(self) -> None:
         self._command = VelocityCommand.zero()
+        self._actuator.stop()
 
     def _write(self, command: VelocityCommand) -> None:
-        self._command = command
+        self._command = self._actuator.delay(command)
 
     def _read(self, now_ns: int) -> PlanarObservation:
+        dt_s = 0.0
         if self._last_ns is not None:
-            self._advance(elapsed_s(self.name, self._last_ns, now_ns))
+            dt_s = elapsed_s(self.name, self._last_ns, now_ns)
+            self._advance(dt_s)
         self._last_ns = now_ns
-        pose = self.pose
-        scan = self._sensor.scan(self.arena.world, pose, now_ns)
+        # The scan is cast from the true pose; the controller sees the odometry's estimate.
+        truth = self.pose
+        scan = self._scan_pipeline.apply(self._sensor.scan(self.arena.world, truth, now_ns))
+        assert self._odometry is not None, "read before configure"
+        pose = self._odometry.update(truth, dt_s)
         return PlanarObservation(
             stamp_ns=now_ns, pose=pose, pose_stamp_ns=now_ns, scan=scan, collided=self._collided
         )
 
     # -- physics ------------------------------------------------------------------------------
     def _advance(self, duration_s: float) -> None:
-        """Drive the current command for ``duration_s``, stopping at the first contact."""
+        """Drive the current command for ``duration_s``, stopping at the first contact (in
+        pieces of constant velocity when the base lags)."""
         if self._collided or duration_s <= 0.0:
             return
+        for dt_s, velocity in self._actuator.segments(duration_s, self._command):
+            if not self._move(dt_s, velocity):
+                self._actuator.stop()
+                return
+
+    def _move(self, duration_s: float, velocity: VelocityCommand) -> bool:
+        """Drive ``velocity`` for ``duration_s``, stopping at the first contact; False then."""
         start = self.pose
-        linear, angular = self._command.linear_mps, self._command.angular_radps
+        linear, angular = velocity.linear_mps, velocity.angular_radps
         world, radius = self.arena.world, self.robot.radius_m
         # Turning on the spot cannot make a disk touch anything; and a path shorter than the
         # free margin around the start cannot either, which spares most per-step checks.
         path_m = abs(linear) * duration_s
         if linear == 0.0 or world.clearance(start.x_m, start.y_m) - radius > path_m:
             self._pose = integrate_unicycle(start, linear, angular, duration_s)
-            return
+            return True
         steps = max(1, math.ceil(duration_s / self.config.physics_dt_s))
         free_s = 0.0
         for k in range(1, steps + 1):
             t_s = duration_s * k / steps
             pose = integrate_unicycle(start, linear, angular, t_s)
             if world.collides(pose.x_m, pose.y_m, radius):
-                self._pose = self._contact(start, free_s, t_s)
+                self._pose = self._contact(start, velocity, free_s, t_s)
                 self._collided = True
-                return
+                return False
             free_s = t_s
         self._pose = pose
+        return True
 
-    def _contact(self, start: Pose2D, free_s: float, hit_s: float) -> Pose2D:
+    def _contact(
+        self, start: Pose2D, velocity: VelocityCommand, free_s: float, hit_s: float
+    ) -> Pose2D:
         """The last free pose before contact, by bisection between a free and a hit time."""
-        linear, angular = self._command.linear_mps, self._command.angular_radps
+        linear, angular = velocity.linear_mps, velocity.angular_radps
         world, radius = self.arena.world, self.robot.radius_m
         while abs(linear) * (hit_s - free_s) > self.CONTACT_TOLERANCE_M:
             mid_s = 0.5 * (free_s + hit_s)

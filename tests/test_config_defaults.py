@@ -19,6 +19,13 @@ from nfdrive.interfaces import RobotSpec
 from nfdrive.io.zenoh_link import ZenohSettings
 from nfdrive.runtime.config import LogConfig, ServiceConfig
 from nfdrive.sim.driver import SimConfig
+from nfdrive.sim.realism import (
+    ActuationErrors,
+    OdometryErrors,
+    RealismConfig,
+    ScanFaults,
+    Sectors,
+)
 
 DEFAULT = Path(__file__).resolve().parents[1] / "configs" / "default.toml"
 
@@ -30,6 +37,11 @@ TABLES: dict[str, type[Any]] = {
     "controller.field": FieldParams,
     "controller.field.kernel": KernelParams,
     "driver.sim": SimConfig,
+    "driver.sim.realism": RealismConfig,
+    "driver.sim.realism.scan": ScanFaults,
+    "driver.sim.realism.sectors": Sectors,
+    "driver.sim.realism.odometry": OdometryErrors,
+    "driver.sim.realism.actuation": ActuationErrors,
     "log": LogConfig,
     "zenoh": ZenohSettings,
 }
