@@ -10,14 +10,15 @@ elements these paths use) and the temporaries: ``docs/performance.md`` has the m
 :func:`kernels` returns the compiled functions, or None when numba is not installed or
 ``NFDRIVE_NUMBA=0`` is set; every caller then takes its numpy path. The kernels are compiled
 on the first call (about two seconds, once per machine: numba caches them beside this file,
-or in its user cache when that is not writable), so a controller asks for them when it is
-built, never inside a tick.
+or in its user cache when that is not writable; where neither is, numpy does the job), so a
+controller asks for them when it is built, never inside a tick.
 """
 
 from __future__ import annotations
 
 import functools
 import importlib.util
+import logging
 import os
 from collections.abc import Callable
 from types import SimpleNamespace
@@ -43,6 +44,11 @@ def kernels() -> Kernels | None:
     try:
         from nfdrive import _numba_kernels
     except ImportError:  # a numba that does not work with this numpy: numpy does the job
+        return None
+    except RuntimeError as exc:  # numba's "cannot cache function ...: no locator available"
+        # Neither beside this file nor in the user's cache can numba write (a read-only
+        # install, a read-only home): numpy does the job, bit for bit, only slower.
+        logging.getLogger(__name__).warning("compiled kernels off: %s", exc)
         return None
 
     if not _same_library_functions(_numba_kernels.library_functions):
