@@ -23,6 +23,7 @@ Any problem is a :class:`ConfigError` naming the file, the key and what was expe
 from __future__ import annotations
 
 import dataclasses
+import enum
 import re
 import tomllib
 from dataclasses import dataclass
@@ -187,6 +188,14 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config | ArmConfig:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+    return parse_table(table, name=name, base_dir=base_dir, text=text)
+
+
+def parse_table(
+    table: dict[str, Any], *, name: str, base_dir: Path, text: str = ""
+) -> Config | ArmConfig:
+    """Validate a config already read into tables (TOML's, or :func:`config_table`'s as a log
+    carries it); ``text`` is what the config records as given."""
     where = Where(name, base_dir)
     if "driver" not in table:
         raise ConfigError(f'{name}: driver: missing key (a table with name = "sim" or another)')
@@ -285,6 +294,50 @@ def _parse_options(options_cls: Any, table: dict[str, Any], name: str, where: Wh
             raise ConfigError(f"{where.file}: {where.child(name).key}: takes no options")
         return None
     return parse_dataclass(options_cls, table.get(name, {}), where.child(name))
+
+
+#: Tables left out of :func:`config_table`: no input of the controller, and they may hold
+#: credentials (Zenoh's user, password and key files) that have no place in a log.
+_UNRECORDED = ("zenoh",)
+
+
+def config_table(config: Config | ArmConfig) -> dict[str, Any]:
+    """The parsed config as TOML-shaped tables, every default filled in and every override
+    applied, paths absolute: what a run really used. :func:`parse_table` reads it back into an
+    equal config (``[zenoh]`` left out, see ``_UNRECORDED``)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name in ("source", "text", "driver", "driver_options", "ranges", "ranges_options"):
+            continue
+        if f.name in _UNRECORDED or value is None:
+            continue
+        out[f.name] = _as_toml(value)
+    driver: dict[str, Any] = {"name": config.driver}
+    if config.driver_options is not None:
+        driver[config.driver] = _as_toml(config.driver_options)
+    ranges = getattr(config, "ranges", None)
+    if ranges is not None:
+        driver["ranges"] = ranges
+        driver[ranges] = _as_toml(getattr(config, "ranges_options", None))
+    out["driver"] = driver
+    return out
+
+
+def _as_toml(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {
+            f.name: _as_toml(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if f.init and getattr(value, f.name) is not None
+        }
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, (tuple, list)):
+        return [_as_toml(item) for item in value]
+    return value
 
 
 def with_driver_options(config: Config, **changes: Any) -> Config:

@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from nfdrive.control import PlanarController, PlanarMode, PlanarOutput
-from nfdrive.control.planar_plus import PlanarPlusController
+from nfdrive.control import PlanarMode, PlanarOutput
+from nfdrive.control.factory import planar_controller
 from nfdrive.drivers import Driver, DriverState, load_driver
 from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.drivers.registry import load_range_source
@@ -54,7 +54,7 @@ from nfdrive.io.planar.schemas import Mode
 from nfdrive.io.zenoh_link import ZenohLink, error_message
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.commands import Command, CommandDesk, CommandKind, Workspace
-from nfdrive.runtime.config import Config
+from nfdrive.runtime.config import Config, config_table
 from nfdrive.runtime.core import Outcome, RunResult, ServiceCore
 from nfdrive.runtime.loop import ControlLoop
 from nfdrive.runtime.safety import SafetyFilter
@@ -151,11 +151,7 @@ class Service(ServiceCore):
         self.driver = driver if driver is not None else create_driver(config)
         self.driver_name = config.driver
         self.source = config.source
-        self.controller = (
-            PlanarController(config.controller, config.robot)
-            if config.plus is None
-            else PlanarPlusController(config.controller, config.robot, config.plus)
-        )
+        self.controller = planar_controller(config.controller, config.robot, config.plus)
         self.safety = SafetyFilter(config.robot, round(config.service.max_observation_age_s * 1e9))
         self.state = Lifecycle.UNCONFIGURED
         self.stats = PeriodStats()
@@ -440,6 +436,8 @@ class Service(ServiceCore):
             command=command,
             controller_command=out.command,
             distance_to_goal_m=out.distance_to_goal_m,
+            pose_age_ns=now_ns - observation.pose_stamp_ns,
+            scan_age_ns=now_ns - observation.scan.stamp_ns,
             period_ns=period_ns,
             compute_ns=compute_ns,
             overruns=overruns,
@@ -471,6 +469,7 @@ class Service(ServiceCore):
             mode=Mode.FAULT,
             command=VelocityCommand.zero(),
             controller_command=VelocityCommand.zero(),
+            observed=False,
             period_ns=period_ns,
             compute_ns=compute_ns,
             lifecycle=self.state,
@@ -687,6 +686,7 @@ class Service(ServiceCore):
             clock=ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME,
             seed=getattr(self.config.driver_options, "seed", None),
             config_toml=self.config.text,
+            effective_config=config_table(self.config),
             robot_radius_m=self.config.robot.radius_m,
             range_max_m=obs.scan.range_max_m,
             range_min_m=obs.scan.range_min_m,
@@ -719,13 +719,15 @@ class Service(ServiceCore):
                     last.command.linear_mps != 0.0 or last.command.angular_radps != 0.0
                 )
                 if moving and last is not None and self.recorder is not None:
-                    # The stop is a command sent like any other: the log shows it.
+                    # The stop is a command sent like any other: the log shows it, as the
+                    # shutdown's (lifecycle STOPPED: no tick of the controller).
                     stop = dataclasses.replace(
                         last,
                         tick=last.tick + 1,
                         stamp_ns=self.clock.now_ns() + self.clock.log_offset_ns,
                         mode=Mode.STOPPED,
                         command=VelocityCommand.zero(),
+                        lifecycle=Lifecycle.STOPPED,
                     )
                     self._to_log(lambda recorder: recorder.record(stop))
             self._driver_notes(self.clock.now_ns(), final=True)

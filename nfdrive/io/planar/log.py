@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
@@ -39,6 +40,8 @@ class ScanData:
     stamp_ns: IntArray
     angles_rad: FloatArray
     ranges_m: FloatArray
+    #: Width of each reading (sectors), None when every tick's readings are rays.
+    widths_rad: FloatArray | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -70,6 +73,11 @@ class LogData(RunLog[RunHeader]):
     activation: FloatArray
     stimulus: FloatArray
     scans: ScanData | None
+    #: Whether the driver delivered each tick's observation (all True in older logs).
+    observed: npt.NDArray[np.bool_]
+    #: Age of pose and scan at each tick (0 in older logs, which did not record them).
+    pose_age_ns: IntArray
+    scan_age_ns: IntArray
 
 
 class PlanarLayout(LogLayout[RunHeader, TickRecord]):
@@ -147,6 +155,9 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
                 activation=_matrix([f["activation"] for f in fields], width, path, "activation"),
                 stimulus=_matrix([f["stimulus"] for f in fields], width, path, "stimulus"),
                 scans=_scans([tick.get(Topic.SCAN) for tick in ticks], done),
+                observed=np.asarray([bool(s.get("observed", True)) for s in done], dtype=bool),
+                pose_age_ns=np.asarray([s.get("pose_age_ns", 0) for s in done], dtype=np.int64),
+                scan_age_ns=np.asarray([s.get("scan_age_ns", 0) for s in done], dtype=np.int64),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise LogError(f"{path!r}: invalid nfdrive.State/Field message: {exc!r}") from None
@@ -192,4 +203,11 @@ def _scans(scans: list[Message | None], states: list[Message]) -> ScanData | Non
         else:
             angles[row] = np.linspace(scan["start_angle"], scan["end_angle"], ranges.shape[1])
     stamps = np.asarray([stamp_of(scan["timestamp"]) for scan in present], dtype=np.int64)
-    return ScanData(stamp_ns=stamps, angles_rad=angles, ranges_m=ranges)
+    widths = [state.get("scan_widths_rad") for state in states]
+    width_rows = None
+    if any(row is not None for row in widths):
+        width_rows = np.asarray(
+            [np.zeros(ranges.shape[1]) if row is None else row for row in widths],
+            dtype=np.float64,
+        ).reshape(ranges.shape)
+    return ScanData(stamp_ns=stamps, angles_rad=angles, ranges_m=ranges, widths_rad=width_rows)

@@ -54,10 +54,6 @@ __all__ = [
     "state_message",
 ]
 
-#: Tolerance (rad) under which beam angles count as evenly spaced, as Foxglove assumes.
-EVEN_SPACING_TOLERANCE_RAD = 1e-9
-
-
 @dataclass(frozen=True, slots=True, eq=False)
 class RunHeader:
     """Written once at the start of a log: what ran, how, and where.
@@ -78,6 +74,10 @@ class RunHeader:
     start_stamp_ns: int = 0
     range_min_m: float = 0.0
     nfdrive_version: str = __version__
+    #: The parsed config the run used, command-line overrides included, as TOML-shaped tables
+    #: (``nfdrive.runtime.config.config_table``); None in logs of versions before 0.x that
+    #: carried only ``config_toml``.
+    effective_config: Message | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -105,6 +105,13 @@ class TickRecord(LoopHealth):
     command: VelocityCommand
     controller_command: VelocityCommand
     distance_to_goal_m: float
+    #: Whether the driver delivered this tick's observation; False: the read failed, the
+    #: controller did not run and pose and scan are the last known ones.
+    observed: bool = True
+    #: Age of the pose and of the scan at the tick (loop time minus their stamps): what the
+    #: stale-data rule judged, independent of the clock's epoch.
+    pose_age_ns: int = 0
+    scan_age_ns: int = 0
 
 
 # --- encoding -------------------------------------------------------------------------------
@@ -144,12 +151,15 @@ def scan_message(tick: TickRecord) -> Message:
 
 
 def beams_evenly_spaced(angles_rad: FloatArray) -> bool:
-    """Whether beam angles are evenly spaced in order, so LaserScan's start/end angle say all."""
+    """Whether beam angles are evenly spaced in order, so LaserScan's start/end angle say all:
+    spreading ``count`` beams from the first to the last angle (what the reader does) gives
+    them back bit for bit. Anything less exact would make a replay of the log see other
+    directions than the controller saw."""
     count = len(angles_rad)
     if count < 3:
         return True
-    steps = np.diff(angles_rad)
-    return bool(np.max(np.abs(steps - steps[0])) <= EVEN_SPACING_TOLERANCE_RAD)
+    spread = np.linspace(angles_rad[0], angles_rad[-1], count)
+    return bool(np.array_equal(spread, angles_rad))
 
 
 def _min_range(ranges_m: FloatArray) -> float | None:
@@ -190,6 +200,12 @@ def state_message(tick: TickRecord, *, beams_even: bool | None = None) -> Messag
         "min_range_m": _min_range(tick.scan.ranges_m),
         **health_message(tick),
         "scan_angles_rad": None if beams_even else contiguous(tick.scan.angles_rad),
+        "scan_widths_rad": None
+        if tick.scan.widths_rad is None
+        else contiguous(tick.scan.widths_rad),
+        "observed": tick.observed,
+        "pose_age_ns": tick.pose_age_ns,
+        "scan_age_ns": tick.scan_age_ns,
     }
 
 
@@ -230,6 +246,7 @@ def run_header_message(header: RunHeader) -> Message:
         "range_min_m": header.range_min_m,
         "directions_rad": contiguous(header.directions_rad),
         "start_stamp_ns": header.start_stamp_ns,
+        "effective_config": header.effective_config,
         "arena": {
             "name": arena.name,
             "circles": contiguous(arena.circles.reshape(-1, 3)),
@@ -328,6 +345,7 @@ def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
             range_min_m=as_float(message.get("range_min_m", 0.0)),
             directions_rad=as_floats(message["directions_rad"]),
             start_stamp_ns=int(message["start_stamp_ns"]),
+            effective_config=_table_or_none(message.get("effective_config")),
             arena=WorldGeometry(
                 name=str(arena["name"]),
                 circles=as_floats(arena["circles"]).reshape(-1, 3),
@@ -341,12 +359,21 @@ def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
         raise LogError(f"invalid nfdrive.RunHeader message: {exc!r}") from None
 
 
+def _table_or_none(value: Any) -> Message | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise TypeError(f"effective_config: expected an object or null, got {value!r}")
+    return value
+
+
 def decode_scan(
     message: Mapping[str, Any],
     *,
     range_max_m: float,
     range_min_m: float = 0.0,
     angles_rad: FloatArray | None = None,
+    widths_rad: FloatArray | None = None,
 ) -> RangeScan:
     """A RangeScan from a LaserScan message (range limits come from the RunHeader).
 
@@ -365,6 +392,7 @@ def decode_scan(
             ranges_m=ranges,
             range_max_m=range_max_m,
             range_min_m=range_min_m,
+            widths_rad=widths_rad,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid foxglove.LaserScan message: {exc!r}") from None
@@ -381,6 +409,7 @@ def decode_tick(
     """The TickRecord back from its state, field and scan messages."""
     try:
         exact_angles = state.get("scan_angles_rad")
+        widths = state.get("scan_widths_rad")
         selected = state["selected_rad"]
         return TickRecord(
             tick=int(state["tick"]),
@@ -391,6 +420,7 @@ def decode_tick(
                 range_max_m=range_max_m,
                 range_min_m=range_min_m,
                 angles_rad=None if exact_angles is None else as_floats(exact_angles),
+                widths_rad=None if widths is None else as_floats(widths),
             ),
             goal=_goal2(state["goal"]),
             activation=as_floats(field["activation"]),
@@ -403,6 +433,9 @@ def decode_tick(
             command=_command(state["command"]),
             controller_command=_command(state["controller_command"]),
             distance_to_goal_m=as_float(state["distance_to_goal_m"]),
+            observed=bool(state.get("observed", True)),
+            pose_age_ns=int(state.get("pose_age_ns", 0)),
+            scan_age_ns=int(state.get("scan_age_ns", 0)),
             **decode_health(state),
         )
     except (KeyError, TypeError, ValueError) as exc:

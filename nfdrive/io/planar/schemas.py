@@ -113,6 +113,18 @@ STATE_SCHEMA: JsonSchema = js.titled(
                 "description": "Exact beam angles relative to the heading, only when they are "
                 "not evenly spaced (the LaserScan cannot say so); null otherwise",
             },
+            "scan_widths_rad": {
+                "type": ["array", "null"],
+                "items": {"type": "number"},
+                "description": "Angular width of each reading (sectors of a coarse sensor), "
+                "null for rays",
+            },
+            "observed": js.boolean(
+                "Whether the driver delivered this tick's observation (false: the controller "
+                "did not run, pose and scan are the last known)"
+            ),
+            "pose_age_ns": js.integer("Age of the pose at the tick (loop time minus its stamp)"),
+            "scan_age_ns": js.integer("Age of the scan at the tick (loop time minus its stamp)"),
         },
     ),
     "nfdrive.State",
@@ -150,6 +162,11 @@ RUN_HEADER_SCHEMA: JsonSchema = js.titled(
             "range_min_m": js.number("Smallest range the sensor reports"),
             "directions_rad": js.array({"type": "number"}, "Preferred direction per neuron"),
             "start_stamp_ns": js.STAMP_NS,
+            "effective_config": {
+                "type": ["object", "null"],
+                "description": "The parsed config the run used, command-line overrides "
+                "included, as TOML-shaped tables (what replay builds its controller from)",
+            },
             "arena": js.obj(
                 None,
                 "Obstacles, start and goal",
