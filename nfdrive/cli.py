@@ -1,7 +1,8 @@
 """The ``nfdrive`` command line.
 
 Exit codes: 0 success (``sim``: goal reached), 1 the run did not reach its goal (timeout,
-collision, stopped, fault), 2 bad input (config, arena, log, arguments).
+collision, stopped, fault; ``replay`` without edits: the replay differs from the log), 2 bad
+input (config, arena, log, arguments).
 """
 
 from __future__ import annotations
@@ -131,6 +132,8 @@ def _parser() -> argparse.ArgumentParser:
     recover.add_argument("src", type=Path)
     recover.add_argument("dst", type=Path)
     recover.set_defaults(func=_cmd_log_recover)
+
+    _replay_parser(sub)
 
     bench = sub.add_parser(
         "bench",
@@ -378,6 +381,60 @@ def _cmd_log_recover(args: argparse.Namespace) -> int:
     report = recover_log(args.src, args.dst)
     print(report)
     return EXIT_OK
+
+
+# -- replay ---------------------------------------------------------------------------------------
+def _replay_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    replay = sub.add_parser(
+        "replay",
+        help="feed a log's observations to the controller again: bit-exact, or what-if",
+        description="Replay a log through the controller the service runs, with the log's own "
+        "settings (bit-exact) or edited ones (open loop: what it would have commanded on "
+        "exactly these observations). A folder or several files are the pieces of a split "
+        "log; a log cut short is recovered first.",
+    )
+    replay.add_argument("log", nargs="+", type=Path, help="log file(s) or a folder of pieces")
+    replay.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="sets",
+        help="change a setting, e.g. controller.target_gain=3 (repeat)",
+    )
+    replay.add_argument("--planner", metavar="NAME", help="paper or plus")
+    replay.add_argument("--out", type=Path, help="output folder (default: LOG.replay.d)")
+    replay.add_argument("--json", action="store_true", help="print the summary as JSON")
+    replay.add_argument(
+        "--resim-from",
+        type=int,
+        metavar="TICK",
+        help="closed loop (simulator logs): simulate again with the edited controller from TICK",
+    )
+    replay.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from nfdrive.replay.config import Edits, parse_set
+    from nfdrive.replay.run import replay, summary_line
+
+    edits = Edits(tuple(parse_set(text) for text in args.sets), args.planner)
+    first = args.log[0]
+    out = args.out if args.out is not None else first.with_name(first.name + ".replay.d")
+    if args.resim_from is not None:
+        from nfdrive.replay.resim import resimulate
+
+        summary = resimulate(args.log, out, edits, args.resim_from)
+    else:
+        summary = replay(args.log, out, edits)
+    if args.json:
+        print(json.dumps(summary, sort_keys=True))
+    else:
+        print(summary_line(summary))
+    print(f"replay summary and figures written to {out}", file=sys.stderr)
+    if edits.any or args.resim_from is not None:
+        return EXIT_OK
+    return EXIT_OK if summary["agrees"] else EXIT_NOT_REACHED
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

@@ -219,7 +219,12 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
                 _apply(event, controller, safety)
         logged = data.mode[i]
         if not data.observed[i]:
-            modes.append(Mode.FAULT)  # the read failed: nothing ran, the drive held at zero
+            # The read failed: nothing ran, the drive is held at zero and the service records
+            # its last tick again (``Service._record_fault_tick``).
+            modes.append(Mode.FAULT)
+            if row:
+                for column in (selected_index, selected_rad, peak, factor, activation):
+                    column[row] = column[row - 1]
             continue
         observation = observation_at(data, i)
         period_s = int(data.period_ns[i]) / 1e9

@@ -13,11 +13,13 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from nfdrive.analysis.common import new_figure, output_folder, save
-from nfdrive.interfaces import FloatArray
+from nfdrive.interfaces import FloatArray, WorldGeometry
 from nfdrive.io.planar.log import LogData
 
 __all__ = [
     "FIGURE_FILES",
+    "draw_arena",
+    "field_image",
     "plot_activation",
     "plot_path",
     "plot_peak",
@@ -38,10 +40,8 @@ def _figure() -> tuple[Figure, Axes]:
     return figure, figure.add_subplot()
 
 
-def plot_path(data: LogData, path: Path) -> Path:
-    """Fig. 2: arena, start, goal, the driven path and the sensor range along it."""
-    figure, axes = _figure()
-    arena, header = data.header.arena, data.header
+def draw_arena(axes: Axes, arena: WorldGeometry) -> None:
+    """Obstacles, goal (with its tolerance) and start."""
     for x, y, r in arena.circles:
         axes.add_patch(Circle((x, y), r, facecolor="0.6", edgecolor="0.3"))
     for polygon in arena.polygons:
@@ -53,6 +53,14 @@ def plot_path(data: LogData, path: Path) -> Path:
     axes.plot(goal.x_m, goal.y_m, marker="*", color="tab:green", markersize=12, label="goal")
     start = arena.start
     axes.plot(start.x_m, start.y_m, marker="o", color="tab:blue", label="start")
+
+
+def plot_path(data: LogData, path: Path) -> Path:
+    """Fig. 2: arena, start, goal, the driven path and the sensor range along it."""
+    figure, axes = _figure()
+    arena, header = data.header.arena, data.header
+    draw_arena(axes, arena)
+    start = arena.start
     if data.ticks:
         axes.plot(data.x_m, data.y_m, color="tab:red", linewidth=1.5, label="path")
         picks = np.linspace(0, data.ticks - 1, PATH_SENSOR_CIRCLES + 1).round().astype(int)
@@ -81,12 +89,21 @@ def plot_path(data: LogData, path: Path) -> Path:
 
 def _field_image(data: LogData, values: FloatArray, title: str, path: Path) -> Path:
     figure, axes = _figure()
-    directions_deg = np.degrees(np.angle(np.exp(1j * data.header.directions_rad)))
+    field_image(figure, axes, data.header.directions_rad, data.time_s, values)
+    axes.set_title(title)
+    return save(figure, path)
+
+
+def field_image(
+    figure: Figure, axes: Axes, directions_rad: FloatArray, time_s: FloatArray, values: FloatArray
+) -> None:
+    """``values`` (T, N) as an image over time and direction (degrees), with a colour bar."""
+    directions_deg = np.degrees(np.angle(np.exp(1j * directions_rad)))
     order = np.argsort(directions_deg)
     degrees = directions_deg[order]
-    time_s = data.time_s
-    if data.ticks and values.size:
-        stride = max(1, math.ceil(data.ticks / MAX_IMAGE_ROWS))
+    ticks = len(time_s)
+    if ticks and values.size:
+        stride = max(1, math.ceil(ticks / MAX_IMAGE_ROWS))
         image = values[::stride][:, order].T
         half = 0.5 * (degrees[1] - degrees[0]) if len(degrees) > 1 else 0.5
         t_end = float(time_s[-1]) if time_s[-1] > 0 else 1.0
@@ -101,8 +118,6 @@ def _field_image(data: LogData, values: FloatArray, title: str, path: Path) -> P
         figure.colorbar(shown, ax=axes)
     axes.set_xlabel("time [s]")
     axes.set_ylabel("direction [deg]")
-    axes.set_title(title)
-    return save(figure, path)
 
 
 def plot_activation(data: LogData, path: Path) -> Path:
