@@ -230,6 +230,9 @@ def compare_planar(
             "duration_s": float(time_s[-1]) if data.ticks else 0.0,
             "recovered": data.recovered,
             "settings_from": logged_settings.origin,
+            # Ticks the recorder dropped (real time, queue full): past a gap the controller
+            # missed an observation the robot's controller had, so exactness ends there.
+            "missing_ticks": _missing(data.tick[logged.index]),
         },
         "open_loop": OPEN_LOOP,
         "changes": edits.describe(),
@@ -274,6 +277,12 @@ def compare_planar(
         },
         "replay_faults": {str(int(data.tick[i])): text for i, text in replayed.faults.items()},
     }
+
+
+def _missing(ticks: Any) -> list[list[int]]:
+    """``[after_tick, count]`` per gap in the tick numbers."""
+    steps = np.diff(ticks)
+    return [[int(ticks[k]), int(steps[k] - 1)] for k in np.flatnonzero(steps > 1)][:MAX_LISTED]
 
 
 def _tick_view(trace: PlanarTrace, row: int) -> dict[str, Any]:

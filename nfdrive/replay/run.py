@@ -10,7 +10,7 @@ from typing import Any
 
 import orjson
 
-from nfdrive.errors import ConfigError
+from nfdrive.errors import ConfigError, LogError
 from nfdrive.io.arm.log import ArmLogData
 from nfdrive.io.planar.log import LogData
 from nfdrive.replay.compare import compare_planar, write_difference_csv
@@ -38,6 +38,8 @@ def replay(
     out_dir.mkdir(parents=True, exist_ok=True)
     source = read_source(paths, out_dir)
     data = source.data
+    if not data.ticks:
+        raise LogError(f"{data.path!r} holds no complete tick to replay")
     if isinstance(data, ArmLogData):
         from nfdrive.replay.arm import replay_arm_log
 

@@ -1,0 +1,270 @@
+"""``nfdrive replay``: a log fed through the controller again reproduces every command bit for
+bit (a simulator log, a real-time daemon log with operator commands, a log cut short by
+SIGKILL, a split log); with edited settings it reports what the controller would have done."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from nfdrive.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from nfdrive.client import Robot
+from nfdrive.errors import ConfigError
+from nfdrive.io.mcap_read import read_log
+from nfdrive.io.planar.log import LogData
+from nfdrive.replay.config import Edits, parse_set
+from nfdrive.replay.planar import logged_trace, planar_settings, replay_planar
+from nfdrive.replay.run import replay
+from nfdrive.runtime.clock import VirtualClock
+from nfdrive.runtime.config import load_config
+from nfdrive.runtime.service import Service
+
+from .daemon_helpers import daemon, free_port, wait_for, wait_ready, write_config
+
+#: Simulated seconds of the simulator log (the paper's arena; the goal is not reached so soon).
+SIM_SECONDS = 12.0
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A log of ``nfdrive sim`` (virtual clock) in the paper's arena."""
+    folder = tmp_path_factory.mktemp("sim")
+    config = load_config()
+    config = dataclasses.replace(
+        config, service=dataclasses.replace(config.service, timeout_s=SIM_SECONDS)
+    )
+    path = folder / "sim.mcap"
+    Service(config, VirtualClock(), log_path=path).run()
+    return path
+
+
+def _moving(robot: Robot, speed_mps: float = 0.5) -> Callable[[], bool]:
+    return lambda: float(robot.state()["command"]["linear_mps"]) > speed_mps
+
+
+def _operate(robot: Robot) -> None:
+    """What an operator does to a running robot: every command that feeds the loop."""
+    wait_for(_moving(robot, 1.0), 20.0, "the robot to move")
+    robot.set_params(cruise_speed_mps=2.0, heading_gain_per_s=3.0)
+    robot.set_goal(40.0, 15.0, 1.0)
+    wait_for(_moving(robot), 10.0, "motion towards the new goal")
+    robot.stop()
+    wait_for(lambda: robot.state()["mode"] == "stopped", 5.0, "the stop")
+    robot.resume()
+    wait_for(_moving(robot), 10.0, "motion after resume")
+    robot.estop()
+    wait_for(lambda: robot.state()["mode"] == "estop", 5.0, "the e-stop")
+    robot.reset()
+    robot.resume()
+    wait_for(_moving(robot), 10.0, "motion after reset and resume")
+
+
+@pytest.fixture(scope="module")
+def daemon_logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """Two logs of ``nfdrive run --log`` (real time, sim driver) with an operator's commands:
+    one ended by SIGTERM, one cut short by SIGKILL."""
+    folder = tmp_path_factory.mktemp("daemon")
+    logs = []
+    for name, sig in (("term", signal.SIGTERM), ("kill", signal.SIGKILL)):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        config = write_config(folder, f"{name}.toml")
+        log = folder / f"{name}.mcap"
+        with daemon(folder, config, "--listen", endpoint, "--log", str(log), name=name) as proc:
+            robot = Robot("r1", connect=[endpoint])
+            try:
+                wait_ready(robot)
+                _operate(robot)
+                # Drive on for 4 s more: the killed log holds several flushed chunks.
+                last = int(robot.state()["tick"])
+                wait_for(lambda: int(robot.state()["tick"]) >= last + 200, 30.0, "200 ticks")
+            finally:
+                robot.close()
+            proc.signal(sig)
+            proc.wait(20.0)
+        logs.append(log)
+    return logs[0], logs[1]
+
+
+def _assert_bit_exact(summary: dict[str, Any]) -> None:
+    assert summary["first_divergence"] is None, summary["first_divergence"]
+    assert summary["exact"] is True
+    assert summary["agrees"] is True
+    assert summary["ticks_differing"] == 0
+    assert summary["modes"]["ticks_differing"] == 0
+
+
+def test_a_simulator_log_replays_bit_exact(sim_log: Path, tmp_path: Path) -> None:
+    summary = replay([sim_log], tmp_path / "out")
+    _assert_bit_exact(summary)
+    assert summary["log"]["clock"] == "virtual"
+    assert summary["log"]["ticks"] == round(SIM_SECONDS * 50)
+    assert summary["log"]["settings_from"].endswith("(recorded effective config)")
+    # The CLI says so with exit code 0 and a line naming it.
+    assert main(["replay", str(sim_log), "--out", str(tmp_path / "cli")]) == EXIT_OK
+    assert (tmp_path / "cli" / "replay.json").is_file()
+
+
+def test_a_real_time_daemon_log_with_operator_commands_replays_bit_exact(
+    daemon_logs: tuple[Path, Path], tmp_path: Path
+) -> None:
+    log, _ = daemon_logs
+    data = read_log(log, LogData)
+    kinds = {event.kind for event in data.events}
+    assert {"params", "goal", "stop", "resume", "estop", "reset"} <= kinds
+    summary = replay([log], tmp_path)
+    _assert_bit_exact(summary)
+    assert summary["log"]["clock"] == "realtime"
+    assert summary["log"]["missing_ticks"] == []
+    modes = summary["modes"]["logged"]
+    assert modes["stopped"] > 0 and modes["estop"] > 0 and modes["moving"] > 0
+
+
+def test_without_the_operator_commands_the_replay_diverges_where_they_were_applied(
+    daemon_logs: tuple[Path, Path],
+) -> None:
+    """The comparison can fail: a replay that ignores the logged params and goal events
+    diverges at the first of them."""
+    data = read_log(daemon_logs[0], LogData)
+    first_input = min(e.stamp_ns for e in data.events if e.kind in ("params", "goal"))
+    blind = dataclasses.replace(
+        data, events=tuple(e for e in data.events if e.kind not in ("params", "goal"))
+    )
+    replayed = replay_planar(blind, planar_settings(blind))
+    logged = logged_trace(blind)
+    same = np.isclose(replayed.linear_mps, logged.linear_mps, rtol=0.0, atol=0.0) & np.isclose(
+        replayed.angular_radps, logged.angular_radps, rtol=0.0, atol=0.0
+    )
+    first_difference = int(blind.stamp_ns[logged.index[np.flatnonzero(~same)[0]]])
+    assert first_difference >= first_input
+    assert same[: int(np.searchsorted(blind.stamp_ns[logged.index], first_input))].all()
+
+
+def test_a_log_cut_short_by_sigkill_is_recovered_and_replays_bit_exact(
+    daemon_logs: tuple[Path, Path], tmp_path: Path
+) -> None:
+    _, killed = daemon_logs
+    summary = replay([killed], tmp_path)
+    assert summary["log"]["recovered"] is True
+    [(source, copy)] = summary["log"]["recovered_copies"]
+    assert source == str(killed) and Path(copy).is_file()
+    assert summary["log"]["ticks"] > 100
+    _assert_bit_exact(summary)
+
+
+def _rewrite(
+    source: Path, destination: Path, change: Callable[[str, int, dict[str, Any]], Any]
+) -> None:
+    """Copy a log message by message; ``change(topic, tick, message)`` returns the message to
+    write (possibly altered) or None to leave it out. Run header and scene have tick -1."""
+    with source.open("rb") as stream, destination.open("wb") as out:
+        reader = make_reader(stream)
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start()
+        ids: dict[int, int] = {}
+        schemas: dict[int, int] = {}
+        summary = reader.get_summary()
+        assert summary is not None
+        for schema in summary.schemas.values():
+            schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        for channel in summary.channels.values():
+            ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, schemas[channel.schema_id]
+            )
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            decoded = orjson.loads(message.data)
+            tick = -1 if channel.topic in ("/nfdrive/run", "/nfdrive/scene") else message.sequence
+            if channel.topic == "/nfdrive/event":
+                tick = -2
+            kept = change(channel.topic, tick, decoded)
+            if kept is not None:
+                writer.add_message(
+                    ids[channel.id],
+                    message.log_time,
+                    orjson.dumps(kept),
+                    message.publish_time,
+                    message.sequence,
+                )
+        writer.finish()  # type: ignore[no-untyped-call]
+
+
+def test_a_split_log_replays_as_the_whole(sim_log: Path, tmp_path: Path) -> None:
+    """Pieces of one run (each with the run header, as a rotating recorder writes them) in a
+    folder, or as files in any order, replay as the whole log does."""
+    whole = read_log(sim_log, LogData)
+    cut = int(whole.tick[whole.ticks // 2])
+    folder = tmp_path / "pieces"
+    folder.mkdir()
+    first, second = folder / "part-0.mcap", folder / "part-1.mcap"
+    _rewrite(sim_log, first, lambda topic, tick, m: m if tick < cut else None)
+    _rewrite(sim_log, second, lambda topic, tick, m: m if tick < 0 or tick >= cut else None)
+    assert read_log(first, LogData).ticks < whole.ticks
+    by_folder = replay([folder], tmp_path / "a")
+    by_files = replay([second, first], tmp_path / "b")
+    for summary in (by_folder, by_files):
+        _assert_bit_exact(summary)
+        assert summary["log"]["ticks"] == len(logged_trace(whole).index)
+        assert summary["log"]["files"] == [str(first), str(second)]
+
+
+def test_a_log_of_another_version_names_it_and_still_replays(sim_log: Path, tmp_path: Path) -> None:
+    old = tmp_path / "old.mcap"
+
+    def older(topic: str, tick: int, message: dict[str, Any]) -> dict[str, Any]:
+        if topic == "/nfdrive/run":
+            message["nfdrive_version"] = "0.0.1"
+        return message
+
+    _rewrite(sim_log, old, older)
+    summary = replay([old], tmp_path / "out")
+    assert summary["log"]["nfdrive_version"] == "0.0.1"
+    assert "written by nfdrive 0.0.1" in summary["version_note"]
+    assert summary["tolerance"] > 0.0
+    assert summary["agrees"] is True
+
+
+def test_a_what_if_reports_where_and_how_much_the_commands_differ(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "gain"
+    args = ["replay", str(sim_log), "--set", "controller.target_gain=1.0", "--out", str(out)]
+    assert main([*args, "--json"]) == EXIT_OK
+    summary = json.loads(capsys.readouterr().out)
+    assert summary == json.loads((out / "replay.json").read_text())
+    assert summary["changes"] == ["controller.target_gain=1.0"]
+    assert "open loop" in summary["open_loop"]
+    assert summary["first_divergence"]["tick"] == 0
+    assert summary["difference"]["linear_mps"]["max_abs"] > 0.01
+    assert summary["exact"] is False
+    for name in ("replay_path.png", "replay_activation.png", "replay_ribbon.png"):
+        assert (out / name).stat().st_size > 10_000
+    rows = (out / "difference.csv").read_text().splitlines()
+    assert len(rows) == summary["log"]["ticks"] + 1
+
+
+def test_the_plus_planner_on_a_paper_log(sim_log: Path, tmp_path: Path) -> None:
+    summary = replay([sim_log], tmp_path, Edits(planner="plus"))
+    assert summary["planner"] == {"logged": "paper", "replayed": "plus"}
+    assert summary["changes"] == ["planner=plus"]
+    assert summary["log"]["ticks"] == round(SIM_SECONDS * 50)
+
+
+def test_bad_edits_are_refused_naming_the_key(sim_log: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"--set: controller\.target_gain: expected a positive"):
+        replay([sim_log], tmp_path, Edits((parse_set("controller.target_gain=-1"),)))
+    with pytest.raises(ConfigError, match=r"--set driver\.sim\.seed: only controller"):
+        replay([sim_log], tmp_path, Edits((parse_set("driver.sim.seed=3"),)))
+    with pytest.raises(ConfigError, match="--planner: expected one of paper, plus"):
+        replay([sim_log], tmp_path, Edits(planner="dwa"))
+    assert main(["replay", str(sim_log), "--set", "nonsense", "--out", str(tmp_path)]) == (
+        EXIT_BAD_INPUT
+    )
