@@ -69,6 +69,11 @@ def _operate(robot: Robot) -> None:
     wait_for(_moving(robot), 10.0, "motion after reset and resume")
 
 
+def _drive_on(robot: Robot, ticks: int) -> None:
+    last = int(robot.state()["tick"])
+    wait_for(lambda: int(robot.state()["tick"]) >= last + ticks, 30.0, f"{ticks} more ticks")
+
+
 @pytest.fixture(scope="module")
 def daemon_logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Two logs of ``nfdrive run --log`` (real time, sim driver) with an operator's commands:
@@ -85,8 +90,7 @@ def daemon_logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                 wait_ready(robot)
                 _operate(robot)
                 # Drive on for 4 s more: the killed log holds several flushed chunks.
-                last = int(robot.state()["tick"])
-                wait_for(lambda: int(robot.state()["tick"]) >= last + 200, 30.0, "200 ticks")
+                _drive_on(robot, 200)
             finally:
                 robot.close()
             proc.signal(sig)
@@ -126,7 +130,9 @@ def test_a_real_time_daemon_log_with_operator_commands_replays_bit_exact(
     assert summary["log"]["clock"] == "realtime"
     assert summary["log"]["missing_ticks"] == []
     modes = summary["modes"]["logged"]
-    assert modes["stopped"] > 0 and modes["estop"] > 0 and modes["moving"] > 0
+    assert modes["stopped"] > 0
+    assert modes["estop"] > 0
+    assert modes["moving"] > 0
 
 
 def test_without_the_operator_commands_the_replay_diverges_where_they_were_applied(
@@ -156,7 +162,8 @@ def test_a_log_cut_short_by_sigkill_is_recovered_and_replays_bit_exact(
     summary = replay([killed], tmp_path)
     assert summary["log"]["recovered"] is True
     [(source, copy)] = summary["log"]["recovered_copies"]
-    assert source == str(killed) and Path(copy).is_file()
+    assert source == str(killed)
+    assert Path(copy).is_file()
     assert summary["log"]["ticks"] > 100
     _assert_bit_exact(summary)
 

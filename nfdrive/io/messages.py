@@ -45,6 +45,7 @@ __all__ = [
     "decode_event",
     "encode",
     "event_message",
+    "table_or_none",
 ]
 
 #: MCAP message encoding of every channel.
@@ -166,3 +167,12 @@ EVENT_SCHEMA: JsonSchema = js.titled(
     ),
     "nfdrive.Event",
 )
+
+
+def table_or_none(value: Any) -> Message | None:
+    """A JSON object (a run header's ``effective_config``) or None; TypeError otherwise."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise TypeError(f"expected an object or null, got {type(value).__name__}")
+    return value

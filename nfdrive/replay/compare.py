@@ -14,13 +14,16 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from nfdrive import __version__
 from nfdrive.interfaces import FloatArray
+from nfdrive.io.layouts import RunLog
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
 from nfdrive.replay.config import Edits
@@ -29,7 +32,13 @@ from nfdrive.replay.planar import PlanarSettings, PlanarTrace
 __all__ = [
     "OPEN_LOOP",
     "VERSION_TOLERANCE",
+    "abs_stats",
+    "agree_within",
     "compare_planar",
+    "log_section",
+    "missing_ticks",
+    "mode_changes",
+    "tolerance_for",
     "write_difference_csv",
 ]
 
@@ -79,7 +88,7 @@ def differences(logged: PlanarTrace, replayed: PlanarTrace) -> Compared:
     )
 
 
-def _equal(a: Any, b: Any, tolerance: float) -> Any:
+def agree_within(a: Any, b: Any, tolerance: float) -> Any:
     if tolerance == 0.0:
         return (a == b) | (np.isnan(a) & np.isnan(b))
     return (np.abs(a - b) <= tolerance) | (np.isnan(a) & np.isnan(b))
@@ -87,22 +96,26 @@ def _equal(a: Any, b: Any, tolerance: float) -> Any:
 
 def _agree(logged: PlanarTrace, replayed: PlanarTrace, tolerance: float) -> dict[str, Any]:
     """Per field, a boolean per tick: do they agree?"""
-    act = _equal(replayed.activation, logged.activation, tolerance)
+    act = agree_within(replayed.activation, logged.activation, tolerance)
     return {
-        "command": _equal(replayed.linear_mps, logged.linear_mps, tolerance)
-        & _equal(replayed.angular_radps, logged.angular_radps, tolerance),
-        "controller_command": _equal(
+        "command": agree_within(replayed.linear_mps, logged.linear_mps, tolerance)
+        & agree_within(replayed.angular_radps, logged.angular_radps, tolerance),
+        "controller_command": agree_within(
             replayed.controller_linear_mps, logged.controller_linear_mps, tolerance
         )
-        & _equal(replayed.controller_angular_radps, logged.controller_angular_radps, tolerance),
+        & agree_within(
+            replayed.controller_angular_radps, logged.controller_angular_radps, tolerance
+        ),
         "activation": np.all(act, axis=1),
-        "peak_activation": _equal(replayed.peak_activation, logged.peak_activation, tolerance),
+        "peak_activation": agree_within(
+            replayed.peak_activation, logged.peak_activation, tolerance
+        ),
         "selected_index": replayed.selected_index == logged.selected_index,
         "mode": np.asarray([a is b for a, b in zip(replayed.mode, logged.mode, strict=True)]),
     }
 
 
-def _stats(values: FloatArray) -> dict[str, float | None]:
+def abs_stats(values: FloatArray) -> dict[str, float | None]:
     finite = np.abs(values[np.isfinite(values)])
     if not finite.size:
         return {"max_abs": None, "mean_abs": None, "p95_abs": None}
@@ -113,7 +126,7 @@ def _stats(values: FloatArray) -> dict[str, float | None]:
     }
 
 
-def _changes(modes: Sequence[Mode], ticks: Any) -> list[list[Any]]:
+def mode_changes(modes: Sequence[StrEnum], ticks: Any) -> list[list[Any]]:
     out: list[list[Any]] = []
     for k in range(1, len(modes)):
         if modes[k] is not modes[k - 1]:
@@ -156,9 +169,7 @@ def logged_outcome(data: LogData) -> str | None:
     return None
 
 
-def replayed_outcome(
-    data: LogData, trace: PlanarTrace, settings: PlanarSettings
-) -> dict[str, Any]:
+def replayed_outcome(data: LogData, trace: PlanarTrace, settings: PlanarSettings) -> dict[str, Any]:
     """What the replayed modes say the run's outcome would have been, as far as an open-loop
     replay can tell: reached (the goal tolerance is met on the same poses), stopped (the field
     collapsed and the robot stood for ``stall_timeout_s``; the service decides this on the
@@ -193,11 +204,12 @@ def compare_planar(
     edits: Edits,
 ) -> dict[str, Any]:
     """The replay's summary (JSON-ready)."""
-    same_version = data.header.nfdrive_version == __version__
-    tolerance = 0.0 if same_version else VERSION_TOLERANCE
+    tolerance = tolerance_for(data)
     agree = _agree(logged, replayed, tolerance)
     exact_agree = _agree(logged, replayed, 0.0)
-    all_agree = np.logical_and.reduce(list(agree.values())) if len(logged.index) else np.ones(0)
+    all_agree: npt.NDArray[np.bool_] = np.ones(len(logged.index), dtype=bool)
+    for ok in agree.values():
+        all_agree &= ok
     differs = np.flatnonzero(~all_agree)
     diff = differences(logged, replayed)
     time_s = data.time_s
@@ -217,49 +229,26 @@ def compare_planar(
     collapsed_log = np.asarray([m is Mode.COLLAPSED for m in logged.mode], dtype=bool)
     collapsed_rep = np.asarray([m is Mode.COLLAPSED for m in replayed.mode], dtype=bool)
     modes_differ = ~agree["mode"]
-    header = data.header
     return {
-        "log": {
-            "path": data.path,
-            "kind": "planar",
-            "nfdrive_version": header.nfdrive_version,
-            "replayed_by": __version__,
-            "clock": header.clock.value,
-            "rate_hz": header.rate_hz,
-            "ticks": int(len(logged.index)),
-            "duration_s": float(time_s[-1]) if data.ticks else 0.0,
-            "recovered": data.recovered,
-            "settings_from": logged_settings.origin,
-            # Ticks the recorder dropped (real time, queue full): past a gap the controller
-            # missed an observation the robot's controller had, so exactness ends there.
-            "missing_ticks": _missing(data.tick[logged.index]),
-        },
-        "open_loop": OPEN_LOOP,
-        "changes": edits.describe(),
+        **log_section(data, "planar", logged.index, logged_settings.origin, edits),
         "planner": {"logged": logged_settings.planner, "replayed": settings.planner},
-        "version_note": None
-        if same_version
-        else (
-            f"written by nfdrive {header.nfdrive_version}, replayed by {__version__}: numbers "
-            f"compared within {VERSION_TOLERANCE:g}, modes exactly"
-        ),
         "exact": bool(all(bool(np.all(ok)) for ok in exact_agree.values())),
         "tolerance": tolerance,
         "agrees": bool(differs.size == 0),
         "ticks_differing": int(differs.size),
         "first_divergence": first,
         "difference": {
-            "linear_mps": _stats(diff.linear_mps),
-            "angular_radps": _stats(diff.angular_radps),
-            "heading_rad": _stats(diff.heading_rad),
-            "activation": _stats(diff.activation),
+            "linear_mps": abs_stats(diff.linear_mps),
+            "angular_radps": abs_stats(diff.angular_radps),
+            "heading_rad": abs_stats(diff.heading_rad),
+            "activation": abs_stats(diff.activation),
         },
         "modes": {
             "logged": dict(Counter(m.value for m in logged.mode)),
             "replayed": dict(Counter(m.value for m in replayed.mode)),
             "ticks_differing": int(np.count_nonzero(modes_differ)),
-            "changes_logged": _changes(logged.mode, data.tick[logged.index])[:MAX_LISTED],
-            "changes_replayed": _changes(replayed.mode, data.tick[replayed.index])[:MAX_LISTED],
+            "changes_logged": mode_changes(logged.mode, data.tick[logged.index])[:MAX_LISTED],
+            "changes_replayed": mode_changes(replayed.mode, data.tick[replayed.index])[:MAX_LISTED],
         },
         "collapse": {
             "logged_ticks": int(np.count_nonzero(collapsed_log)),
@@ -279,10 +268,49 @@ def compare_planar(
     }
 
 
-def _missing(ticks: Any) -> list[list[int]]:
+def missing_ticks(ticks: Any) -> list[list[int]]:
     """``[after_tick, count]`` per gap in the tick numbers."""
     steps = np.diff(ticks)
     return [[int(ticks[k]), int(steps[k] - 1)] for k in np.flatnonzero(steps > 1)][:MAX_LISTED]
+
+
+def tolerance_for(data: RunLog[Any]) -> float:
+    """0 (bit-exact) for a log of this version, :data:`VERSION_TOLERANCE` for another's."""
+    return 0.0 if data.header.nfdrive_version == __version__ else VERSION_TOLERANCE
+
+
+def log_section(
+    data: RunLog[Any], kind: str, index: Any, origin: str, edits: Edits
+) -> dict[str, Any]:
+    """What every replay summary says about the log, the version and the changes."""
+    header = data.header
+    time_s = data.time_s
+    version = header.nfdrive_version
+    return {
+        "log": {
+            "path": data.path,
+            "kind": kind,
+            "nfdrive_version": version,
+            "replayed_by": __version__,
+            "clock": header.clock.value,
+            "rate_hz": header.rate_hz,
+            "ticks": len(index),
+            "duration_s": float(time_s[-1]) if data.ticks else 0.0,
+            "recovered": data.recovered,
+            "settings_from": origin,
+            # Ticks the recorder dropped (real time, queue full): past a gap the controller
+            # missed an observation the robot's controller had, so exactness ends there.
+            "missing_ticks": missing_ticks(data.tick[index]),
+        },
+        "open_loop": OPEN_LOOP,
+        "changes": edits.describe(),
+        "version_note": None
+        if version == __version__
+        else (
+            f"written by nfdrive {version}, replayed by {__version__}: numbers compared "
+            f"within {VERSION_TOLERANCE:g}, modes exactly"
+        ),
+    }
 
 
 def _tick_view(trace: PlanarTrace, row: int) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from typing import Any
 from nfdrive.control.factory import PLANNERS
 from nfdrive.errors import ConfigError
 
-__all__ = ["Edits", "parse_set", "recorded_table"]
+__all__ = ["NO_EDITS", "Edits", "parse_set", "recorded_table"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,6 +34,10 @@ class Edits:
         if self.planner is not None:
             lines.append(f"planner={self.planner}")
         return lines
+
+
+#: No change: the log's own settings.
+NO_EDITS = Edits()
 
 
 def parse_set(text: str) -> tuple[str, Any]:

@@ -76,9 +76,7 @@ def plot_headings(data: LogData, logged: PlanarTrace, replayed: PlanarTrace, pat
     return save(figure, path)
 
 
-def plot_activations(
-    data: LogData, logged: PlanarTrace, replayed: PlanarTrace, path: Path
-) -> Path:
+def plot_activations(data: LogData, logged: PlanarTrace, replayed: PlanarTrace, path: Path) -> Path:
     """Both fields' activation over time and direction, and both peaks."""
     figure = new_figure(7.5, 8.0)
     top, middle, bottom = figure.subplots(3, 1, sharex=True)
@@ -115,7 +113,12 @@ def plot_ribbon(data: LogData, logged: PlanarTrace, replayed: PlanarTrace, path:
     delta = (replayed.selected_rad - logged.selected_rad + math.pi) % (2 * math.pi) - math.pi
     degrees = np.degrees(delta)
     heading.fill_between(
-        time_s, 0.0, np.nan_to_num(degrees), color="tab:orange", alpha=0.6, label="replayed - logged"
+        time_s,
+        0.0,
+        np.nan_to_num(degrees),
+        color="tab:orange",
+        alpha=0.6,
+        label="replayed - logged",
     )
     heading.axhline(0.0, color="black", linewidth=0.8)
     heading.set_ylabel("heading difference [deg]")

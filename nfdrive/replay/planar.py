@@ -49,7 +49,7 @@ from nfdrive.io.layouts import IntArray
 from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
-from nfdrive.replay.config import Edits, apply_edits, base_dir, recorded_table
+from nfdrive.replay.config import NO_EDITS, Edits, apply_edits, base_dir, recorded_table
 from nfdrive.runtime.config import ServiceConfig
 from nfdrive.runtime.safety import SafetyFilter
 from nfdrive.runtime.schema import Where, parse_dataclass
@@ -84,7 +84,7 @@ class PlanarSettings:
         return "paper" if self.plus is None else "plus"
 
 
-def planar_settings(data: LogData, edits: Edits = Edits()) -> PlanarSettings:
+def planar_settings(data: LogData, edits: Edits = NO_EDITS) -> PlanarSettings:
     """The log's own settings with ``edits`` applied; ConfigError naming the key if an edit is
     not valid."""
     header = data.header
@@ -127,9 +127,9 @@ class PlanarTrace:
     faults: Mapping[int, str]
 
 
-def _params_change(detail: str) -> dict[str, float]:
+def _params_change(detail: str) -> dict[str, Any]:
     """The tunables of a ``params`` event (``name=value, ...``, values as Python prints them)."""
-    changes: dict[str, float] = {}
+    changes: dict[str, Any] = {}
     for item in detail.split(", "):
         name, _, value = item.partition("=")
         changes[name.strip()] = float(value)
@@ -150,9 +150,7 @@ def _apply(event: EventRecord, controller: PlanarController, safety: SafetyFilte
     if event.kind == "goal":
         controller.reset()
     elif event.kind == "params":
-        controller.params = dataclasses.replace(
-            controller.params, **_params_change(event.detail)
-        )
+        controller.params = dataclasses.replace(controller.params, **_params_change(event.detail))
     elif event.kind == "driver_restarted":
         safety.stop()
         controller.reset()
@@ -186,18 +184,14 @@ def observation_at(data: LogData, i: int) -> PlanarObservation:
 
 def goal_at(data: LogData, i: int) -> Goal2D:
     """The goal of the ``i``-th tick."""
-    return Goal2D(
-        float(data.goal_x_m[i]), float(data.goal_y_m[i]), float(data.goal_tolerance_m[i])
-    )
+    return Goal2D(float(data.goal_x_m[i]), float(data.goal_y_m[i]), float(data.goal_tolerance_m[i]))
 
 
 def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
     """Feed every tick of ``data`` to a controller and a safety filter built from
     ``settings``; returns what they commanded."""
     controller = planar_controller(settings.controller, settings.robot, settings.plus)
-    safety = SafetyFilter(
-        settings.robot, round(settings.service.max_observation_age_s * 1e9)
-    )
+    safety = SafetyFilter(settings.robot, round(settings.service.max_observation_age_s * 1e9))
     inputs = _events_by_stamp(data.events)
     keep = [i for i in range(data.ticks) if data.lifecycle[i] is not Lifecycle.STOPPED]
     count, width = len(keep), len(controller.directions_rad)

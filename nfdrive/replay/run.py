@@ -14,7 +14,7 @@ from nfdrive.errors import ConfigError, LogError
 from nfdrive.io.arm.log import ArmLogData
 from nfdrive.io.planar.log import LogData
 from nfdrive.replay.compare import compare_planar, write_difference_csv
-from nfdrive.replay.config import Edits
+from nfdrive.replay.config import NO_EDITS, Edits
 from nfdrive.replay.planar import logged_trace, planar_settings, replay_planar
 from nfdrive.replay.source import read_source
 
@@ -28,7 +28,7 @@ DIFFERENCE_FILE = "difference.csv"
 def replay(
     paths: Sequence[str | os.PathLike[str]],
     out_dir: Path,
-    edits: Edits = Edits(),
+    edits: Edits = NO_EDITS,
     *,
     figures: bool | None = None,
 ) -> dict[str, Any]:

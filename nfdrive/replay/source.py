@@ -53,9 +53,7 @@ def _files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
     return files
 
 
-def read_source(
-    paths: Sequence[str | os.PathLike[str]], work_dir: Path | None = None
-) -> LogSource:
+def read_source(paths: Sequence[str | os.PathLike[str]], work_dir: Path | None = None) -> LogSource:
     """Read one log, or the pieces of a split one, for replay; damaged pieces are recovered into
     ``work_dir`` (default: next to the piece) first."""
     pieces: list[RunLog[Any]] = []
@@ -101,7 +99,8 @@ def _join(pieces: list[RunLog[Any]]) -> RunLog[Any]:
     for piece, mask in zip(pieces, keep, strict=True):
         if not mask.any() and piece.ticks:
             raise LogError(f"{piece.path!r} holds no tick after those of the pieces before it")
-    return _concat(pieces, keep)
+    joined: RunLog[Any] = _concat(pieces, keep)
+    return joined
 
 
 def _concat(items: list[Any], keep: list[np.ndarray[Any, Any]]) -> Any:

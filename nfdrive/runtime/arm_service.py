@@ -27,7 +27,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from nfdrive.control import ArmController, ArmMode, ArmOutput
+from nfdrive.control import ArmMode, ArmOutput
+from nfdrive.control.factory import arm_controller
 from nfdrive.drivers import Driver, DriverState, load_driver
 from nfdrive.errors import ConfigError, DriverError, LogError
 from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
@@ -37,7 +38,7 @@ from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle
 from nfdrive.kinematics import ArmModel, ArmPose, forward_kinematics
 from nfdrive.runtime.clock import Clock, VirtualClock
-from nfdrive.runtime.config import ArmConfig
+from nfdrive.runtime.config import ArmConfig, config_table
 from nfdrive.runtime.core import Outcome, RunResult, ServiceCore
 from nfdrive.runtime.loop import ControlLoop
 from nfdrive.runtime.sdnotify import SystemdNotifier
@@ -101,7 +102,7 @@ class ArmService(ServiceCore):
         if not isinstance(model, ArmModel):
             raise ConfigError(f"{config.source}: driver.name: {config.driver!r} names no arm model")
         self.model = model
-        self.controller = ArmController(config.controller, model)
+        self.controller = arm_controller(config.controller, model)
         self.notifier = notifier
         self.state = Lifecycle.UNCONFIGURED
         self.stats = PeriodStats()
@@ -246,6 +247,7 @@ class ArmService(ServiceCore):
             reason=out.reason,
             distance_to_goal_m=out.distance_to_goal_m,
             min_clearance_m=out.min_clearance_m,
+            positions_age_ns=age_ns,
             period_ns=period_ns,
             compute_ns=compute_ns,
             overruns=0 if self._loop is None else self._loop.deadlines.overruns,
@@ -296,6 +298,7 @@ class ArmService(ServiceCore):
             rate_hz=self.config.service.rate_hz,
             clock=ClockKind.VIRTUAL if self.virtual else ClockKind.REALTIME,
             config_toml=self.config.text,
+            effective_config=config_table(self.config),
             model=self.model,
             obstacles=obs.obstacles,
             goal_m=(self.goal.x_m, self.goal.y_m, self.goal.z_m),

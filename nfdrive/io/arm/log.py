@@ -59,6 +59,8 @@ class ArmLogData(RunLog[ArmRunHeader]):
     reason: tuple[str, ...]
     distance_to_goal_m: FloatArray
     min_clearance_m: FloatArray
+    #: Age of the joint positions at each tick (0 in older logs, which did not record it).
+    positions_age_ns: IntArray
 
     @property
     def flange_m(self) -> FloatArray:
@@ -89,6 +91,7 @@ class ArmLogData(RunLog[ArmRunHeader]):
             reason=self.reason[i],
             distance_to_goal_m=float(self.distance_to_goal_m[i]),
             min_clearance_m=float(self.min_clearance_m[i]),
+            positions_age_ns=int(self.positions_age_ns[i]),
             **self.health_at(i),
         )
 
@@ -163,6 +166,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
             reason=tuple(r.reason for r in records),
             distance_to_goal_m=_floats([r.distance_to_goal_m for r in records]),
             min_clearance_m=_floats([r.min_clearance_m for r in records]),
+            positions_age_ns=_ints([r.positions_age_ns for r in records]),
             **health_columns(health),
         )
 

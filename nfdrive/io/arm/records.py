@@ -51,7 +51,14 @@ from nfdrive.io.foxglove import (
     time_of,
 )
 from nfdrive.io.health import LoopHealth, decode_health, health_message
-from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
+from nfdrive.io.messages import (
+    WORLD_FRAME,
+    ClockKind,
+    Message,
+    as_float,
+    as_floats,
+    table_or_none,
+)
 from nfdrive.kinematics.arm import ArmModel
 from nfdrive.kinematics.geometry import Obstacles
 
@@ -102,6 +109,8 @@ class ArmRunHeader:
     codebook: FloatArray
     start_stamp_ns: int = 0
     nfdrive_version: str = __version__
+    #: The parsed config the run used, as TOML-shaped tables (see the planar ``RunHeader``).
+    effective_config: Message | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -136,6 +145,9 @@ class ArmTickRecord(LoopHealth):
     reason: str
     distance_to_goal_m: float
     min_clearance_m: float
+    #: Age of the joint positions at the tick (loop time minus their stamp): what the
+    #: stale-data rule judged.
+    positions_age_ns: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, ArmLogMode):
@@ -166,6 +178,7 @@ def arm_run_header_message(header: ArmRunHeader) -> Message:
         "rate_hz": header.rate_hz,
         "clock": header.clock.value,
         "config_toml": header.config_toml,
+        "effective_config": header.effective_config,
         "start_stamp_ns": header.start_stamp_ns,
         "model": {
             "name": model.name,
@@ -280,6 +293,7 @@ def arm_state_message(tick: ArmTickRecord) -> Message:
         "reason": tick.reason,
         "distance_to_goal_m": tick.distance_to_goal_m,
         "min_clearance_m": tick.min_clearance_m,
+        "positions_age_ns": tick.positions_age_ns,
         **health_message(tick),
     }
 
@@ -344,6 +358,7 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
             rate_hz=as_float(message["rate_hz"]),
             clock=ClockKind(message["clock"]),
             config_toml=str(message["config_toml"]),
+            effective_config=table_or_none(message.get("effective_config")),
             start_stamp_ns=int(message["start_stamp_ns"]),
             model=ArmModel(
                 name=str(model["name"]),
@@ -421,6 +436,7 @@ def decode_arm_tick(
             reason=str(state["reason"]),
             distance_to_goal_m=as_float(state["distance_to_goal_m"]),
             min_clearance_m=math.inf if clearance is None else float(clearance),
+            positions_age_ns=int(state.get("positions_age_ns", 0)),
             **decode_health(state),
         )
     except (KeyError, TypeError, ValueError, IndexError) as exc:

@@ -121,6 +121,9 @@ ARM_STATE_SCHEMA: JsonSchema = js.titled(
                 "type": ["number", "null"],
                 "description": "Smallest link-obstacle clearance, null without obstacles",
             },
+            "positions_age_ns": js.integer(
+                "Age of the joint positions at the tick (loop time minus their stamp)"
+            ),
             **HEALTH_PROPERTIES,
         },
     ),
@@ -153,6 +156,11 @@ ARM_RUN_HEADER_SCHEMA: JsonSchema = js.titled(
             "rate_hz": js.number("Loop rate"),
             "clock": js.enum_of(ClockKind),
             "config_toml": js.string("The service config as given"),
+            "effective_config": {
+                "type": ["object", "null"],
+                "description": "The parsed config the run used, command-line overrides "
+                "included, as TOML-shaped tables (what replay builds its controller from)",
+            },
             "start_stamp_ns": js.STAMP_NS,
             "model": js.obj(
                 None,

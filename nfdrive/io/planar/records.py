@@ -35,7 +35,14 @@ from nfdrive.io.foxglove import (
     yaw_of,
 )
 from nfdrive.io.health import LoopHealth, decode_health, health_message
-from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
+from nfdrive.io.messages import (
+    WORLD_FRAME,
+    ClockKind,
+    Message,
+    as_float,
+    as_floats,
+    table_or_none,
+)
 from nfdrive.io.planar.schemas import Mode
 
 __all__ = [
@@ -53,6 +60,7 @@ __all__ = [
     "scene_message",
     "state_message",
 ]
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class RunHeader:
@@ -345,7 +353,7 @@ def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
             range_min_m=as_float(message.get("range_min_m", 0.0)),
             directions_rad=as_floats(message["directions_rad"]),
             start_stamp_ns=int(message["start_stamp_ns"]),
-            effective_config=_table_or_none(message.get("effective_config")),
+            effective_config=table_or_none(message.get("effective_config")),
             arena=WorldGeometry(
                 name=str(arena["name"]),
                 circles=as_floats(arena["circles"]).reshape(-1, 3),
@@ -357,14 +365,6 @@ def decode_run_header(message: Mapping[str, Any]) -> RunHeader:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid nfdrive.RunHeader message: {exc!r}") from None
-
-
-def _table_or_none(value: Any) -> Message | None:
-    if value is None:
-        return None
-    if not isinstance(value, dict):
-        raise TypeError(f"effective_config: expected an object or null, got {value!r}")
-    return value
 
 
 def decode_scan(
