@@ -275,3 +275,80 @@ def test_bad_edits_are_refused_naming_the_key(sim_log: Path, tmp_path: Path) -> 
     assert main(["replay", str(sim_log), "--set", "nonsense", "--out", str(tmp_path)]) == (
         EXIT_BAD_INPUT
     )
+
+
+def test_resim_from_a_tick_hands_over_to_the_edited_controller_in_closed_loop(
+    sim_log: Path, tmp_path: Path
+) -> None:
+    from nfdrive.replay.resim import resimulate
+
+    logged = read_log(sim_log, LogData)
+    same = resimulate([sim_log], tmp_path / "same", Edits(), 0)
+    again = read_log(tmp_path / "same" / "resim.mcap", LogData)
+    # Nothing edited: the simulated world and the controller give the log back, bit for bit.
+    assert same["resim"]["reproduces_log_before_from_tick"] is True
+    assert np.array_equal(again.x_m, logged.x_m)
+    assert np.array_equal(again.linear_mps, logged.linear_mps)
+    hand_over = 300
+    faster = resimulate(
+        [sim_log], tmp_path / "fast", Edits((parse_set("controller.cruise_speed_mps=2.0"),)), 300
+    )
+    assert faster["resim"]["reproduces_log_before_from_tick"] is True
+    assert "closed loop from tick 300" in faster["closed_loop"]
+    resim = read_log(tmp_path / "fast" / "resim.mcap", LogData)
+    before = logged.tick < hand_over
+    assert np.array_equal(resim.x_m[before], logged.x_m[before])
+    # From the hand-over the robot slows down to the new 2 m/s cruise speed (the log's is
+    # 5 m/s) within its deceleration limit: at most (v - 2) / a seconds, then it stays there.
+    robot = load_config().robot
+    v0 = float(logged.linear_mps[hand_over])
+    ramp = hand_over + int(np.ceil((v0 - 2.0) / robot.max_linear_accel_mps2 * 50)) + 1
+    n = min(resim.ticks, logged.ticks)
+    assert resim.linear_mps[hand_over + 1] < logged.linear_mps[hand_over + 1]
+    assert np.max(resim.linear_mps[ramp:n]) <= 2.0 + 1e-9
+    assert np.max(logged.linear_mps[ramp:n]) > 2.5
+    assert (tmp_path / "fast" / "resim_path.png").stat().st_size > 10_000
+
+
+def test_resim_is_refused_for_a_real_time_log(
+    daemon_logs: tuple[Path, Path], tmp_path: Path
+) -> None:
+    from nfdrive.replay.resim import resimulate
+
+    with pytest.raises(ConfigError, match="needs a log of nfdrive sim"):
+        resimulate([daemon_logs[0]], tmp_path, Edits(), 10)
+
+
+ARM_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "arm_fig8.toml"
+
+
+def test_an_arm_log_replays_bit_exact_from_the_simulator_and_in_real_time(
+    tmp_path: Path,
+) -> None:
+    from nfdrive.runtime.arm_service import ArmService
+    from nfdrive.runtime.config import load_any_config
+
+    from .daemon_helpers import Process
+
+    config = load_any_config(ARM_CONFIG)
+    sim = tmp_path / "arm_sim.mcap"
+    ArmService(config, VirtualClock(), log_path=sim).run()  # type: ignore[arg-type]
+    live = tmp_path / "arm_live.mcap"
+    process = Process(
+        ["run", str(ARM_CONFIG), "--log", str(live), "--duration", "2"], tmp_path / "a"
+    )
+    try:
+        process.wait(60.0)
+    finally:
+        process.end()
+    for log, clock in ((sim, "virtual"), (live, "realtime")):
+        summary = replay([log], tmp_path / clock)
+        assert summary["log"]["kind"] == "arm"
+        assert summary["log"]["clock"] == clock
+        assert summary["log"]["ticks"] > 50
+        _assert_bit_exact(summary)
+    edited = replay([sim], tmp_path / "edit", Edits((parse_set("controller.virtual_step_m=0.02"),)))
+    assert edited["first_divergence"] is not None
+    assert edited["difference"]["joint_command_rad"]["max_abs"] > 0.0
+    with pytest.raises(ConfigError, match="--planner: an arm log has one controller"):
+        replay([sim], tmp_path / "p", Edits(planner="plus"))

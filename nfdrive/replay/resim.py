@@ -170,8 +170,14 @@ def _plot(data: LogData, resim: LogData, start: int, path: Path) -> Path:
     axes = figure.add_subplot()
     draw_arena(axes, data.header.arena)
     axes.plot(data.x_m, data.y_m, color="tab:blue", linewidth=1.2, label="logged path")
-    axes.plot(resim.x_m, resim.y_m, color="tab:red", linewidth=1.2, linestyle="--",
-              label="re-simulated path")
+    axes.plot(
+        resim.x_m,
+        resim.y_m,
+        color="tab:red",
+        linewidth=1.2,
+        linestyle="--",
+        label="re-simulated path",
+    )
     axes.plot(data.x_m[start], data.y_m[start], "o", color="black", label="hand-over tick")
     axes.set_aspect("equal", adjustable="datalim")
     axes.autoscale_view()
