@@ -310,6 +310,19 @@ def test_resim_from_a_tick_hands_over_to_the_edited_controller_in_closed_loop(
     assert (tmp_path / "fast" / "resim_path.png").stat().st_size > 10_000
 
 
+def test_resim_on_the_command_line(
+    sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["replay", str(sim_log), "--resim-from", "100", "--planner", "plus"]
+    assert main([*args, "--out", str(tmp_path)]) == EXIT_OK
+    line = capsys.readouterr().out
+    assert "re-simulated (closed loop) with planner=plus from tick 100 (as logged before it)" in (
+        line
+    )
+    assert json.loads((tmp_path / "replay.json").read_text())["resim"]["from_tick"] == 100
+    assert main([*args[:2], "--resim-from", "999999", "--out", str(tmp_path)]) == EXIT_BAD_INPUT
+
+
 def test_resim_is_refused_for_a_real_time_log(
     daemon_logs: tuple[Path, Path], tmp_path: Path
 ) -> None:

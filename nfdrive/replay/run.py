@@ -78,6 +78,16 @@ def summary_line(summary: dict[str, Any]) -> str:
     head = f"replayed {log['ticks']} ticks of {log['path']} (nfdrive {log['nfdrive_version']})"
     if summary.get("version_note"):
         head += f" [{summary['version_note']}]"
+    resim = summary.get("resim")
+    if resim is not None:
+        same = "as logged" if resim["reproduces_log_before_from_tick"] else "NOT as logged"
+        changes = ", ".join(summary["changes"]) or "no change"
+        return (
+            f"{head}: re-simulated (closed loop) with {changes} from tick {resim['from_tick']} "
+            f"({same} before it): outcome {resim['outcome']}, logged "
+            f"{'reached' if resim['logged_summary']['reached'] else 'not reached'}; "
+            f"log {resim['log']}"
+        )
     if not summary["changes"]:
         if summary["agrees"]:
             verdict = "bit-exact" if summary["exact"] else f"within {summary['tolerance']:g}"
