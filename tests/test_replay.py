@@ -365,3 +365,60 @@ def test_an_arm_log_replays_bit_exact_from_the_simulator_and_in_real_time(
     assert edited["difference"]["joint_command_rad"]["max_abs"] > 0.0
     with pytest.raises(ConfigError, match="--planner: an arm log has one controller"):
         replay([sim], tmp_path / "p", Edits(planner="plus"))
+
+
+def test_a_stale_scan_fault_replays_bit_exact_and_the_replayed_filter_names_it(
+    tmp_path: Path,
+) -> None:
+    from .test_service import REPO, StaleScanDriver, indoor
+
+    config = indoor(REPO / "configs" / "arenas" / "clutter.toml")
+    log = tmp_path / "stale.mcap"
+    driver = StaleScanDriver(config.driver_options, config.robot)
+    Service(config, VirtualClock(), log_path=log, driver=driver).run()
+    summary = replay([log], tmp_path / "out")
+    _assert_bit_exact(summary)
+    data = read_log(log, LogData)
+    first_fault = next(i for i, mode in enumerate(data.mode) if mode.value == "fault")
+    # The replayed safety filter judged the recorded scan age as the service did.
+    assert "stale scan" in summary["replay_faults"][str(int(data.tick[first_fault]))]
+
+
+def test_a_failed_read_and_a_driver_restart_replay_bit_exact(tmp_path: Path) -> None:
+    """Real time, in the process: the driver fails (no observation: the service records its
+    last tick again), cmd/reset starts it again (the controller is reset), cmd/resume moves on."""
+    import threading
+    import time
+
+    from nfdrive.io.messages import Lifecycle
+    from nfdrive.runtime.clock import MonotonicClock
+
+    from .test_service import REPO, FlakyDriver, indoor
+
+    config = indoor(REPO / "configs" / "arenas" / "target_behind_obstacle.toml")
+    FlakyDriver.failed_once = False
+    log = tmp_path / "flaky.mcap"
+    service = Service(
+        config,
+        MonotonicClock(),
+        log_path=log,
+        driver=FlakyDriver(config.driver_options, config.robot),
+    )
+    runner = threading.Thread(target=lambda: service.run(30.0, hold_at_goal=False))
+    runner.start()
+    try:
+        wait_for(lambda: service.state is Lifecycle.FAULT, 20.0, "the fault")
+        time.sleep(0.2)
+        ok, reply = service.desk.handle("cmd/reset", None)
+        assert ok, reply
+        time.sleep(0.3)
+        ok, reply = service.desk.handle("cmd/resume", None)
+        assert ok, reply
+    finally:
+        runner.join(timeout=60.0)
+    data = read_log(log, LogData)
+    assert not data.observed.all()
+    assert "driver_restarted" in {event.kind for event in data.events}
+    summary = replay([log], tmp_path / "out")
+    _assert_bit_exact(summary)
+    assert summary["modes"]["logged"]["fault"] > 0
