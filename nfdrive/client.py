@@ -94,6 +94,8 @@ class Robot:
         self.robot_id = robot_id
         self.prefix = robot_prefix(robot_id)
         self.timeout_s = timeout_s
+        #: Where this robot's session connects (for messages; None: a session given to us).
+        self.endpoints: tuple[str, ...] | None = None if session is not None else tuple(connect)
         self._own_session = session is None
         self.session = (
             session
@@ -115,9 +117,13 @@ class Robot:
             self._dropped += 1
 
     # -- commands ------------------------------------------------------------------------------
-    def set_goal(self, x_m: float, y_m: float, tolerance_m: float | None = None) -> dict[str, Any]:
-        """Send a new goal; returns the daemon's reply."""
+    def set_goal(
+        self, x_m: float, y_m: float, tolerance_m: float | None = None, *, z_m: float | None = None
+    ) -> dict[str, Any]:
+        """Send a new goal (an arm's with ``z_m``, base frame); returns the daemon's reply."""
         request: dict[str, float] = {"x_m": x_m, "y_m": y_m}
+        if z_m is not None:
+            request["z_m"] = z_m
         if tolerance_m is not None:
             request["tolerance_m"] = tolerance_m
         return self.query("cmd/goal", request)
@@ -168,8 +174,7 @@ class Robot:
             else (None if request is None else orjson.dumps(request))
         )
         deadline = time.monotonic() + timeout
-        if not self.daemons.wait(timeout):
-            raise DaemonUnreachableError(f"{self.robot_id}: no daemon alive within {timeout} s")
+        self.wait_alive(timeout)
         # Every queryable on the key, every reply: Zenoh's default target and consolidation
         # could pick another session's queryable or drop the daemon's reply for another's.
         replies = self.session.get(
@@ -191,7 +196,23 @@ class Robot:
             if error is None:  # Zenoh's own "Timeout": the daemon got it, and did not answer
                 break
             raise CommandRefusedError(f"{self.robot_id} {name}: {error.get('error', error)}")
-        raise DaemonUnreachableError(f"{self.robot_id} {name}: no answer within {timeout} s")
+        raise DaemonUnreachableError(
+            f"{self.robot_id} {name}: no answer within {timeout:g} s "
+            f"(the daemon at {self._where()})"
+        )
+
+    def wait_alive(self, timeout_s: float | None = None) -> None:
+        """Wait until the daemon's liveliness token is seen; raise
+        :class:`DaemonUnreachableError` ("no daemon answered at <endpoints>") on timeout."""
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        if not self.daemons.wait(timeout):
+            raise DaemonUnreachableError(
+                f"no daemon answered at {self._where()} (robot {self.robot_id}, "
+                f"waited {timeout:g} s)"
+            )
+
+    def _where(self) -> str:
+        return "the session's endpoints" if self.endpoints is None else ", ".join(self.endpoints)
 
     # -- telemetry -----------------------------------------------------------------------------
     def state(self, timeout_s: float | None = None) -> dict[str, Any]:
@@ -406,7 +427,8 @@ def format_fleet(robots: Sequence[RobotView]) -> str:
     ]
     for view in robots:
         s = view.state
-        pose = s.get("pose", {})
+        # A mobile base's pose, or an arm's flange (which has no speed command).
+        pose = s.get("pose") or s.get("flange") or {}
         command = s.get("command", {})
         lines.append(
             f"{view.robot_id:<12} {'yes' if view.alive else 'GONE':<5} "

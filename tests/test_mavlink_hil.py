@@ -1,9 +1,9 @@
 """Hardware in the loop: the daemon's service and MavlinkDriver against the emulated autopilot
-(``python -m nfdrive.sim.autopilot``) in another process, over UDP on 127.0.0.1.
+(``python -m nfdrive.sim.emulators.autopilot``) in another process, over UDP on 127.0.0.1.
 
 The arena-crossing tests run the robot at 15 units/s (the shipped configs: 5) to stay well under
 a minute; the arena is the paper's, unchanged. The emulator follows ArduPilot's and PX4's rules
-(see ``sim/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
+(see ``sim/emulators/autopilot.py``); the tests of each rule and of each defect of issue 12 are in
 ``tests/test_mavlink_rules.py``.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 import subprocess
 import sys
 import time
@@ -165,7 +166,7 @@ def test_messages_from_another_system_are_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 15.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert state == "active", run.events
     assert stats.foreign_messages >= 12
@@ -187,7 +188,7 @@ def test_garbage_and_out_of_range_values_are_counted_and_ignored() -> None:
         status = ap.wait_for("more motion", lambda s: s["x_m"] > 20.0)
         stats = run.driver.stats
         state = run.service.state.value
-        last = run.service.status(0, 0)
+        last = run.service.last.pose  # the newest tick's pose
         run.stop()
     assert sent == {"random": 5, "truncated": 1, "bad_crc": 1, "out_of_range": 5}
     assert state == "active", run.events
@@ -292,7 +293,10 @@ def test_the_shipped_rover_configs_check(capsys: pytest.CaptureFixture[str]) -> 
 def mavproxy(master_port: int, out_port: int, state_dir: Path) -> Iterator[subprocess.Popen[str]]:
     """MAVProxy as a router: the autopilot's link in, the daemon's link out, no modules."""
     if importlib.util.find_spec("MAVProxy") is None:
-        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+        missing = "MAVProxy is not installed (the heavy extra: pip install -e '.[mavproxy]')"
+        if os.environ.get("NFDRIVE_REQUIRE_MAVPROXY") == "1":  # .ci/run: a failure, not a skip
+            pytest.fail(missing)
+        pytest.skip(missing)
     # As a module of this interpreter: a mavproxy.py on PATH may belong to another Python.
     proc = subprocess.Popen(
         [

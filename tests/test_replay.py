@@ -30,6 +30,7 @@ from nfdrive.runtime.config import load_config
 from nfdrive.runtime.service import Service
 
 from .daemon_helpers import daemon, free_port, wait_for, wait_ready, write_config
+from .foxglove_helpers import assert_every_channel_valid, log_channels
 
 #: Simulated seconds of the simulator log (the paper's arena; the goal is not reached so soon).
 SIM_SECONDS = 12.0
@@ -107,7 +108,21 @@ def _assert_bit_exact(summary: dict[str, Any]) -> None:
     assert summary["modes"]["ticks_differing"] == 0
 
 
+def _assert_replayable_and_valid(log: Path) -> None:
+    """The run header carries the effective config (no ``[zenoh]``: it may hold credentials)
+    and every channel, the fields replay reads included, is valid in its schema."""
+    channels = log_channels(log)
+    assert_every_channel_valid(channels)
+    for topic in ("/nfdrive/run", "/nfdrive/arm/run"):
+        for header in channels.messages.get(topic, []):
+            effective = header["effective_config"]
+            assert "controller" in effective
+            assert "service" in effective
+            assert "zenoh" not in effective
+
+
 def test_a_simulator_log_replays_bit_exact(sim_log: Path, tmp_path: Path) -> None:
+    _assert_replayable_and_valid(sim_log)
     summary = replay([sim_log], tmp_path / "out")
     _assert_bit_exact(summary)
     assert summary["log"]["clock"] == "virtual"
@@ -122,6 +137,7 @@ def test_a_real_time_daemon_log_with_operator_commands_replays_bit_exact(
     daemon_logs: tuple[Path, Path], tmp_path: Path
 ) -> None:
     log, _ = daemon_logs
+    _assert_replayable_and_valid(log)
     data = read_log(log, LogData)
     kinds = {event.kind for event in data.events}
     assert {"params", "goal", "stop", "resume", "estop", "reset"} <= kinds
@@ -168,11 +184,16 @@ def test_a_log_cut_short_by_sigkill_is_recovered_and_replays_bit_exact(
     _assert_bit_exact(summary)
 
 
-def _rewrite(
-    source: Path, destination: Path, change: Callable[[str, int, dict[str, Any]], Any]
-) -> None:
+def _rewrite(source: Path, destination: Path, change: Callable[[str, int, Any], Any]) -> None:
     """Copy a log message by message; ``change(topic, tick, message)`` returns the message to
-    write (possibly altered) or None to leave it out. Run header and scene have tick -1."""
+    write (possibly altered) or None to leave it out. nfdrive's JSON channels come decoded,
+    Foxglove's protobuf ones as their bytes. Run header and scene have tick -1, events -2; a
+    tick's messages share its log time (the state's ``tick`` says which)."""
+    with source.open("rb") as stream:
+        ticks = {
+            message.log_time: int(orjson.loads(message.data)["tick"])
+            for _, _, message in make_reader(stream).iter_messages(topics=["/nfdrive/state"])
+        }
     with source.open("rb") as stream, destination.open("wb") as out:
         reader = make_reader(stream)
         writer = Writer(out, compression=CompressionType.ZSTD)
@@ -188,16 +209,20 @@ def _rewrite(
                 channel.topic, channel.message_encoding, schemas[channel.schema_id]
             )
         for _, channel, message in reader.iter_messages(log_time_order=True):
-            decoded = orjson.loads(message.data)
-            tick = -1 if channel.topic in ("/nfdrive/run", "/nfdrive/scene") else message.sequence
-            if channel.topic == "/nfdrive/event":
+            is_json = channel.message_encoding == "json"
+            decoded = orjson.loads(message.data) if is_json else message.data
+            if channel.topic in ("/nfdrive/run", "/nfdrive/scene"):
+                tick = -1
+            elif channel.topic in ("/nfdrive/event", "/nfdrive/log"):
                 tick = -2
+            else:
+                tick = ticks[message.log_time]
             kept = change(channel.topic, tick, decoded)
             if kept is not None:
                 writer.add_message(
                     ids[channel.id],
                     message.log_time,
-                    orjson.dumps(kept),
+                    orjson.dumps(kept) if is_json else kept,
                     message.publish_time,
                     message.sequence,
                 )
@@ -338,14 +363,13 @@ ARM_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "arm_fig8.toml"
 def test_an_arm_log_replays_bit_exact_from_the_simulator_and_in_real_time(
     tmp_path: Path,
 ) -> None:
-    from nfdrive.runtime.arm_service import ArmService
     from nfdrive.runtime.config import load_any_config
 
     from .daemon_helpers import Process
 
     config = load_any_config(ARM_CONFIG)
     sim = tmp_path / "arm_sim.mcap"
-    ArmService(config, VirtualClock(), log_path=sim).run()  # type: ignore[arg-type]
+    Service(config, VirtualClock(), log_path=sim).run()
     live = tmp_path / "arm_live.mcap"
     process = Process(
         ["run", str(ARM_CONFIG), "--log", str(live), "--duration", "2"], tmp_path / "a"
@@ -355,6 +379,7 @@ def test_an_arm_log_replays_bit_exact_from_the_simulator_and_in_real_time(
     finally:
         process.end()
     for log, clock in ((sim, "virtual"), (live, "realtime")):
+        _assert_replayable_and_valid(log)
         summary = replay([log], tmp_path / clock)
         assert summary["log"]["kind"] == "arm"
         assert summary["log"]["clock"] == clock
@@ -416,6 +441,7 @@ def test_a_failed_read_and_a_driver_restart_replay_bit_exact(tmp_path: Path) -> 
         assert ok, reply
     finally:
         runner.join(timeout=60.0)
+    _assert_replayable_and_valid(log)
     data = read_log(log, LogData)
     assert not data.observed.all()
     assert "driver_restarted" in {event.kind for event in data.events}

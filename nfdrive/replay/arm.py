@@ -1,6 +1,7 @@
 """Replay of an arm's log: the logged joint positions fed, tick by tick, to the arm controller
-the service runs (built by :func:`nfdrive.control.factory.arm_controller`), with the arm model,
-obstacles and goal the log's header records.
+the service runs (:class:`~nfdrive.control.ArmController`, as
+:meth:`nfdrive.kinds.arm.ArmKind.make_controller` builds it), with the arm model, obstacles
+and goal the log's header records.
 
 What a tick of the arm service takes in, and where the log holds it: the measured joint
 positions (``/nfdrive/arm/joints``), their age (state ``positions_age_ns``: the stale-data
@@ -21,11 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from nfdrive.control import ArmControlParams
-from nfdrive.control.factory import arm_controller
+from nfdrive.control import ArmController, ArmControlParams
 from nfdrive.errors import ConfigError
-from nfdrive.interfaces import FloatArray
-from nfdrive.interfaces_arm import ArmGoal, ArmObservation, JointCommand
+from nfdrive.interfaces import ArmGoal, ArmObservation, FloatArray, JointCommand
 from nfdrive.io.arm.log import ArmLogData
 from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.layouts import IntArray
@@ -102,7 +101,7 @@ def logged_arm_trace(data: ArmLogData) -> ArmTrace:
 def replay_arm(data: ArmLogData, settings: ArmSettings) -> ArmTrace:
     """Feed every tick of ``data`` to an arm controller built from ``settings``."""
     header = data.header
-    controller = arm_controller(settings.controller, header.model)
+    controller = ArmController(settings.controller, header.model)
     x, y, z = header.goal_m
     goal = ArmGoal(x, y, z, header.goal_tolerance_m)
     count = data.ticks

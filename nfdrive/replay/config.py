@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nfdrive.control.factory import PLANNERS
 from nfdrive.errors import ConfigError
+from nfdrive.kinds.planar import PLANNERS
 
 __all__ = ["NO_EDITS", "Edits", "parse_set", "recorded_table"]
 

@@ -1,5 +1,5 @@
 """Replay of a mobile base's log: the logged observations fed, tick by tick, to the controller
-and the safety filter the service runs (built by :func:`nfdrive.control.factory.
+and the safety filter the service runs (built by :func:`nfdrive.kinds.planar.
 planar_controller`, never a copy), with the settings the log records or edited ones.
 
 What a tick of the service takes in, and where the log holds it:
@@ -31,8 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from nfdrive.control import PlanarMode, PlanarParams
-from nfdrive.control.factory import planar_controller
+from nfdrive.control import PlanarParams
 from nfdrive.control.planar import PlanarController
 from nfdrive.control.planar_plus import PlusParams
 from nfdrive.errors import ConfigError
@@ -49,6 +48,7 @@ from nfdrive.io.layouts import IntArray
 from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
+from nfdrive.kinds.planar import CONTROLLER_MODE, planar_controller
 from nfdrive.replay.config import NO_EDITS, Edits, apply_edits, base_dir, recorded_table
 from nfdrive.runtime.config import ServiceConfig
 from nfdrive.runtime.safety import SafetyFilter
@@ -58,11 +58,6 @@ __all__ = ["PlanarSettings", "PlanarTrace", "planar_settings", "replay_planar"]
 
 #: Modes the service imposes whatever the controller says (taken from the log).
 HELD = (Mode.COLLIDED, Mode.ESTOP, Mode.FAULT)
-_CONTROLLER_MODE = {
-    PlanarMode.MOVING: Mode.MOVING,
-    PlanarMode.COLLAPSED: Mode.COLLAPSED,
-    PlanarMode.REACHED: Mode.REACHED,
-}
 #: The sections of the config a planar replay uses (and ``--set`` may change).
 SECTIONS = ("controller", "plus", "robot", "service")
 
@@ -214,7 +209,7 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
         logged = data.mode[i]
         if not data.observed[i]:
             # The read failed: nothing ran, the drive is held at zero and the service records
-            # its last tick again (``Service._record_fault_tick``).
+            # its last tick again (``RobotKind.fault_record``).
             modes.append(Mode.FAULT)
             if row:
                 for column in (selected_index, selected_rad, peak, factor, activation):
@@ -234,7 +229,7 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
         elif paused:
             command, mode = verdict.command, Mode.STOPPED
         else:
-            command, mode = verdict.command, _CONTROLLER_MODE[out.mode]
+            command, mode = verdict.command, CONTROLLER_MODE[out.mode]
         modes.append(mode)
         linear[row], angular[row] = command.linear_mps, command.angular_radps
         c_linear[row] = out.command.linear_mps

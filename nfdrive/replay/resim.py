@@ -5,8 +5,9 @@ The run is simulated from its start with the log's effective config (arena, seed
 on the virtual clock that reproduces the log tick for tick (checked, and said in the summary).
 Two controllers see every observation: the log's, which commands before ``TICK``, and the
 edited one, which commands from ``TICK`` on; so the edited controller takes over with the field
-it would have had there. Both are built by :func:`nfdrive.control.factory.planar_controller`
-and run inside the service, whose safety filter, modes and outcome rules apply as in any run.
+it would have had there. Both are built by :func:`nfdrive.kinds.planar.planar_controller` and
+injected into the service (``Service(controller=...)``), whose safety filter, modes and
+outcome rules apply as in any run.
 The re-simulated run is written as a log of its own (``resim.mcap``; ``nfdrive analyze`` reads
 it) and compared with the logged one.
 """
@@ -17,7 +18,7 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import orjson
@@ -26,18 +27,18 @@ from nfdrive.analysis.common import new_figure, save
 from nfdrive.analysis.planar import summarize
 from nfdrive.analysis.planar.figures import draw_arena
 from nfdrive.control import PlanarOutput
-from nfdrive.control.factory import planar_controller
 from nfdrive.control.planar import PlanarController
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Goal2D, PlanarObservation
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
+from nfdrive.kinds.planar import PlanarConfig, planar_controller
 from nfdrive.replay.compare import log_section
 from nfdrive.replay.config import Edits, base_dir
 from nfdrive.replay.planar import planar_settings
 from nfdrive.replay.source import read_source
 from nfdrive.runtime.clock import VirtualClock
-from nfdrive.runtime.config import Config, parse_table
+from nfdrive.runtime.config import parse_table
 from nfdrive.runtime.service import Service
 
 __all__ = ["RESIM_LOG", "resimulate"]
@@ -57,8 +58,19 @@ class HandOver:
         self.after = after
         self.from_ns = from_ns
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.before, name)
+    @property
+    def params(self) -> Any:
+        """``before``'s parameters (what ``cmd/params`` would set)."""
+        return self.before.params
+
+    @params.setter
+    def params(self, value: Any) -> None:
+        self.before.params = value
+
+    @property
+    def directions_rad(self) -> Any:
+        """``before``'s field directions (the log's controller: what the header records)."""
+        return self.before.directions_rad
 
     def update(
         self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
@@ -74,7 +86,7 @@ class HandOver:
         self.after.reset()
 
 
-def _sim_config(data: LogData) -> Config:
+def _sim_config(data: LogData) -> PlanarConfig:
     header = data.header
     if header.effective_config is None:
         raise ConfigError(
@@ -87,7 +99,7 @@ def _sim_config(data: LogData) -> Config:
         base_dir=base_dir(),
         text=header.config_toml,
     )
-    if not isinstance(config, Config) or config.driver != "sim":
+    if not isinstance(config, PlanarConfig) or config.driver != "sim":
         raise ConfigError(
             f"{data.path}: --resim-from: needs a log of the simulator (driver sim), this one "
             f"drove {config.driver!r}: its world is not known"
@@ -119,12 +131,10 @@ def resimulate(
     config = _sim_config(data)
     settings = planar_settings(data, edits)
     log_path = out_dir / RESIM_LOG
-    service = Service(config, VirtualClock(), log_path=log_path)
+    logged = planar_controller(config.controller, config.robot, config.plus)
     edited = planar_controller(settings.controller, settings.robot, settings.plus)
-    # The service drives whatever answers its controller's calls (issue 15 makes the
-    # controller an injected part; until then it is set here, before the run).
-    service.controller = cast(PlanarController, HandOver(service.controller, edited, from_ns))
-    result = service.run()
+    handover = HandOver(logged, edited, from_ns)
+    result = Service(config, VirtualClock(), log_path=log_path, controller=handover).run()
     resim = read_log(log_path, LogData)
     before = data.stamp_ns < from_ns
     count = int(np.count_nonzero(before))

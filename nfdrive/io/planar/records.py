@@ -4,17 +4,22 @@ Zenoh's).
 Records are immutable values of plain numbers and numpy arrays; the loop passes arrays it will
 not modify afterwards, so a record can be encoded later on another thread without a copy.
 
-Decoding maps a ``null`` range back to ``inf`` (no hit; a ``nan`` range also reads back as
-``inf``), a ``null`` in the field arrays to ``nan``, ``selected_rad: null`` to ``None``
-(collapsed field).
+Every message's time is the tick's stamp on the loop's clock (Unix time in real time): the scan
+too, stamped when the loop read it (a driver's own scan stamp is on the monotonic clock).
+
+Decoding maps a ``null`` range (Zenoh's JSON scan) back to ``inf`` (no hit; a ``nan`` range also
+reads back as ``inf``; the log's protobuf scan keeps ``inf`` as it is), a ``null`` in the field
+arrays to ``nan``, ``selected_rad: null`` to ``None`` (collapsed field).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import foxglove.messages as _sdk
 import numpy as np
 
 from nfdrive import __version__
@@ -25,17 +30,25 @@ from nfdrive.io.foxglove import (
     LINE_LIST,
     LINE_LOOP,
     OBSTACLE_COLOR,
+    ORIGIN_POSE,
+    FoxgloveMessage,
     contiguous,
     delete_all,
     entity,
+    frame_transform,
+    frame_transforms,
     line,
     planar_pose,
+    sdk_pose,
+    sdk_time,
     stamp_of,
     time_of,
     yaw_of,
 )
 from nfdrive.io.health import LoopHealth, decode_health, health_message
 from nfdrive.io.messages import (
+    BASE_FRAME,
+    LASER_FRAME,
     WORLD_FRAME,
     ClockKind,
     Message,
@@ -53,12 +66,14 @@ __all__ = [
     "decode_scan",
     "decode_tick",
     "field_message",
+    "laser_scan",
     "pose_from_pose_message",
     "pose_message",
     "run_header_message",
     "scan_message",
     "scene_message",
     "state_message",
+    "tf_message",
 ]
 
 
@@ -125,37 +140,66 @@ class TickRecord(LoopHealth):
 # --- encoding -------------------------------------------------------------------------------
 
 
-def pose_message(tick: TickRecord) -> Message:
+def pose_message(tick: TickRecord) -> FoxgloveMessage:
     """``foxglove.PoseInFrame`` of the robot in the world frame."""
     pose = tick.pose
-    return {
-        "timestamp": time_of(tick.stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
-    }
+    return _sdk.PoseInFrame(
+        timestamp=sdk_time(tick.stamp_ns),
+        frame_id=WORLD_FRAME,
+        pose=sdk_pose(planar_pose(pose.x_m, pose.y_m, pose.yaw_rad)),
+    )
 
 
 def scan_message(tick: TickRecord) -> Message:
-    """``foxglove.LaserScan`` with the robot pose as origin (frame ``world``, no TF needed).
+    """``foxglove.LaserScan`` in the sensor's frame ``laser``, at the tick's stamp.
 
     start/end angle are the first and last beam angles relative to the heading; Foxglove assumes
-    the beams evenly spaced between them (see ``beams_evenly_spaced``). Beams without a hit
-    (``inf``) become ``null``: Foxglove reads that as 0 and draws it at the sensor origin, under
-    the robot, instead of a false ring of points at ``range_max + 1``.
+    the beams evenly spaced between them (see ``beams_evenly_spaced``). Beams without a hit stay
+    ``inf`` (protobuf carries it; Foxglove draws no point for it); Zenoh's JSON says ``null``.
     """
     scan = tick.scan
     angles = scan.angles_rad
     count = len(angles)
-    pose = tick.pose
     return {
-        "timestamp": time_of(scan.stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "pose": planar_pose(pose.x_m, pose.y_m, pose.yaw_rad),
+        "timestamp": time_of(tick.stamp_ns),
+        "frame_id": LASER_FRAME,
+        "pose": ORIGIN_POSE,
         "start_angle": float(angles[0]) if count else 0.0,
         "end_angle": float(angles[-1]) if count else 0.0,
         "ranges": contiguous(scan.ranges_m),
         "intensities": [],
     }
+
+
+def tf_message(tick: TickRecord) -> FoxgloveMessage:
+    """``foxglove.FrameTransforms``: ``base_link`` in ``world`` (the robot's pose) and ``laser``
+    on ``base_link`` (the sensor at the robot's centre, as the scan's angles are taken)."""
+    pose, stamp = tick.pose, tick.stamp_ns
+    turn = planar_pose(0.0, 0.0, pose.yaw_rad)["orientation"]
+    return frame_transforms(
+        [
+            frame_transform(stamp, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn),
+            frame_transform(stamp, BASE_FRAME, LASER_FRAME, (0.0, 0.0, 0.0)),
+        ]
+    )
+
+
+def laser_scan(tick: TickRecord) -> FoxgloveMessage:
+    """:func:`scan_message` as foxglove-sdk's ``LaserScan`` (what the log and the live view
+    write every tick; Zenoh sends the dict as JSON)."""
+    angles = tick.scan.angles_rad
+    count = len(angles)
+    return _sdk.LaserScan(
+        timestamp=sdk_time(tick.stamp_ns),
+        frame_id=LASER_FRAME,
+        pose=_ORIGIN,
+        start_angle=float(angles[0]) if count else 0.0,
+        end_angle=float(angles[-1]) if count else 0.0,
+        ranges=tick.scan.ranges_m.tolist(),
+    )
+
+
+_ORIGIN = sdk_pose(ORIGIN_POSE)
 
 
 def beams_evenly_spaced(angles_rad: FloatArray) -> bool:
@@ -171,8 +215,9 @@ def beams_evenly_spaced(angles_rad: FloatArray) -> bool:
 
 
 def _min_range(ranges_m: FloatArray) -> float | None:
-    finite = ranges_m[np.isfinite(ranges_m)]
-    return float(finite.min()) if finite.size else None
+    # fmin skips nan; no hit is inf: the nearest hit, or None when there is none.
+    nearest = float(np.fmin.reduce(ranges_m)) if ranges_m.size else math.inf
+    return nearest if math.isfinite(nearest) else None
 
 
 def _goal_message(goal: Goal2D) -> Message:
