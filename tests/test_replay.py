@@ -248,6 +248,26 @@ def test_a_split_log_replays_as_the_whole(sim_log: Path, tmp_path: Path) -> None
         assert summary["log"]["files"] == [str(first), str(second)]
 
 
+def test_a_log_split_by_the_recorders_rotation_replays_bit_exact(tmp_path: Path) -> None:
+    """The pieces ``[log] max_duration_s`` makes (run.mcap, run.1.mcap, ...) in a folder
+    replay as one log, every tick once."""
+    config = load_config()
+    config = dataclasses.replace(
+        config,
+        service=dataclasses.replace(config.service, timeout_s=SIM_SECONDS),
+        log=dataclasses.replace(config.log, max_duration_s=4.0),
+    )
+    folder = tmp_path / "rotated"
+    folder.mkdir()
+    Service(config, VirtualClock(), log_path=folder / "run.mcap").run()
+    pieces = sorted(folder.glob("*.mcap"))
+    assert len(pieces) >= 3
+    summary = replay([folder], tmp_path / "out")
+    _assert_bit_exact(summary)
+    assert summary["log"]["ticks"] == round(SIM_SECONDS * 50)
+    assert len(summary["log"]["files"]) == len(pieces)
+
+
 def test_a_log_of_another_version_names_it_and_still_replays(sim_log: Path, tmp_path: Path) -> None:
     old = tmp_path / "old.mcap"
 
