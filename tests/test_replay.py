@@ -20,6 +20,7 @@ from mcap.writer import CompressionType, Writer
 from nfdrive.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from nfdrive.client import Robot
 from nfdrive.errors import ConfigError
+from nfdrive.io.arm.log import ArmLogData
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
 from nfdrive.replay.config import Edits, parse_set
@@ -468,3 +469,61 @@ def test_a_failed_read_and_a_driver_restart_replay_bit_exact(tmp_path: Path) -> 
     summary = replay([log], tmp_path / "out")
     _assert_bit_exact(summary)
     assert summary["modes"]["logged"]["fault"] > 0
+
+
+def test_an_arm_run_with_operator_commands_replays_bit_exact(tmp_path: Path) -> None:
+    """Real time, in the process: the arm of issue 15 takes cmd/goal, params (set), cmd/stop,
+    cmd/resume, cmd/estop and cmd/reset; the log carries each tick's goal and the events, and
+    the replay gives back every command, activation and mode."""
+    import threading
+    import time
+
+    from nfdrive.kinematics import forward_kinematics
+    from nfdrive.runtime.clock import MonotonicClock
+    from nfdrive.runtime.config import parse_config
+    from nfdrive.sim.arm import FIGURE8
+
+    start = forward_kinematics(FIGURE8.arm_model, FIGURE8.start_rad).position_m
+    x, y, z = (float(v) for v in start)
+    text = ARM_CONFIG.read_text() + (
+        f"\n[goal]\nx_m = {x!r}\ny_m = {y!r}\nz_m = {z!r}\ntolerance_m = 0.01\n"
+    )
+    config = parse_config(text, name="arm.toml", base_dir=tmp_path)
+    log = tmp_path / "arm_operated.mcap"
+    service = Service(config, MonotonicClock(), log_path=log)
+    # Held at the start's goal (reached at once) until the operator gives fig. 8's.
+    runner = threading.Thread(target=lambda: service.run(30.0, hold_at_goal=True))
+    runner.start()
+
+    def send(name: str, payload: dict[str, Any] | None = None) -> None:
+        ok, reply = service.desk.handle(name, None if payload is None else orjson.dumps(payload))
+        assert ok, reply
+
+    try:
+        wait_for(lambda: service.last is not None, 20.0, "the first tick")
+        goal = FIGURE8.goal_m
+        send("cmd/goal", {"x_m": goal[0], "y_m": goal[1], "z_m": goal[2], "tolerance_m": 0.01})
+        time.sleep(0.5)
+        send("params", {"set": {"cruise_speed_mps": 0.1}})
+        time.sleep(0.3)
+        send("cmd/stop")
+        time.sleep(0.3)
+        send("cmd/resume")
+        time.sleep(0.3)
+        send("cmd/estop")
+        time.sleep(0.2)
+        send("cmd/reset")
+        send("cmd/resume")
+        time.sleep(0.5)
+        service.request_stop()
+    finally:
+        runner.join(timeout=60.0)
+    _assert_replayable_and_valid(log)
+    data = read_log(log, ArmLogData)
+    assert {"goal", "params", "stop", "resume", "estop", "reset"} <= {e.kind for e in data.events}
+    assert len({tuple(row) for row in data.goal_m}) == 2  # the start's goal, then fig. 8's
+    summary = replay([log], tmp_path / "out")
+    _assert_bit_exact(summary)
+    modes = summary["modes"]["logged"]
+    assert modes["stopped"] > 0
+    assert modes["estop"] > 0

@@ -277,12 +277,13 @@ class ArmKind(
             distance_to_goal_m=out.distance_to_goal_m,
             min_clearance_m=out.min_clearance_m,
             positions_age_ns=now_ns - observation.positions_stamp_ns,
+            goal=goal,
             **health,
         )
 
     def held_in_fault(self, last: ArmTickRecord) -> dict[str, Any]:
-        """Holding the last commanded targets (the record's own)."""
-        return {"mode": ArmLogMode.FAULT}
+        """Holding the last commanded targets (the record's own); no observation this tick."""
+        return {"mode": ArmLogMode.FAULT, "observed": False}
 
     def stop_record(self, last: ArmTickRecord, tick: int, stamp_ns: int) -> None:
         """None: the stop holds the last command, which the log already shows."""

@@ -5,16 +5,20 @@ and goal the log's header records.
 
 What a tick of the arm service takes in, and where the log holds it: the measured joint
 positions (``/nfdrive/arm/joints``), their age (state ``positions_age_ns``: the stale-data
-rule), the obstacles (static: the header's, as every arm driver reports them), the goal (the
-header's: the arm takes no goal commands yet), the tick's stamp and measured period, and the
-simulator's collision flag (mode ``collided``). A fault or a collision holds the last command
-(modes ``fault``, ``collided``), taken from the log. A tick whose read failed is not logged and
-did not run the controller. Open loop, as for the mobile base.
+rule), the obstacles (static: the header's, as every arm driver reports them), the goal of the
+tick (state ``goal``; the header's in older logs), the tick's stamp and measured period, the
+simulator's collision flag (mode ``collided``), and the operator's inputs as events (``goal``
+and ``driver_restarted`` reset the controller, ``params`` sets tunables). A fault, a
+collision, the e-stop and a stop hold the last command (modes ``fault``, ``collided``,
+``estop``, ``stopped``), taken from the log. A tick whose read failed (``observed`` false) did
+not run the controller: the service recorded its last tick again. Open loop, as for the mobile
+base.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,11 +27,12 @@ from typing import Any
 import numpy as np
 
 from nfdrive.control import ArmController, ArmControlParams
-from nfdrive.errors import ConfigError
-from nfdrive.interfaces import ArmGoal, ArmObservation, FloatArray, JointCommand
+from nfdrive.errors import ConfigError, LogError
+from nfdrive.interfaces import ArmObservation, FloatArray, JointCommand
 from nfdrive.io.arm.log import ArmLogData
 from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.layouts import IntArray
+from nfdrive.io.messages import EventRecord
 from nfdrive.replay.compare import (
     abs_stats,
     agree_within,
@@ -35,14 +40,21 @@ from nfdrive.replay.compare import (
     mode_changes,
     tolerance_for,
 )
-from nfdrive.replay.config import Edits, apply_edits, base_dir, recorded_table
+from nfdrive.replay.config import (
+    Edits,
+    apply_edits,
+    base_dir,
+    inputs_by_stamp,
+    params_change,
+    recorded_table,
+)
 from nfdrive.runtime.config import ServiceConfig
 from nfdrive.runtime.schema import Where, parse_dataclass
 
 __all__ = ["ArmSettings", "ArmTrace", "arm_settings", "replay_arm", "replay_arm_log"]
 
 #: Modes the arm service imposes whatever the controller says (taken from the log).
-HELD = (ArmLogMode.COLLIDED, ArmLogMode.FAULT)
+HELD = (ArmLogMode.COLLIDED, ArmLogMode.FAULT, ArmLogMode.ESTOP, ArmLogMode.STOPPED)
 SECTIONS = ("controller", "service")
 
 
@@ -98,12 +110,29 @@ def logged_arm_trace(data: ArmLogData) -> ArmTrace:
     )
 
 
+def _apply(event: EventRecord, controller: ArmController, paused: bool) -> bool:
+    """What the service and the arm's kind do to the controller for an input event (see
+    ``Service._apply``, ``_reset``, ``_move_on``, ``ArmKind.restarted`` and ``resumed``);
+    returns whether the service is paused (``cmd/stop`` or ``cmd/reset``) after it."""
+    if event.kind in ("goal", "resume"):
+        if paused or event.kind == "goal":
+            controller.reset()  # a new goal; or moving on after a stop, from where the arm is
+        return False
+    if event.kind == "params":
+        controller.params = dataclasses.replace(controller.params, **params_change(event.detail))
+    elif event.kind == "driver_restarted":
+        controller.reset()
+    elif event.kind in ("stop", "reset"):
+        return True
+    return paused
+
+
 def replay_arm(data: ArmLogData, settings: ArmSettings) -> ArmTrace:
     """Feed every tick of ``data`` to an arm controller built from ``settings``."""
     header = data.header
     controller = ArmController(settings.controller, header.model)
-    x, y, z = header.goal_m
-    goal = ArmGoal(x, y, z, header.goal_tolerance_m)
+    inputs = inputs_by_stamp(data.events)
+    applied: set[int] = set()
     count = data.ticks
     commands = np.zeros((count, 7))
     selected = np.full(count, -1, dtype=np.int64)
@@ -113,10 +142,26 @@ def replay_arm(data: ArmLogData, settings: ArmSettings) -> ArmTrace:
     arm_angle = np.full((count, 2), np.nan)
     modes: list[ArmLogMode] = []
     hold: JointCommand | None = None
+    paused = False
     obstacles = header.obstacles  # one object, as a driver hands it every tick
     for i in range(count):
         now = int(data.stamp_ns[i])
         logged = data.mode[i]
+        if now not in applied:
+            applied.add(now)
+            for event in inputs.get(now, ()):
+                paused = _apply(event, controller, paused)
+                if event.kind == "driver_restarted":
+                    hold = None  # the drives hold where they stand (ArmKind.restarted)
+        if not data.observed[i]:
+            # The read failed: nothing ran; the service recorded its last tick again, holding.
+            if hold is None:
+                raise LogError(f"{data.path}: tick {int(data.tick[i])}: held without a tick before")
+            modes.append(ArmLogMode.FAULT)
+            commands[i] = hold.positions_rad
+            for column in (selected, direction, peak, activation, arm_angle):
+                column[i] = column[i - 1]
+            continue
         observation = ArmObservation(
             stamp_ns=now,
             positions_rad=data.positions_rad[i],
@@ -126,7 +171,7 @@ def replay_arm(data: ArmLogData, settings: ArmSettings) -> ArmTrace:
         )
         if hold is None:
             hold = JointCommand(observation.positions_rad.copy())
-        out = controller.update(observation, goal, now, int(data.period_ns[i]) / 1e9)
+        out = controller.update(observation, data.goal_at(i), now, int(data.period_ns[i]) / 1e9)
         if logged in HELD:
             command, mode = hold, logged
         else:

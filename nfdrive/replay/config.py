@@ -11,9 +11,18 @@ from pathlib import Path
 from typing import Any
 
 from nfdrive.errors import ConfigError
+from nfdrive.io.messages import EventRecord
 from nfdrive.kinds.planar import PLANNERS
 
-__all__ = ["NO_EDITS", "Edits", "parse_set", "recorded_table"]
+__all__ = [
+    "NO_EDITS",
+    "Edits",
+    "apply_edits",
+    "inputs_by_stamp",
+    "params_change",
+    "parse_set",
+    "recorded_table",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +106,29 @@ def apply_edits(
         else:
             out.setdefault("plus", {})
     return out
+
+
+#: Events that feed the loop (what the service does to the controller for them, replayed at
+#: the stamp of the tick they came before).
+INPUT_EVENTS = ("goal", "params", "driver_restarted", "estop", "stop", "reset", "resume")
+
+
+def inputs_by_stamp(events: tuple[EventRecord, ...]) -> dict[int, list[EventRecord]]:
+    """The log's :data:`INPUT_EVENTS` by their stamp."""
+    out: dict[int, list[EventRecord]] = {}
+    for event in events:
+        if event.kind in INPUT_EVENTS:
+            out.setdefault(event.stamp_ns, []).append(event)
+    return out
+
+
+def params_change(detail: str) -> dict[str, Any]:
+    """The tunables of a ``params`` event (``name=value, ...``, values as Python prints them)."""
+    changes: dict[str, Any] = {}
+    for item in detail.split(", "):
+        name, _, value = item.partition("=")
+        changes[name.strip()] = float(value)
+    return changes
 
 
 def base_dir() -> Path:

@@ -49,7 +49,15 @@ from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
 from nfdrive.kinds.planar import CONTROLLER_MODE, planar_controller
-from nfdrive.replay.config import NO_EDITS, Edits, apply_edits, base_dir, recorded_table
+from nfdrive.replay.config import (
+    NO_EDITS,
+    Edits,
+    apply_edits,
+    base_dir,
+    inputs_by_stamp,
+    params_change,
+    recorded_table,
+)
 from nfdrive.runtime.config import ServiceConfig
 from nfdrive.runtime.safety import SafetyFilter
 from nfdrive.runtime.schema import Where, parse_dataclass
@@ -122,30 +130,13 @@ class PlanarTrace:
     faults: Mapping[int, str]
 
 
-def _params_change(detail: str) -> dict[str, Any]:
-    """The tunables of a ``params`` event (``name=value, ...``, values as Python prints them)."""
-    changes: dict[str, Any] = {}
-    for item in detail.split(", "):
-        name, _, value = item.partition("=")
-        changes[name.strip()] = float(value)
-    return changes
-
-
-def _events_by_stamp(events: tuple[EventRecord, ...]) -> dict[int, list[EventRecord]]:
-    out: dict[int, list[EventRecord]] = {}
-    for event in events:
-        if event.kind in ("goal", "params", "driver_restarted", "estop"):
-            out.setdefault(event.stamp_ns, []).append(event)
-    return out
-
-
 def _apply(event: EventRecord, controller: PlanarController, safety: SafetyFilter) -> None:
     """What the service does to controller and filter for an input event (see ``Service.
     _apply``, ``_reset`` and ``_apply_commands``)."""
     if event.kind == "goal":
         controller.reset()
     elif event.kind == "params":
-        controller.params = dataclasses.replace(controller.params, **_params_change(event.detail))
+        controller.params = dataclasses.replace(controller.params, **params_change(event.detail))
     elif event.kind == "driver_restarted":
         safety.stop()
         controller.reset()
@@ -187,7 +178,7 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
     ``settings``; returns what they commanded."""
     controller = planar_controller(settings.controller, settings.robot, settings.plus)
     safety = SafetyFilter(settings.robot, round(settings.service.max_observation_age_s * 1e9))
-    inputs = _events_by_stamp(data.events)
+    inputs = inputs_by_stamp(data.events)
     keep = [i for i in range(data.ticks) if data.lifecycle[i] is not Lifecycle.STOPPED]
     count, width = len(keep), len(controller.directions_rad)
     linear, angular = np.zeros(count), np.zeros(count)

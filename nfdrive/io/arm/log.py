@@ -5,13 +5,15 @@ also as its record)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from nfdrive.errors import LogError
-from nfdrive.interfaces import FloatArray
+from nfdrive.interfaces import ArmGoal, FloatArray
 from nfdrive.io.arm.records import (
     ArmRunHeader,
     ArmTickRecord,
@@ -68,12 +70,26 @@ class ArmLogData(RunLog[ArmRunHeader]):
     min_clearance_m: FloatArray
     #: Age of the joint positions at each tick (0 in older logs, which did not record it).
     positions_age_ns: IntArray
+    #: ``(T, 3)`` goal and ``(T,)`` tolerance each tick aimed at (nan where the state has none,
+    #: as in older logs: the header's; see :meth:`goal_at`).
+    goal_m: FloatArray
+    goal_tolerance_m: FloatArray
+    #: Whether the driver delivered the tick's joint positions (True in older logs).
+    observed: npt.NDArray[np.bool_]
 
     @property
     def flange_m(self) -> FloatArray:
         """``(T, 3)`` flange positions."""
         out: FloatArray = self.points_m[:, -1, :]
         return out
+
+    def goal_at(self, i: int) -> ArmGoal:
+        """The goal the ``i``-th tick aimed at (the header's where the state names none)."""
+        if math.isnan(self.goal_tolerance_m[i]):
+            x, y, z = self.header.goal_m
+            return ArmGoal(x, y, z, self.header.goal_tolerance_m)
+        x, y, z = (float(v) for v in self.goal_m[i])
+        return ArmGoal(x, y, z, float(self.goal_tolerance_m[i]))
 
     def record(self, index: int) -> ArmTickRecord:
         """The ``index``-th complete tick (0-based position, not tick number) as a record."""
@@ -99,6 +115,8 @@ class ArmLogData(RunLog[ArmRunHeader]):
             distance_to_goal_m=float(self.distance_to_goal_m[i]),
             min_clearance_m=float(self.min_clearance_m[i]),
             positions_age_ns=int(self.positions_age_ns[i]),
+            goal=None if math.isnan(self.goal_tolerance_m[i]) else self.goal_at(i),
+            observed=bool(self.observed[i]),
             **self.health_at(i),
         )
 
@@ -168,6 +186,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
         ]
         width = len(header.codebook)
         health: list[LoopHealth] = list(records)
+        goals = [r.goal for r in records]
         return ArmLogData(
             **parts.common(),
             tick=_ints([r.tick for r in records]),
@@ -190,6 +209,14 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
             distance_to_goal_m=_floats([r.distance_to_goal_m for r in records]),
             min_clearance_m=_floats([r.min_clearance_m for r in records]),
             positions_age_ns=_ints([r.positions_age_ns for r in records]),
+            goal_m=_stack(
+                [np.full(3, np.nan) if g is None else g.position_m for g in goals],
+                (3,),
+                path,
+                "goal",
+            ),
+            goal_tolerance_m=_floats([math.nan if g is None else g.tolerance_m for g in goals]),
+            observed=np.asarray([r.observed for r in records], dtype=bool),
             **health_columns(health),
         )
 

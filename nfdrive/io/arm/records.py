@@ -33,7 +33,7 @@ import numpy as np
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.interfaces import FloatArray
+from nfdrive.interfaces import ArmGoal, FloatArray
 from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.foxglove import (
     GOAL_COLOR,
@@ -152,6 +152,12 @@ class ArmTickRecord(LoopHealth):
     #: Age of the joint positions at the tick (loop time minus their stamp): what the
     #: stale-data rule judged.
     positions_age_ns: int = 0
+    #: The goal the tick aimed at (``cmd/goal`` may change it; None: the header's, as older
+    #: logs had it).
+    goal: ArmGoal | None = None
+    #: Whether the driver delivered this tick's joint positions (False: the read failed, the
+    #: controller did not run, the record is the last one held in fault).
+    observed: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, ArmLogMode):
@@ -316,6 +322,8 @@ def arm_state_message(tick: ArmTickRecord) -> Message:
         "distance_to_goal_m": tick.distance_to_goal_m,
         "min_clearance_m": tick.min_clearance_m,
         "positions_age_ns": tick.positions_age_ns,
+        "goal": None if tick.goal is None else _arm_goal_message(tick.goal),
+        "observed": tick.observed,
         **health_message(tick),
     }
 
@@ -409,6 +417,21 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
         raise LogError(f"invalid nfdrive.ArmRunHeader message: {exc!r}") from None
 
 
+def _arm_goal_message(goal: ArmGoal) -> Message:
+    return {"x_m": goal.x_m, "y_m": goal.y_m, "z_m": goal.z_m, "tolerance_m": goal.tolerance_m}
+
+
+def _arm_goal(message: Any) -> ArmGoal | None:
+    if message is None:
+        return None
+    return ArmGoal(
+        as_float(message["x_m"]),
+        as_float(message["y_m"]),
+        as_float(message["z_m"]),
+        as_float(message["tolerance_m"]),
+    )
+
+
 def _four(values: Any) -> tuple[float, float, float, float]:
     a, b, c, d = (float(v) for v in values)
     return a, b, c, d
@@ -459,6 +482,8 @@ def decode_arm_tick(
             distance_to_goal_m=as_float(state["distance_to_goal_m"]),
             min_clearance_m=math.inf if clearance is None else float(clearance),
             positions_age_ns=int(state.get("positions_age_ns", 0)),
+            goal=_arm_goal(state.get("goal")),
+            observed=bool(state.get("observed", True)),
             **decode_health(state),
         )
     except (KeyError, TypeError, ValueError, IndexError) as exc:

@@ -119,6 +119,22 @@ ARM_STATE_SCHEMA: JsonSchema = js.titled(
             "positions_age_ns": js.integer(
                 "Age of the joint positions at the tick (loop time minus their stamp)"
             ),
+            "goal": {
+                "type": ["object", "null"],
+                "description": "The goal the tick aimed at (base frame; cmd/goal may change "
+                "it), null: the run header's",
+                "properties": {
+                    "x_m": {"type": "number"},
+                    "y_m": {"type": "number"},
+                    "z_m": {"type": "number"},
+                    "tolerance_m": {"type": "number"},
+                },
+                "required": ["x_m", "y_m", "z_m", "tolerance_m"],
+            },
+            "observed": js.boolean(
+                "Whether the driver delivered this tick's joint positions (false: the "
+                "controller did not run, the record is the last one, held in fault)"
+            ),
             **HEALTH_PROPERTIES,
         },
     ),
