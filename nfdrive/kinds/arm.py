@@ -36,7 +36,7 @@ from nfdrive.io.layouts import LogLayout
 from nfdrive.io.messages import ClockKind, Message
 from nfdrive.kinematics import ArmModel, ArmPose, forward_kinematics
 from nfdrive.runtime.commands import CommandError, goal_request
-from nfdrive.runtime.config import Config
+from nfdrive.runtime.config import Config, config_table
 from nfdrive.runtime.kind import ConfigTables, Controller, Judgement, RobotKind, Tunable
 
 __all__ = ["ArmConfig", "ArmGoals", "ArmKind"]
@@ -244,6 +244,7 @@ class ArmKind(
     def record(
         self,
         tick: int,
+        now_ns: int,
         stamp_ns: int,
         observation: ArmObservation,
         goal: ArmGoal,
@@ -275,12 +276,14 @@ class ArmKind(
             reason=out.reason,
             distance_to_goal_m=out.distance_to_goal_m,
             min_clearance_m=out.min_clearance_m,
+            positions_age_ns=now_ns - observation.positions_stamp_ns,
+            goal=goal,
             **health,
         )
 
     def held_in_fault(self, last: ArmTickRecord) -> dict[str, Any]:
-        """Holding the last commanded targets (the record's own)."""
-        return {"mode": ArmLogMode.FAULT}
+        """Holding the last commanded targets (the record's own); no observation this tick."""
+        return {"mode": ArmLogMode.FAULT, "observed": False}
 
     def stop_record(self, last: ArmTickRecord, tick: int, stamp_ns: int) -> None:
         """None: the stop holds the last command, which the log already shows."""
@@ -298,6 +301,7 @@ class ArmKind(
                 rate_hz=config.service.rate_hz,
                 clock=clock,
                 config_toml=config.text,
+                effective_config=config_table(config, for_log=True),
                 model=self.model,
                 obstacles=observation.obstacles,
                 goal_m=(goal.x_m, goal.y_m, goal.z_m),

@@ -43,11 +43,19 @@ from nfdrive.io.planar.records import (
 )
 from nfdrive.io.planar.schemas import Mode
 from nfdrive.runtime.commands import CommandError, goal_request
-from nfdrive.runtime.config import Config
+from nfdrive.runtime.config import Config, config_table
 from nfdrive.runtime.kind import ConfigTables, Controller, Judgement, RobotKind, Tunable
 from nfdrive.runtime.safety import SafetyFilter
 
-__all__ = ["PlanarConfig", "PlanarGoals", "PlanarKind", "Workspace"]
+__all__ = [
+    "CONTROLLER_MODE",
+    "PLANNERS",
+    "PlanarConfig",
+    "PlanarGoals",
+    "PlanarKind",
+    "Workspace",
+    "planar_controller",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,7 +173,22 @@ class Planner(Controller, Protocol):
     directions_rad: Any
 
 
-_CONTROLLER_MODE = {
+#: The planar controller's modes: the paper's as written, and the opt-in extension.
+PLANNERS = ("paper", "plus")
+
+
+def planar_controller(
+    params: PlanarParams, robot: RobotSpec, plus: PlusParams | None
+) -> PlanarController:
+    """The one place a planar controller is built (the service's kind and replay): the
+    paper's, or the ``plus`` mode when ``plus`` holds its extensions."""
+    if plus is None:
+        return PlanarController(params, robot)
+    return PlanarPlusController(params, robot, plus)
+
+
+#: The service's mode for each of the planar controller's.
+CONTROLLER_MODE = {
     PlanarMode.MOVING: Mode.MOVING,
     PlanarMode.COLLAPSED: Mode.COLLAPSED,
     PlanarMode.REACHED: Mode.REACHED,
@@ -223,9 +246,7 @@ class PlanarKind(
     def make_controller(self) -> Controller:
         """The paper's controller, or the ``plus`` mode's with ``[plus]``."""
         config = self.config
-        if config.plus is None:
-            return PlanarController(config.controller, config.robot)
-        return PlanarPlusController(config.controller, config.robot, config.plus)
+        return planar_controller(config.controller, config.robot, config.plus)
 
     # -- goals and commands ------------------------------------------------------------------
     def initial_goal(self) -> Goal2D | None:
@@ -292,7 +313,7 @@ class PlanarKind(
 
     def mode(self, out: PlanarOutput) -> str:
         """Moving, collapsed or reached."""
-        return _CONTROLLER_MODE[out.mode]
+        return CONTROLLER_MODE[out.mode]
 
     def judge(
         self,
@@ -329,6 +350,7 @@ class PlanarKind(
     def record(
         self,
         tick: int,
+        now_ns: int,
         stamp_ns: int,
         observation: PlanarObservation,
         goal: Goal2D,
@@ -354,13 +376,21 @@ class PlanarKind(
             command=command,
             controller_command=out.command,
             distance_to_goal_m=out.distance_to_goal_m,
+            pose_age_ns=now_ns - observation.pose_stamp_ns,
+            scan_age_ns=now_ns - observation.scan.stamp_ns,
             **health,
         )
 
     def held_in_fault(self, last: TickRecord) -> dict[str, Any]:
-        """Held at zero (a faulted driver takes no commands)."""
+        """Held at zero (a faulted driver takes no commands); no observation this tick (pose
+        and scan are the last known, the controller did not run)."""
         zero = VelocityCommand.zero()
-        return {"mode": Mode.FAULT, "command": zero, "controller_command": zero}
+        return {
+            "mode": Mode.FAULT,
+            "command": zero,
+            "controller_command": zero,
+            "observed": False,
+        }
 
     def stop_record(self, last: TickRecord, tick: int, stamp_ns: int) -> TickRecord | None:
         """The zero command, when the robot was moving."""
@@ -390,6 +420,7 @@ class PlanarKind(
                 clock=clock,
                 seed=self.driver.seed,
                 config_toml=config.text,
+                effective_config=config_table(config, for_log=True),
                 robot_radius_m=config.robot.radius_m,
                 range_max_m=scan.range_max_m,
                 range_min_m=scan.range_min_m,

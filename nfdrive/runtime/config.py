@@ -222,7 +222,13 @@ def parse_toml(text: str, name: str) -> dict[str, Any]:
 
 
 def parse_config(text: str, *, name: str, base_dir: Path) -> Config:
-    """Validate config text; ``name`` appears in messages, ``base_dir`` anchors relative paths.
+    """Validate config text; ``name`` appears in messages, ``base_dir`` anchors relative paths."""
+    return parse_table(parse_toml(text, name), name=name, base_dir=base_dir, text=text)
+
+
+def parse_table(table: dict[str, Any], *, name: str, base_dir: Path, text: str = "") -> Config:
+    """Validate a config already read into tables (TOML's, or :func:`config_table`'s as a log
+    carries it); ``text`` is what the config records as given.
 
     The driver's class says the kind (:func:`nfdrive.kinds.kind_for_driver`), and the kind
     parses the rest; then the driver checks its options against the loop.
@@ -230,7 +236,6 @@ def parse_config(text: str, *, name: str, base_dir: Path) -> Config:
     from nfdrive.kinds import kind_for_driver
     from nfdrive.runtime.kind import ConfigTables
 
-    table = parse_toml(text, name)
     where = Where(name, base_dir)
     if "driver" not in table:
         raise ConfigError(f'{name}: driver: missing key (a table with name = "sim" or another)')
@@ -356,13 +361,23 @@ def load_router_settings(path: Path | None) -> ZenohSettings:
 
 
 # -- nfdrive config show / schema ----------------------------------------------------------------
-def config_table(config: Config) -> dict[str, Any]:
-    """The effective config as a table, every default filled in (``nfdrive config show``):
-    parsed again, it gives the same config."""
+#: Tables a log's run header leaves out of the effective config: no input of the controller,
+#: and they may hold credentials (Zenoh's user, password and key files) that have no place in
+#: a log.
+UNRECORDED_TABLES = ("zenoh",)
+
+
+def config_table(config: Config, *, for_log: bool = False) -> dict[str, Any]:
+    """The effective config as a table, every default filled in and every override applied,
+    paths absolute (``nfdrive config show``, and with ``for_log`` the run header's
+    ``effective_config`` without :data:`UNRECORDED_TABLES`, which replay builds its
+    controller from): parsed again (:func:`parse_table`), it gives the same config."""
     from nfdrive.kinds import kind_for_config
 
     table: dict[str, Any] = {}
     for name in (*COMMON_TABLES, *kind_for_config(config).tables):
+        if for_log and name in UNRECORDED_TABLES:
+            continue
         if name == "driver":
             driver: dict[str, Any] = {"name": config.driver}
             if config.driver_options is not None:

@@ -241,6 +241,7 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
     def record(
         self,
         tick: int,
+        now_ns: int,
         stamp_ns: int,
         observation: O,
         goal: G,
@@ -249,7 +250,9 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
         command: K,
         health: dict[str, Any],
     ) -> R:
-        """The tick record (``health``: the loop's, keyword arguments of the record)."""
+        """The tick record (``now_ns``: the loop's time, which the observation's ages are
+        taken from; ``stamp_ns``: the log's; ``health``: the loop's, keyword arguments of the
+        record)."""
 
     def fault_record(self, last: R, tick: int, stamp_ns: int, health: dict[str, Any]) -> R:
         """A tick without an observation: the last record, in fault (:meth:`held_in_fault`)."""

@@ -341,7 +341,9 @@ class Service:
         self._tally.account(now_ns, kind.judge(tick, observation, out, mode, command), mode)
         health = self.telemetry.health(self, period_ns, work_start)
         stamp = self.telemetry.stamp(now_ns)
-        self._record(kind.record(tick, stamp, observation, goal, out, mode, command, health))
+        self._record(
+            kind.record(tick, now_ns, stamp, observation, goal, out, mode, command, health)
+        )
 
     def _record(self, record: Any) -> None:
         self.last = record
@@ -379,11 +381,13 @@ class Service:
             if self.driver.state is DriverState.ACTIVE:
                 self._write(self.kind.stop(self._observation))
                 if self.last is not None and self.telemetry.recorder is not None:
-                    # The stop is a command sent like any other: the log shows it.
+                    # The stop is a command sent like any other: the log shows it, as the
+                    # shutdown's (lifecycle STOPPED: no tick of the controller; a replay
+                    # leaves it out).
                     stamp = self.telemetry.stamp(self.clock.now_ns())
                     stop = self.kind.stop_record(self.last, self.last.tick + 1, stamp)
                     if stop is not None:
-                        self.telemetry.log(stop)
+                        self.telemetry.log(dataclasses.replace(stop, lifecycle=Lifecycle.STOPPED))
             self.telemetry.driver_notes(self.clock.now_ns(), self.driver, final=True)
             self._event(self.clock.now_ns(), "shutdown", "")
         finally:

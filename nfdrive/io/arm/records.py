@@ -33,7 +33,7 @@ import numpy as np
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.interfaces import FloatArray
+from nfdrive.interfaces import ArmGoal, FloatArray
 from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.foxglove import (
     GOAL_COLOR,
@@ -54,7 +54,14 @@ from nfdrive.io.foxglove import (
     time_of,
 )
 from nfdrive.io.health import LoopHealth, decode_health, health_message
-from nfdrive.io.messages import WORLD_FRAME, ClockKind, Message, as_float, as_floats
+from nfdrive.io.messages import (
+    WORLD_FRAME,
+    ClockKind,
+    Message,
+    as_float,
+    as_floats,
+    table_or_none,
+)
 from nfdrive.kinematics.arm import ArmModel
 from nfdrive.kinematics.geometry import Obstacles
 
@@ -106,6 +113,8 @@ class ArmRunHeader:
     codebook: FloatArray
     start_stamp_ns: int = 0
     nfdrive_version: str = __version__
+    #: The parsed config the run used, as TOML-shaped tables (see the planar ``RunHeader``).
+    effective_config: Message | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -140,6 +149,15 @@ class ArmTickRecord(LoopHealth):
     reason: str
     distance_to_goal_m: float
     min_clearance_m: float
+    #: Age of the joint positions at the tick (loop time minus their stamp): what the
+    #: stale-data rule judged.
+    positions_age_ns: int = 0
+    #: The goal the tick aimed at (``cmd/goal`` may change it; None: the header's, as older
+    #: logs had it).
+    goal: ArmGoal | None = None
+    #: Whether the driver delivered this tick's joint positions (False: the read failed, the
+    #: controller did not run, the record is the last one held in fault).
+    observed: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.mode, ArmLogMode):
@@ -170,6 +188,7 @@ def arm_run_header_message(header: ArmRunHeader) -> Message:
         "rate_hz": header.rate_hz,
         "clock": header.clock.value,
         "config_toml": header.config_toml,
+        "effective_config": header.effective_config,
         "start_stamp_ns": header.start_stamp_ns,
         "model": {
             "name": model.name,
@@ -302,6 +321,9 @@ def arm_state_message(tick: ArmTickRecord) -> Message:
         "reason": tick.reason,
         "distance_to_goal_m": tick.distance_to_goal_m,
         "min_clearance_m": tick.min_clearance_m,
+        "positions_age_ns": tick.positions_age_ns,
+        "goal": None if tick.goal is None else _arm_goal_message(tick.goal),
+        "observed": tick.observed,
         **health_message(tick),
     }
 
@@ -366,6 +388,7 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
             rate_hz=as_float(message["rate_hz"]),
             clock=ClockKind(message["clock"]),
             config_toml=str(message["config_toml"]),
+            effective_config=table_or_none(message.get("effective_config")),
             start_stamp_ns=int(message["start_stamp_ns"]),
             model=ArmModel(
                 name=str(model["name"]),
@@ -392,6 +415,21 @@ def decode_arm_run_header(message: Mapping[str, Any]) -> ArmRunHeader:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"invalid nfdrive.ArmRunHeader message: {exc!r}") from None
+
+
+def _arm_goal_message(goal: ArmGoal) -> Message:
+    return {"x_m": goal.x_m, "y_m": goal.y_m, "z_m": goal.z_m, "tolerance_m": goal.tolerance_m}
+
+
+def _arm_goal(message: Any) -> ArmGoal | None:
+    if message is None:
+        return None
+    return ArmGoal(
+        as_float(message["x_m"]),
+        as_float(message["y_m"]),
+        as_float(message["z_m"]),
+        as_float(message["tolerance_m"]),
+    )
 
 
 def _four(values: Any) -> tuple[float, float, float, float]:
@@ -443,6 +481,9 @@ def decode_arm_tick(
             reason=str(state["reason"]),
             distance_to_goal_m=as_float(state["distance_to_goal_m"]),
             min_clearance_m=math.inf if clearance is None else float(clearance),
+            positions_age_ns=int(state.get("positions_age_ns", 0)),
+            goal=_arm_goal(state.get("goal")),
+            observed=bool(state.get("observed", True)),
             **decode_health(state),
         )
     except (KeyError, TypeError, ValueError, IndexError) as exc:

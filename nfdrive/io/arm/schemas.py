@@ -116,6 +116,25 @@ ARM_STATE_SCHEMA: JsonSchema = js.titled(
                 "type": ["number", "null"],
                 "description": "Smallest link-obstacle clearance, null without obstacles",
             },
+            "positions_age_ns": js.integer(
+                "Age of the joint positions at the tick (loop time minus their stamp)"
+            ),
+            "goal": {
+                "type": ["object", "null"],
+                "description": "The goal the tick aimed at (base frame; cmd/goal may change "
+                "it), null: the run header's",
+                "properties": {
+                    "x_m": {"type": "number"},
+                    "y_m": {"type": "number"},
+                    "z_m": {"type": "number"},
+                    "tolerance_m": {"type": "number"},
+                },
+                "required": ["x_m", "y_m", "z_m", "tolerance_m"],
+            },
+            "observed": js.boolean(
+                "Whether the driver delivered this tick's joint positions (false: the "
+                "controller did not run, the record is the last one, held in fault)"
+            ),
             **HEALTH_PROPERTIES,
         },
     ),
@@ -148,6 +167,11 @@ ARM_RUN_HEADER_SCHEMA: JsonSchema = js.titled(
             "rate_hz": js.number("Loop rate"),
             "clock": js.enum_of(ClockKind),
             "config_toml": js.string("The service config as given"),
+            "effective_config": {
+                "type": ["object", "null"],
+                "description": "The parsed config the run used, command-line overrides "
+                "included, as TOML-shaped tables (what replay builds its controller from)",
+            },
             "start_stamp_ns": js.STAMP_NS,
             "model": js.obj(
                 None,
