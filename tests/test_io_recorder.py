@@ -89,9 +89,13 @@ def test_writer_failure_surfaces_as_log_error_at_close(tmp_path: Path) -> None:
     recorder = McapRecorder(
         path, PlanarLayout(header), block_when_full=True, chunk_size=1, stream=stream
     )
-    stream.fail = True
     for tick in synthetic_ticks(header, 3):
         recorder.record(tick)
+    # The disk fills after the last record (before, the writer thread could fail ahead of the
+    # third record, which then raised: test_writer_failure_surfaces_at_the_next_record's
+    # case): what is still to write at close (the chunks in flight, the summary, the footer)
+    # fails, and close says so.
+    stream.fail = True
     with pytest.raises(LogError, match="No space left on device") as raised:
         recorder.close()
     assert isinstance(raised.value.__cause__, OSError)
