@@ -147,6 +147,35 @@ def paper_stimulus(  # type: ignore[no-untyped-def]
         out[i] = level if blocked[i] else target[i]
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _nearer(nearest, i, a, d2, radii, bounds):  # type: ignore[no-untyped-def]
+    """Direction ``i``'s travel to one point (``a`` along it, ``d2`` its squared distance),
+    for every radius, into ``nearest[:, i]`` where it is nearer (the free travel kernels')."""
+    perp2 = d2 - a * a
+    for r in range(radii.shape[0]):
+        # The root is at most about the radius (a rounding above it, far below 1e-9): no
+        # travel here below a - radius - 1e-9.
+        if a - radii[r] - 1e-9 >= nearest[r, i]:
+            continue
+        lateral = radii[r] * radii[r] - perp2
+        if lateral > 0.0 and d2 < bounds[r]:
+            travel = a - math.sqrt(lateral)
+            if travel < nearest[r, i]:
+                nearest[r, i] = travel
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _clamped_into(outs, nearest):  # type: ignore[no-untyped-def]
+    """``outs = min(outs, max(nearest, 0))``, element by element."""
+    for r in range(outs.shape[0]):
+        for i in range(outs.shape[1]):
+            travel = nearest[r, i]
+            if travel < 0.0:
+                travel = 0.0
+            if travel < outs[r, i]:
+                outs[r, i] = travel
+
+
 @numba.njit(
     numba.void(_IN2, _IN2, _IN, _IN, _IN, _F8, _F8, _MATRIX),
     cache=True,
@@ -177,24 +206,8 @@ def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # t
             a = along[i, j]
             if not a > 0.0:
                 continue
-            perp2 = d2 - a * a
-            for r in range(count_r):
-                # The root is at most about the radius (a rounding above it, far below 1e-9):
-                # no travel here below a - radius - 1e-9.
-                if a - radii[r] - 1e-9 >= nearest[r, i]:
-                    continue
-                lateral = radii[r] * radii[r] - perp2
-                if lateral > 0.0 and d2 < bounds[r]:
-                    travel = a - math.sqrt(lateral)
-                    if travel < nearest[r, i]:
-                        nearest[r, i] = travel
-    for r in range(count_r):
-        for i in range(n):
-            travel = nearest[r, i]
-            if travel < 0.0:
-                travel = 0.0
-            if travel < outs[r, i]:
-                outs[r, i] = travel
+            _nearer(nearest, i, a, d2, radii, bounds)
+    _clamped_into(outs, nearest)
 
 
 @numba.njit(
@@ -234,24 +247,8 @@ def free_travel_fused(  # type: ignore[no-untyped-def]
             a = _blas_dot(directions, i, points, j, single)
             if not a > 0.0:
                 continue
-            perp2 = d2 - a * a
-            for r in range(count_r):
-                # The root is at most about the radius (a rounding above it, far below 1e-9):
-                # no travel here below a - radius - 1e-9.
-                if a - radii[r] - 1e-9 >= nearest[r, i]:
-                    continue
-                lateral = radii[r] * radii[r] - perp2
-                if lateral > 0.0 and d2 < bounds[r]:
-                    travel = a - math.sqrt(lateral)
-                    if travel < nearest[r, i]:
-                        nearest[r, i] = travel
-    for r in range(count_r):
-        for i in range(n):
-            travel = nearest[r, i]
-            if travel < 0.0:
-                travel = 0.0
-            if travel < outs[r, i]:
-                outs[r, i] = travel
+            _nearer(nearest, i, a, d2, radii, bounds)
+    _clamped_into(outs, nearest)
 
 
 @numba.njit(
