@@ -381,9 +381,8 @@ class Service:
             if self.driver.state is DriverState.ACTIVE:
                 self._write(self.kind.stop(self._observation))
                 if self.last is not None and self.telemetry.recorder is not None:
-                    # The stop is a command sent like any other: the log shows it, as the
-                    # shutdown's (lifecycle STOPPED: no tick of the controller; a replay
-                    # leaves it out).
+                    # The stop is sent like any command: the log shows it, lifecycle STOPPED
+                    # (no tick of the controller: a replay leaves it out).
                     stamp = self.telemetry.stamp(self.clock.now_ns())
                     stop = self.kind.stop_record(self.last, self.last.tick + 1, stamp)
                     if stop is not None:
