@@ -150,3 +150,30 @@ def test_daemon_serves_scan_and_pose_live_and_logs_on_unix_time(tmp_path: Path) 
             assert stamp == log_time, topic
     wait_for(log.exists, 5.0, "the log")
     assert_one_time_base(log_channels(log), started_ns, ended_ns)
+
+
+def test_a_failed_live_view_is_said_at_once_and_the_run_goes_on(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from nfdrive.io.messages import EventRecord
+    from nfdrive.runtime.clock import VirtualClock
+    from nfdrive.runtime.result import Outcome
+    from nfdrive.runtime.service import Service
+
+    def unencodable(self: LiveView, item: Any, layout: Any) -> None:
+        raise ValueError("cannot encode this")
+
+    monkeypatch.setattr(LiveView, "_send", unencodable)
+    text = default_config_path().read_text() + '\n[foxglove]\nlisten = "127.0.0.1:0"\n'
+    config = parse_config(text, name="live.toml", base_dir=default_config_path().parent)
+    events: list[EventRecord] = []
+    result = Service(config, VirtualClock(), on_event=events.append).run()
+    kinds = [event.kind for event in events]
+    assert result.outcome is Outcome.REACHED
+    assert "live_view_failed" in kinds
+    # Said while the robot drives (the view's thread fails at its first message), not only at
+    # shutdown; and once.
+    assert kinds.index("live_view_failed") < kinds.index("shutdown")
+    assert kinds.count("live_view_failed") == 1
+    failure = events[kinds.index("live_view_failed")]
+    assert "cannot encode this" in failure.detail

@@ -131,6 +131,11 @@ class LiveView:
         return self._layout is not None
 
     @property
+    def failed(self) -> bool:
+        """Whether the view's thread failed (``close`` raises why)."""
+        return self._error is not None
+
+    @property
     def dropped(self) -> int:
         """Records dropped because the view's thread lagged behind."""
         return self._dropped

@@ -188,7 +188,10 @@ class Telemetry:
                     self._failed(exc)
         self.log(record)
         if self.live is not None:
-            self.live.offer(record)
+            if self.live.failed:  # said at once, not only at shutdown; the run goes on
+                self._close_live()
+            else:
+                self.live.offer(record)
         if self.link is not None:
             self.link.offer(record)
 
@@ -214,6 +217,15 @@ class Telemetry:
         listen = self.config.foxglove.listen
         assert listen is not None
         self.live = LiveView(listen, layout_type, name=self.config.service.robot_id)
+
+    def _close_live(self) -> None:
+        """Close the live view; a failure of its thread becomes an event."""
+        live, self.live = self.live, None
+        if live is not None:
+            try:
+                live.close()
+            except LogError as exc:
+                self.event(self.clock.now_ns(), "live_view_failed", str(exc))
 
     # -- Zenoh ---------------------------------------------------------------------------------
     def open_link(
@@ -332,11 +344,7 @@ class Telemetry:
         try:
             if self.link is not None:
                 self.link.close()
-            if self.live is not None:
-                try:
-                    self.live.close()
-                except LogError as exc:
-                    self.event(self.clock.now_ns(), "live_view_failed", str(exc))
+            self._close_live()
         finally:
             if self.recorder is not None:
                 try:
