@@ -101,15 +101,24 @@ def daemon(tmp_path: Path, config: Path, *args: str, name: str = "daemon") -> It
 
 
 def wait_ready(robot: Robot, timeout_s: float = 20.0) -> dict[str, object]:
-    """Ask for status until the daemon answers."""
+    """Ask for status until the daemon answers with its loop running (or faulted, or stopped).
+
+    The daemon answers ``unconfigured`` and then ``inactive`` while its driver starts: a test
+    that asserts on the lifecycle or sends a goal waits past those, not only for an answer.
+    """
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return robot.status()
+            status = robot.status()
         except DaemonUnreachableError:
             if time.monotonic() > deadline:
                 raise
-            time.sleep(0.2)
+        else:
+            if status.get("lifecycle") not in ("unconfigured", "inactive"):
+                return status
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the daemon is still starting after {timeout_s} s: {status}")
+        time.sleep(0.2)
 
 
 #: usrpwd users of the access-control tests: operator, viewer, and a daemon per robot id.

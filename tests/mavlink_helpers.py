@@ -279,6 +279,28 @@ def wait_for_motion(
         ) from None
 
 
+def settled(
+    ap: Autopilot, key: str, quiet_s: float = 0.5, timeout_s: float = 10.0
+) -> dict[str, Any]:
+    """The emulator's status once ``status[key]`` (a counter) has not changed for ``quiet_s``.
+
+    After a fault the daemon's last zero set-points may still be on their way (a loaded machine
+    holds either process up): a check that nothing more arrives starts from here, not from a
+    fixed sleep. A counter that never settles fails the wait, as it should.
+    """
+    deadline = time.monotonic() + timeout_s
+    status = ap.status()
+    since = time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{key} still changing after {timeout_s} s: {status[key]}")
+        time.sleep(0.05)
+        now = ap.status()
+        if now[key] != status[key]:
+            status, since = now, time.monotonic()
+    return status
+
+
 def still(ap: Autopilot, seconds: float) -> float:
     """How far the rover moved over ``seconds``."""
     before = ap.status()

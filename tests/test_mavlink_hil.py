@@ -35,6 +35,7 @@ from .mavlink_helpers import (
     autopilot,
     free_udp_port,
     rover_config,
+    settled,
     wait_for_motion,
 )
 
@@ -98,8 +99,7 @@ def test_silent_autopilot_stops_the_setpoints_and_faults_then_a_restart_recovers
         assert 0.4 < detected_s < 2.5
         assert not run.driver.commanding
         # Nothing but the final zero set-points after the fault.
-        time.sleep(0.3)
-        count = ap.status()["setpoints_while_silent"]
+        count = settled(ap, "setpoints_while_silent")["setpoints_while_silent"]
         time.sleep(1.0)
         assert ap.status()["setpoints_while_silent"] == count
         # The rover stopped by its own guided timeout.
@@ -140,8 +140,7 @@ def test_pilot_takes_over_and_the_daemon_does_not_fight(action: str, words: str)
         fault = run.event("fault", timeout_s=3.0)
         assert words in fault.detail
         assert "pilot" in fault.detail
-        time.sleep(0.3)
-        before = ap.status()
+        before = settled(ap, "setpoints")
         time.sleep(1.5)
         after = ap.status()
         run.stop()
