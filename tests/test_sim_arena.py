@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -124,31 +125,33 @@ BAD_TOML = [
     ),
     pytest.param(
         _set(GOOD, "radius_m = 1.0", 'radius_m = "big"'),
-        "circle[0].radius_m: expected a positive finite number",
+        "circle[0].radius_m: expected a number, got str 'big'",
         id="wrong-type",
     ),
     pytest.param(
         _set(GOOD, "radius_m = 1.0", "radius_m = true"),
-        "circle[0].radius_m: expected a positive finite number",
+        "circle[0].radius_m: expected a number, got bool True",
         id="bool",
     ),
     pytest.param(
         _set(GOOD, "x_m = 10.0", "x_m = nan"),
-        "goal.x_m: expected a finite number, got nan",
+        "goal.x_m: expected a finite number, got float nan",
         id="nan",
     ),
     pytest.param(
         _set(GOOD, "x_m = 10.0", "x_m = inf"),
-        "goal.x_m: expected a finite number, got inf",
+        "goal.x_m: expected a finite number, got float inf",
         id="inf",
     ),
-    pytest.param(_set(GOOD, "yaw_rad = 0.0", ""), "start.yaw_rad: expected a value", id="missing"),
+    pytest.param(_set(GOOD, "yaw_rad = 0.0", ""), "start.yaw_rad: missing key", id="missing"),
     pytest.param(
-        _set(GOOD, "yaw_rad = 0.0", "yaw = 0.0"), "start.yaw: expected one of", id="unknown-key"
+        _set(GOOD, "yaw_rad = 0.0", "yaw = 0.0"),
+        "start.yaw: unknown key (expected one of: x_m, y_m, yaw_rad)",
+        id="unknown-key",
     ),
     pytest.param(
         _set(GOOD, 'name = "test"', 'name = "test"\ncolour = "red"'),
-        "colour: expected one of",
+        "colour: unknown key (expected one of: circle, goal, name,",
         id="unknown-top-level-key",
     ),
     pytest.param(
@@ -163,7 +166,7 @@ BAD_TOML = [
     ),
     pytest.param(
         _set(GOOD, "[4.0, -2.0]]", "[4.0]]"),
-        "polygon[0].points[2]: expected a list of 2 finite numbers",
+        "polygon[0].points[2]: expected an array of 2 numbers, got list [4.0]",
         id="polygon-bad-point",
     ),
     pytest.param(
@@ -197,13 +200,25 @@ BAD_TOML = [
             "[[segment]]\nstart = [0.0, 5.0]\nend = [10.0, 5.0]",
             "",
         ),
-        "segment: expected a list, got int",
+        "segment: expected an array, got int 3",
         id="not-a-list",
     ),
+    pytest.param(_set(GOOD, 'name = "test"', "name = 3"), "name: expected a string", id="name"),
     pytest.param(
-        _set(GOOD, 'name = "test"', "name = 3"), "name: expected a non-empty string", id="name"
+        _set(GOOD, 'name = "test"', 'name = "  "'),
+        "name: expected a non-empty string, got '  '",
+        id="blank-name",
     ),
-    pytest.param("name = [", "invalid TOML", id="syntax-error"),
+    pytest.param(
+        _set(
+            _set(GOOD, 'name = "test"', 'name = "test"\ncircle = [1]'),
+            "[[circle]]\nx_m = 5.0\ny_m = 2.0\nradius_m = 1.0",
+            "",
+        ),
+        "circle[0]: expected a table of ArenaCircle, got int 1",
+        id="circle-not-a-table",
+    ),
+    pytest.param("name = [", "not valid TOML", id="syntax-error"),
     pytest.param(_set(GOOD, "[start]", "[startx]"), "start", id="missing-table"),
 ]
 
@@ -232,12 +247,15 @@ def _barn(tmp_path: Path, **changes: object) -> Path:
     ("changes", "message"),
     [
         ({"cylinder_radius": -0.1}, "arenas[0].cylinder_radius: expected a positive finite"),
-        ({"goal": [1.0]}, "arenas[0].goal: expected a list of 2 finite numbers"),
-        ({"start": [0.0, 1.0, "up"]}, "arenas[0].start[2]: expected a finite number"),
-        ({"cylinders": [[0.0, 0.0], [1.0, None]]}, "arenas[0].cylinders[1][1]: expected a finite"),
-        ({"timeout_s": None}, "arenas[0].timeout_s: expected a value"),
+        ({"goal": [1.0]}, "arenas[0].goal: expected an array of 2 numbers, got list [1.0]"),
+        ({"start": [0.0, 1.0, "up"]}, "arenas[0].start[2]: expected a number, got str 'up'"),
+        (
+            {"cylinders": [[0.0, 0.0], [1.0, None]]},
+            "arenas[0].cylinders[1][1]: expected a number, got NoneType None",
+        ),
+        ({"timeout_s": None}, "arenas[0].timeout_s: missing key"),
         ({"world": 1.5}, "arenas[0].world: expected an integer"),
-        ({"extra": 1}, "arenas[0].extra: expected one of"),
+        ({"extra": 1}, "arenas[0].extra: unknown key (expected one of"),
         ({"start": [-0.075, 0.075, 0.0]}, "arenas[0].start: expected a position outside"),
     ],
 )
@@ -266,9 +284,9 @@ def test_toml_with_index_is_rejected(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("name", "content", "message"),
     [
-        ("missing.toml", None, "cannot read"),
-        ("broken.json", "{", "invalid JSON"),
-        ("binary.json", b"\xff\xfe\x00", "invalid JSON"),
+        ("missing.toml", None, "no such file"),
+        ("broken.json", "{", "not valid JSON"),
+        ("binary.json", b"\xff\xfe\x00", "cannot read: 'utf-8' codec can't decode"),
         ("list.json", "[]", "expected a table"),
         ("arena.yaml", "name: x", "expected an arena file ending in .toml or .json"),
     ],
@@ -285,3 +303,29 @@ def test_unreadable_files(
         load_arena(path)
     assert str(info.value).startswith(str(path))
     assert message in str(info.value)
+
+
+@pytest.mark.parametrize("path", sorted(ARENAS.glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_toml_arena_holds_exactly_the_file_s_numbers(path: Path) -> None:
+    """Every number of the file, and nothing else, reaches the world (read apart from the
+    loader, with tomllib alone)."""
+    raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    arena = load_arena(path)
+    assert arena.name == raw["name"]
+    assert (arena.start.x_m, arena.start.y_m, arena.start.yaw_rad) == tuple(
+        raw["start"][k] for k in ("x_m", "y_m", "yaw_rad")
+    )
+    assert (arena.goal.x_m, arena.goal.y_m, arena.goal.tolerance_m) == tuple(
+        raw["goal"][k] for k in ("x_m", "y_m", "tolerance_m")
+    )
+    assert arena.timeout_s == raw.get("timeout_s")
+    assert arena.optimal_time_s == raw.get("optimal_time_s")
+    circles = [[c["x_m"], c["y_m"], c["radius_m"]] for c in raw.get("circle", [])]
+    assert arena.world.circles.tolist() == circles
+    segments = [[*s["start"], *s["end"]] for s in raw.get("segment", [])]
+    assert arena.world.segments.tolist() == segments
+    polygons = []
+    for p in raw.get("polygon", []):
+        points = p["points"]
+        polygons.append(points[:-1] if points[0] == points[-1] else points)
+    assert [v.tolist() for v in arena.world.polygons] == polygons

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +42,15 @@ from nfdrive.interfaces import RobotSpec, require
 from nfdrive.io.live import loopback_address
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.resources import config_file
-from nfdrive.runtime.schema import Where, json_schema, parse_dataclass, unparse_dataclass
+from nfdrive.runtime.schema import (
+    Where,
+    json_schema,
+    parse_dataclass,
+    parse_toml,
+    read_text,
+    read_toml,
+    unparse_dataclass,
+)
 
 if TYPE_CHECKING:
     from nfdrive.kinds.planar import PlanarConfig
@@ -200,25 +207,8 @@ def load_any_config(path: Path | None = None) -> Config:
     """Read and validate a config of any kind, as its driver says."""
     source = path if path is not None else default_config_path()
     name = str(path) if path is not None else f"<embedded default> {source}"
-    text = _read_text(source, name)
+    text = read_text(source, name)
     return parse_config(text, name=name, base_dir=source.resolve().parent)
-
-
-def _read_text(path: Path, name: str) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{name}: cannot read: {exc}") from None
-
-
-def parse_toml(text: str, name: str) -> dict[str, Any]:
-    """The tables of TOML text; ConfigError naming the file if it is not valid TOML."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{name}: not valid TOML: {exc}") from None
 
 
 def parse_config(text: str, *, name: str, base_dir: Path) -> Config:
@@ -342,7 +332,7 @@ def load_router_settings(path: Path | None) -> ZenohSettings:
     if path is None:
         return base
     name = str(path)
-    table = parse_toml(_read_text(path, name), name)
+    table = read_toml(path, name)
     unknown = sorted(set(table) - {"zenoh"})
     if unknown:
         raise ConfigError(f"{name}: {unknown[0]}: unknown key (a router's config has [zenoh] only)")

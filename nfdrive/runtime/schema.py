@@ -7,7 +7,12 @@ message of the form ``"<field>: expected <what>, got <value>"``. Every error bec
 
 Supported field types: ``bool``, ``int``, ``float`` (finite; an integer is accepted), ``str``,
 ``Path`` (relative paths resolved against the config file's folder), ``enum.Enum`` (by value),
-nested dataclasses (TOML tables), ``X | None`` and ``tuple[float, ...]``.
+nested dataclasses (TOML tables), ``X | None``, ``tuple[X, ...]`` (an array; of dataclasses,
+an array of tables) and ``tuple[X, Y]`` (an array of exactly that many). Items of an array are
+named by their index: ``circle[2].radius_m``.
+
+:func:`read_toml` reads a file's tables, failing with the file's name: every TOML file nfdrive
+reads (configs, a router's settings, arenas) comes in through it.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import enum
 import json
 import math
 import re
+import tomllib
 import types
 import typing
 from collections.abc import Mapping
@@ -37,13 +43,38 @@ class Where:
     key: str = ""
 
     def child(self, name: str) -> Where:
-        """The location of a key inside this table."""
-        return Where(self.file, self.base_dir, f"{self.key}.{name}" if self.key else name)
+        """The location of a key inside this table, or of an item (``name`` ``"[i]"``)."""
+        dot = "." if self.key and not name.startswith("[") else ""
+        return Where(self.file, self.base_dir, f"{self.key}{dot}{name}")
 
     def error(self, expected: str, got: object) -> ConfigError:
         """An error naming file, key, expectation and the value found."""
         shown = f"{type(got).__name__} {got!r}" if not isinstance(got, Mapping) else "a table"
         return ConfigError(f"{self.file}: {self.key or '<top>'}: expected {expected}, got {shown}")
+
+
+def read_text(path: Path, name: str) -> str:
+    """The text of a file; ConfigError naming it (``name``) if it cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{name}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{name}: cannot read: {exc}") from None
+
+
+def parse_toml(text: str, name: str) -> dict[str, Any]:
+    """The tables of TOML text; ConfigError naming the file if it is not valid TOML."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+
+
+def read_toml(path: Path, name: str | None = None) -> dict[str, Any]:
+    """The tables of a TOML file, ``name`` (default: the path) in every message."""
+    name = str(path) if name is None else name
+    return parse_toml(read_text(path, name), name)
 
 
 def parse_dataclass(cls: type[T], table: object, where: Where, base: T | None = None) -> T:
@@ -97,12 +128,22 @@ def parse_value(hint: Any, value: object, where: Where) -> Any:
             raise TypeError(f"unsupported union {hint!r}")
         return parse_value(options[0], value, where)
     if origin is tuple:
-        item, *rest = typing.get_args(hint)
-        if rest != [Ellipsis]:
-            raise TypeError(f"unsupported tuple {hint!r}")
-        if not isinstance(value, list):
-            raise where.error("an array", value)
-        return tuple(parse_value(item, v, where.child(f"[{i}]")) for i, v in enumerate(value))
+        args = typing.get_args(hint)
+        if Ellipsis in args:
+            if len(args) != 2 or args[0] is Ellipsis:
+                raise TypeError(f"unsupported tuple {hint!r}")
+            if not isinstance(value, list):
+                raise where.error("an array", value)
+            items = [args[0]] * len(value)
+        else:
+            if not isinstance(value, list) or len(value) != len(args):
+                kind = "numbers" if all(a is float for a in args) else "values"
+                raise where.error(f"an array of {len(args)} {kind}", value)
+            items = list(args)
+        return tuple(
+            parse_value(item, v, where.child(f"[{i}]"))
+            for i, (item, v) in enumerate(zip(items, value, strict=True))
+        )
     if hint is bool:
         if not isinstance(value, bool):
             raise where.error("true or false", value)
@@ -271,7 +312,15 @@ def _json_type(hint: Any) -> dict[str, Any]:
         (option,) = [a for a in typing.get_args(hint) if a is not type(None)]
         return _json_type(option)  # None is a left-out key: TOML has no null
     if origin is tuple:
-        return {"type": "array", "items": _json_type(typing.get_args(hint)[0])}
+        args = typing.get_args(hint)
+        if Ellipsis in args:
+            return {"type": "array", "items": _json_type(args[0])}
+        return {
+            "type": "array",
+            "prefixItems": [_json_type(a) for a in args],
+            "minItems": len(args),
+            "maxItems": len(args),
+        }
     simple = {bool: "boolean", int: "integer", float: "number", str: "string", Path: "string"}
     if hint in simple:
         return {"type": simple[hint]}
