@@ -8,7 +8,6 @@ from nfdrive.control.planar import (
     PlanarOutput,
     PlanarParams,
     blocked_directions,
-    wrap_angle,
 )
 
 __all__ = [
@@ -22,5 +21,4 @@ __all__ = [
     "PlanarParams",
     "VelocityLimiter",
     "blocked_directions",
-    "wrap_angle",
 ]

@@ -43,6 +43,7 @@ from nfdrive.field import (
     speed_factor,
     target_stimulus,
 )
+from nfdrive.geometry import wrap_angle
 from nfdrive.interfaces import (
     FloatArray,
     Goal2D,
@@ -140,11 +141,6 @@ class PlanarOutput:
     peak_activation: float
     speed_factor: float
     distance_to_goal_m: float
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
 def _compiled_scan(angles: FloatArray, ranges: FloatArray, widths: FloatArray | None) -> bool:

@@ -25,8 +25,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from nfdrive.control.planar import PlanarMode, PlanarOutput, wrap_angle
+from nfdrive.control.planar import PlanarMode, PlanarOutput
 from nfdrive.control.wrapped import WrappedController
+from nfdrive.geometry import wrap_angle
 from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, require
 
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nfdrive.control import PlanarMode, PlanarOutput, PlanarParams, wrap_angle
+from nfdrive.control import PlanarMode, PlanarOutput, PlanarParams
+from nfdrive.geometry import wrap_angle
 from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
 from nfdrive.navbench.baselines.common import BaselineController
 
