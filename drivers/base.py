@@ -45,14 +45,14 @@ import enum
 import logging
 import math
 import threading
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, ClassVar, Generic, Protocol, Self, TypeVar
 
 import numpy as np
 
+from nfdrive.closing import Closing
 from nfdrive.errors import ConfigError, DriverError, DriverOperationError, DriverStateError
 from nfdrive.interfaces import (
     ArmGoal,
@@ -109,7 +109,7 @@ class DriverContext:
         return ConfigError(f"{self.source}: {self.key}.{option}: expected {expected}, got {got}")
 
 
-class Driver(ABC, Generic[ObsT, CmdT]):
+class Driver(Closing, Generic[ObsT, CmdT]):
     """Base class of every driver: lifecycle, command gating and fault hand-over."""
 
     #: Registry name of the backend, set by subclasses.
@@ -181,17 +181,6 @@ class Driver(ABC, Generic[ObsT, CmdT]):
         with self._lock:
             self._fault = None
         self._state = DriverState.INACTIVE
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # -- I/O ---------------------------------------------------------------------------------
     def read(self, now_ns: int) -> ObsT:

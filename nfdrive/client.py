@@ -28,12 +28,12 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import orjson
 import zenoh
 
+from nfdrive.closing import Closing
 from nfdrive.errors import NfdriveError
 from nfdrive.io.zenoh_access import ALIVE_PATTERN, robot_prefix
 
@@ -77,7 +77,7 @@ def open_session(
     return zenoh.open(config)
 
 
-class Robot:
+class Robot(Closing):
     """One daemon, by robot id. A context manager; ``close()`` is idempotent."""
 
     def __init__(
@@ -260,17 +260,6 @@ class Robot:
         if self._own_session:
             self._own_session = False
             self.session.close()  # type: ignore[no-untyped-call]
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _error_object(reply: zenoh.Reply) -> dict[str, Any] | None:

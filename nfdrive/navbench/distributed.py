@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import concurrent.futures
 
+from nfdrive.closing import Closing
 from nfdrive.errors import ConfigError
 
 #: How long to wait for the scheduler to answer before giving up (s).
 CONNECT_TIMEOUT_S = 10.0
 
 
-class Cluster:
+class Cluster(Closing):
     """A connection to a Dask scheduler; a context manager.
 
     ConfigError when Dask is missing or the scheduler cannot be reached.
@@ -60,9 +61,3 @@ class Cluster:
     def close(self) -> None:
         """Disconnect (the cluster keeps running); idempotent."""
         self._client.close()
-
-    def __enter__(self) -> Cluster:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -49,7 +49,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import FrameType
 from typing import Any, Self, cast
 
 import can
@@ -57,6 +57,7 @@ import canopen
 import cantools
 from canopen import SdoAbortedError
 
+from nfdrive.closing import Closing
 from nfdrive.drivers.can.bus import open_bus
 from nfdrive.drivers.can.cia402 import DriveUnits
 from nfdrive.drivers.can.diffdrive import CanBaseConfig
@@ -767,7 +768,7 @@ class BaseTruth:
     collided: bool
 
 
-class EmulatedBus:
+class EmulatedBus(Closing):
     """Emulated drives on one bus with background threads: the lifecycle every emulated device
     set shares. Subclasses fill ``drives``, name their threads in :meth:`_thread_targets` and
     answer SYNC in :meth:`_on_sync`.
@@ -832,14 +833,6 @@ class EmulatedBus:
 
     def __enter__(self) -> Self:
         return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _guard(self, target: Callable[[], None]) -> None:
         try:

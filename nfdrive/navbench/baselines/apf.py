@@ -22,9 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nfdrive.control import PlanarMode, PlanarOutput, PlanarParams
-from nfdrive.geometry import wrap_angle
-from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
+from nfdrive.control import PlanarOutput, PlanarParams
+from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec
 from nfdrive.navbench.baselines.common import BaselineController
 
 
@@ -60,19 +59,13 @@ class PotentialFieldController(BaselineController):
         super().__init__(params, robot, speed_mps)
         self.apf = apf if apf is not None else ApfParams()
 
-    def update(
-        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    def step(
+        self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick: steer along the negative gradient of the potential."""
-        del now_ns
         q = self.apf
         pose, scan = observation.pose, observation.scan
         gx, gy = goal.x_m - pose.x_m, goal.y_m - pose.y_m
-        distance = math.hypot(gx, gy)
-        if distance <= goal.tolerance_m:
-            return self.output(
-                VelocityCommand.zero(), PlanarMode.REACHED, period_s, distance, math.nan
-            )
         scale = q.k_p * min(1.0, q.d_sat_m / distance)
         fx, fy = scale * gx, scale * gy
         order = np.argsort(scan.angles_rad)
@@ -96,9 +89,6 @@ class PotentialFieldController(BaselineController):
             fx -= float(np.sum(magnitude * np.cos(angles[beams])))
             fy -= float(np.sum(magnitude * np.sin(angles[beams])))
         direction = math.atan2(fy, fx)
-        error = wrap_angle(direction - pose.yaw_rad)
         # Full speed at the full (saturated) attraction.
         speed = self.speed_mps * min(1.0, math.hypot(fx, fy) / (q.k_p * q.d_sat_m))
-        linear = 0.0 if abs(error) > math.pi / 2.0 else speed * math.cos(error)
-        wanted = VelocityCommand(linear, q.heading_gain_per_s * error)
-        return self.output(wanted, PlanarMode.MOVING, period_s, distance, direction)
+        return self.steer(pose, direction, speed, q.heading_gain_per_s, period_s, distance)

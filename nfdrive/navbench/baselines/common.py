@@ -8,7 +8,15 @@ import numpy as np
 
 from nfdrive.control import PlanarMode, PlanarOutput, PlanarParams, VelocityLimiter
 from nfdrive.field import circle_angles
-from nfdrive.interfaces import FloatArray, PlanarObservation, RobotSpec, VelocityCommand
+from nfdrive.geometry import wrap_angle
+from nfdrive.interfaces import (
+    FloatArray,
+    Goal2D,
+    PlanarObservation,
+    Pose2D,
+    RobotSpec,
+    VelocityCommand,
+)
 
 
 def scan_points(observation: PlanarObservation, max_range_m: float = math.inf) -> FloatArray:
@@ -46,6 +54,41 @@ class BaselineController:
     def reset(self) -> None:
         """Forget the last command and any state."""
         self._limiter.reset()
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> PlanarOutput:
+        """One tick: stand still at the goal, else the planner's :meth:`step`."""
+        del now_ns
+        pose = observation.pose
+        distance = math.hypot(goal.x_m - pose.x_m, goal.y_m - pose.y_m)
+        if distance <= goal.tolerance_m:
+            return self.output(
+                VelocityCommand.zero(), PlanarMode.REACHED, period_s, distance, math.nan
+            )
+        return self.step(observation, goal, distance, period_s)
+
+    def step(
+        self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
+    ) -> PlanarOutput:
+        """The planner's tick away from the goal (``distance`` m from it)."""
+        raise NotImplementedError
+
+    def steer(
+        self,
+        pose: Pose2D,
+        direction_rad: float,
+        speed_mps: float,
+        gain_per_s: float,
+        period_s: float,
+        distance_m: float,
+    ) -> PlanarOutput:
+        """Move toward ``direction_rad``: turn at ``gain_per_s`` times the heading error,
+        drive at ``speed_mps`` times its cosine, and turn in place beyond a quarter turn."""
+        error = wrap_angle(direction_rad - pose.yaw_rad)
+        linear = 0.0 if abs(error) > math.pi / 2.0 else speed_mps * math.cos(error)
+        wanted = VelocityCommand(linear, gain_per_s * error)
+        return self.output(wanted, PlanarMode.MOVING, period_s, distance_m, direction_rad)
 
     def output(
         self,

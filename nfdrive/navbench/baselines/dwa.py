@@ -114,19 +114,12 @@ class DwaController(BaselineController):
         super().__init__(params, robot, speed_mps)
         self.dwa = dwa if dwa is not None else DwaParams()
 
-    def update(
-        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    def step(
+        self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick: the best admissible velocity of the dynamic window."""
-        del now_ns
         d, r = self.dwa, self.robot
         pose = observation.pose
-        gx, gy = goal.x_m - pose.x_m, goal.y_m - pose.y_m
-        distance = math.hypot(gx, gy)
-        if distance <= goal.tolerance_m:
-            return self.output(
-                VelocityCommand.zero(), PlanarMode.REACHED, period_s, distance, math.nan
-            )
         last = self._limiter.last
         dv = r.max_linear_accel_mps2 * d.interval_s
         dw = r.max_angular_accel_radps2 * d.interval_s

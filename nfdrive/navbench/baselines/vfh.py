@@ -85,19 +85,13 @@ class VfhPlusController(BaselineController):
         self._binary[:] = False
         self._previous = None
 
-    def update(
-        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    def step(
+        self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick of the four stages."""
-        del now_ns
         q, n = self.vfh, self.sectors
         pose = observation.pose
         gx, gy = goal.x_m - pose.x_m, goal.y_m - pose.y_m
-        distance = math.hypot(gx, gy)
-        if distance <= goal.tolerance_m:
-            return self.output(
-                VelocityCommand.zero(), PlanarMode.REACHED, period_s, distance, math.nan
-            )
         alpha = 2.0 * math.pi / n
         r_rs = self.robot.radius_m + q.safety_m
         # The histogram grid: occupied cells of the active window, world-frame sector angles.
@@ -166,11 +160,8 @@ class VfhPlusController(BaselineController):
         )
         self._previous = best
         direction = best * alpha
-        error = wrap_angle(direction - yaw)
         speed = self.speed_mps * (1.0 - min(float(primary[best]), q.h_m) / q.h_m)
-        linear = 0.0 if abs(error) > math.pi / 2.0 else speed * math.cos(error)
-        wanted = VelocityCommand(linear, q.heading_gain_per_s * error)
-        return self.output(wanted, PlanarMode.MOVING, period_s, distance, direction)
+        return self.steer(pose, direction, speed, q.heading_gain_per_s, period_s, distance)
 
 
 def _candidates(free: np.ndarray, k_t: int, s_max: int) -> list[int]:
