@@ -165,6 +165,18 @@ def _nearer(nearest, i, a, d2, radii, bounds):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _window(points, j, d2, widest, margin, steps_per_rad, n):  # type: ignore[no-untyped-def]
+    """The directions point ``j`` (``d2`` its squared distance) can block, as the index before
+    the first and their count (the free travel kernels')."""
+    distance = math.sqrt(d2)
+    half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
+    centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
+    lo = math.floor(centre - half)
+    count = min(math.ceil(centre + half) - lo + 1, n)
+    return lo % n - 1, count
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _clamped_into(outs, nearest):  # type: ignore[no-untyped-def]
     """``outs = min(outs, max(nearest, 0))``, element by element."""
     for r in range(outs.shape[0]):
@@ -195,12 +207,7 @@ def free_travel(along, points, dist2, radii, bounds, widest, margin, outs):  # t
     # before its root (the minimum does not depend on the order).
     for j in np.argsort(dist2):
         d2 = dist2[j]
-        distance = math.sqrt(d2)
-        half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
-        centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
-        lo = math.floor(centre - half)
-        count = min(math.ceil(centre + half) - lo + 1, n)
-        i = lo % n - 1
+        i, count = _window(points, j, d2, widest, margin, steps_per_rad, n)
         for _ in range(count):
             i = i + 1 if i + 1 < n else 0  # (lo + c) mod n, without a division per pair
             a = along[i, j]
@@ -236,12 +243,7 @@ def free_travel_fused(  # type: ignore[no-untyped-def]
         d2 = dist2[j]
         if not d2 < bounds_widest:  # beyond the horizon for every radius
             continue
-        distance = math.sqrt(d2)
-        half = (math.asin(widest / max(distance, widest)) + margin) * steps_per_rad
-        centre = math.atan2(points[j, 1], points[j, 0]) * steps_per_rad
-        lo = math.floor(centre - half)
-        count = min(math.ceil(centre + half) - lo + 1, n)
-        i = lo % n - 1
+        i, count = _window(points, j, d2, widest, margin, steps_per_rad, n)
         for _ in range(count):
             i = i + 1 if i + 1 < n else 0  # (lo + c) mod n, without a division per pair
             a = _blas_dot(directions, i, points, j, single)

@@ -1389,11 +1389,3 @@ def _command_long(
 ) -> None:
     mav.command_long_send(system, component, command, confirmation, *params)
 
-
-__all__ = [
-    "AutopilotKind",
-    "MavlinkConfig",
-    "MavlinkDriver",
-    "MavlinkStats",
-    "RangeMessages",
-]

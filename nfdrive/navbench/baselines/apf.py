@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nfdrive.control import PlanarOutput, PlanarParams
-from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec
+from nfdrive.control import PlanarOutput
+from nfdrive.interfaces import Goal2D, PlanarObservation
 from nfdrive.navbench.baselines.common import BaselineController
 
 
@@ -44,26 +44,17 @@ class ApfParams:
     rho_min_m: float = 0.02
 
 
-class PotentialFieldController(BaselineController):
+class PotentialFieldController(BaselineController[ApfParams]):
     """Khatib's artificial potential field (1986), mode ``apf``."""
 
     name = "apf"
-
-    def __init__(
-        self,
-        params: PlanarParams,
-        robot: RobotSpec,
-        speed_mps: float,
-        apf: ApfParams | None = None,
-    ) -> None:
-        super().__init__(params, robot, speed_mps)
-        self.apf = apf if apf is not None else ApfParams()
+    Tuning = ApfParams
 
     def step(
         self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick: steer along the negative gradient of the potential."""
-        q = self.apf
+        q = self.tuning
         pose, scan = observation.pose, observation.scan
         gx, gy = goal.x_m - pose.x_m, goal.y_m - pose.y_m
         scale = q.k_p * min(1.0, q.d_sat_m / distance)

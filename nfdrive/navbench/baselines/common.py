@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -18,6 +19,8 @@ from nfdrive.interfaces import (
     VelocityCommand,
 )
 
+TuningT = TypeVar("TuningT")
+
 
 def scan_points(observation: PlanarObservation, max_range_m: float = math.inf) -> FloatArray:
     """The scan's hits as ``(k, 2)`` points relative to the robot, in the robot frame
@@ -29,7 +32,7 @@ def scan_points(observation: PlanarObservation, max_range_m: float = math.inf) -
     return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
 
 
-class BaselineController:
+class BaselineController(Generic[TuningT]):
     """Base of the benchmark's classical planners: the loop's controller interface.
 
     The service needs ``params`` (a :class:`PlanarParams`, for its parameter queries),
@@ -42,8 +45,17 @@ class BaselineController:
 
     #: Name of the planner in benchmark tables.
     name = "baseline"
+    #: The planner's tuning: a dataclass whose defaults are the published values.
+    Tuning: type[TuningT]
 
-    def __init__(self, params: PlanarParams, robot: RobotSpec, speed_mps: float) -> None:
+    def __init__(
+        self,
+        params: PlanarParams,
+        robot: RobotSpec,
+        speed_mps: float,
+        tuning: TuningT | None = None,
+    ) -> None:
+        self.tuning: TuningT = tuning if tuning is not None else self.Tuning()
         self.params = params
         self.robot = robot
         self.speed_mps = min(speed_mps, robot.max_linear_mps)

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nfdrive.control import PlanarMode, PlanarOutput, PlanarParams
-from nfdrive.interfaces import FloatArray, Goal2D, PlanarObservation, RobotSpec, VelocityCommand
+from nfdrive.control import PlanarMode, PlanarOutput
+from nfdrive.interfaces import FloatArray, Goal2D, PlanarObservation, VelocityCommand
 from nfdrive.navbench.baselines.common import BaselineController, scan_points
 
 
@@ -99,26 +99,17 @@ def arc_free_distance(
     return out
 
 
-class DwaController(BaselineController):
+class DwaController(BaselineController[DwaParams]):
     """The Dynamic Window Approach (Fox, Burgard, Thrun 1997), mode ``dwa``."""
 
     name = "dwa"
-
-    def __init__(
-        self,
-        params: PlanarParams,
-        robot: RobotSpec,
-        speed_mps: float,
-        dwa: DwaParams | None = None,
-    ) -> None:
-        super().__init__(params, robot, speed_mps)
-        self.dwa = dwa if dwa is not None else DwaParams()
+    Tuning = DwaParams
 
     def step(
         self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick: the best admissible velocity of the dynamic window."""
-        d, r = self.dwa, self.robot
+        d, r = self.tuning, self.robot
         pose = observation.pose
         last = self._limiter.last
         dv = r.max_linear_accel_mps2 * d.interval_s

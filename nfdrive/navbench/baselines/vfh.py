@@ -61,21 +61,21 @@ class VfhParams:
     heading_gain_per_s: float = 2.0
 
 
-class VfhPlusController(BaselineController):
+class VfhPlusController(BaselineController[VfhParams]):
     """VFH+ (Ulrich, Borenstein 1998), mode ``vfh``."""
 
     name = "vfh"
+    Tuning = VfhParams
 
     def __init__(
         self,
         params: PlanarParams,
         robot: RobotSpec,
         speed_mps: float,
-        vfh: VfhParams | None = None,
+        tuning: VfhParams | None = None,
     ) -> None:
-        super().__init__(params, robot, speed_mps)
-        self.vfh = vfh if vfh is not None else VfhParams()
-        self.sectors = round(360.0 / self.vfh.sector_deg)
+        super().__init__(params, robot, speed_mps, tuning)
+        self.sectors = round(360.0 / self.tuning.sector_deg)
         self._binary = np.zeros(self.sectors, dtype=np.bool_)
         self._previous: int | None = None
 
@@ -89,7 +89,7 @@ class VfhPlusController(BaselineController):
         self, observation: PlanarObservation, goal: Goal2D, distance: float, period_s: float
     ) -> PlanarOutput:
         """One tick of the four stages."""
-        q, n = self.vfh, self.sectors
+        q, n = self.tuning, self.sectors
         pose = observation.pose
         gx, gy = goal.x_m - pose.x_m, goal.y_m - pose.y_m
         alpha = 2.0 * math.pi / n
