@@ -60,27 +60,6 @@ _POSITIVE = "a positive finite number"
 
 # -- our TOML format: the file's schema ----------------------------------------------------------
 @dataclass(frozen=True, slots=True)
-class ArenaStart:
-    """``[start]``: the initial pose."""
-
-    x_m: float
-    y_m: float
-    yaw_rad: float
-
-
-@dataclass(frozen=True, slots=True)
-class ArenaGoal:
-    """``[goal]``: the target and how close counts as reached."""
-
-    x_m: float
-    y_m: float
-    tolerance_m: float
-
-    def __post_init__(self) -> None:
-        require(self.tolerance_m > 0.0, "tolerance_m", _POSITIVE, self.tolerance_m)
-
-
-@dataclass(frozen=True, slots=True)
 class ArenaCircle:
     """``[[circle]]``: a disc."""
 
@@ -137,8 +116,11 @@ class ArenaFile:
     """One arena in our TOML format."""
 
     name: str
-    start: ArenaStart
-    goal: ArenaGoal
+    #: ``[start]``: the initial pose (``x_m``, ``y_m``, ``yaw_rad``).
+    start: Pose2D
+    #: ``[goal]``: the target and how close counts as reached (``x_m``, ``y_m``,
+    #: ``tolerance_m``).
+    goal: Goal2D
     #: A run that has not arrived by then failed.
     timeout_s: float | None = None
     #: Reference time for scoring.
@@ -245,10 +227,14 @@ def load_arena(path: Path, index: int | None = None) -> Arena:
         if index is not None:
             raise ConfigError(f"{path}: a TOML arena file holds one arena; got index {index}")
         spec = parse_dataclass(ArenaFile, read_toml(path), where)
-        start = Pose2D(spec.start.x_m, spec.start.y_m, spec.start.yaw_rad)
-        goal = Goal2D(spec.goal.x_m, spec.goal.y_m, spec.goal.tolerance_m)
         arena = Arena(
-            spec.name, spec.world(), start, goal, path, spec.timeout_s, spec.optimal_time_s
+            spec.name,
+            spec.world(),
+            spec.start,
+            spec.goal,
+            path,
+            spec.timeout_s,
+            spec.optimal_time_s,
         )
         _check_free(arena, where)
         return arena

@@ -181,7 +181,7 @@ BAD_TOML = [
     ),
     pytest.param(
         _set(GOOD, "tolerance_m = 0.5", "tolerance_m = -0.5"),
-        "goal.tolerance_m: expected a positive finite number",
+        "goal.tolerance_m: expected a positive number, got -0.5",
         id="negative-tolerance",
     ),
     pytest.param(
