@@ -1388,4 +1388,3 @@ def _command_long(
     mav: Any,
 ) -> None:
     mav.command_long_send(system, component, command, confirmation, *params)
-
