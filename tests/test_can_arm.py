@@ -420,7 +420,7 @@ def test_can_arm_config_errors_name_the_key(tmp_path: Path) -> None:
     text = CAN_ARM_CONFIG.read_text()
     bad = tmp_path / "bad_can_arm.toml"
     bad.write_text(text.replace("direction = -1", "direction = 2"))
-    with pytest.raises(ConfigError, match=r"driver\.can_arm\.joints\.\[3\]\.direction: expected"):
+    with pytest.raises(ConfigError, match=r"driver\.can_arm\.joints\[3\]\.direction: expected"):
         load_any_config(bad)
     bad.write_text(text.replace("node_id = 7", "node_id = 6"))
     with pytest.raises(ConfigError, match=r"driver\.can_arm\.joints: expected distinct node ids"):
