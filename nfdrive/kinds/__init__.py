@@ -10,19 +10,20 @@ The kinds are imported when first asked for (they import the runtime, which asks
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 from nfdrive.drivers.base import Driver
 from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.drivers.registry import load_driver, load_range_source
-from nfdrive.errors import ConfigError
+from nfdrive.errors import ConfigError, DriverError
 from nfdrive.runtime.config import Config
 from nfdrive.runtime.kind import AnyKind
 
 #: A robot kind's class.
 Kind = type[AnyKind]
 
-__all__ = ["Kind", "create_driver", "kind_for_config", "kind_for_driver", "kinds"]
+__all__ = ["Kind", "create_driver", "kind_for_config", "kind_for_driver", "kinds", "restart_driver"]
 
 
 def kinds() -> tuple[Kind, ...]:
@@ -73,3 +74,18 @@ def create_driver(config: Config) -> Driver[Any, Any]:
     robot = config.driven_robot
     assert robot is not None, "a range source joins a mobile base only"
     return RangeComposedDriver(make(), load_range_source(name)(options, robot), make)
+
+
+def restart_driver(driver: Driver[Any, Any], config: Config) -> Driver[Any, Any]:
+    """A faulted driver brought back and active: its own ``reset()`` (the device's start-up
+    again) where it has one, else a fresh instance of the same class, configured and activated
+    (the old one closed first). DriverError when that fails."""
+    if driver.can_reset:
+        driver.reset()
+    else:
+        with contextlib.suppress(DriverError):
+            driver.close()
+        driver = type(driver).create(config.driver_options, config.driver_context())
+        driver.configure()
+    driver.activate()
+    return driver

@@ -68,6 +68,10 @@ _HOLDING = (ArmLogMode.COLLAPSED, ArmLogMode.NO_SOLUTION, ArmLogMode.BLOCKED)
 _REFUSED = (ArmLogMode.UNREACHABLE, ArmLogMode.GOAL_IN_OBSTACLE)
 
 
+#: The tolerance of a new goal that names none before any goal was set, m.
+DEFAULT_TOLERANCE_M = 0.01
+
+
 class ArmGoals:
     """``cmd/goal`` for an arm: ``{"x_m": X, "y_m": Y, "z_m": Z, "tolerance_m": T}`` in the base
     frame (tolerance optional: the current goal's), within the arm's reach."""
@@ -101,7 +105,7 @@ class ArmGoals:
                 f"shoulder, the {self.model.name} reaches {self.reach_m:.3f} m"
             )
         if tolerance is None:
-            tolerance = current.tolerance_m if isinstance(current, ArmGoal) else 0.01
+            tolerance = current.tolerance_m if isinstance(current, ArmGoal) else DEFAULT_TOLERANCE_M
         goal = ArmGoal(x, y, z, float(tolerance))
         return goal, {"x_m": x, "y_m": y, "z_m": z, "tolerance_m": goal.tolerance_m}
 
@@ -164,12 +168,19 @@ class ArmKind(
         """``[goal]``, or the scene's."""
         return self.config.goal or self.driver.suggested_goal()
 
-    def goals(self, goal: ArmGoal) -> ArmGoals:
+    def goals(self, goal: ArmGoal | None) -> ArmGoals:
         """Goals within the arm's reach."""
         config = self.config
         return ArmGoals(
             self.model, config.controller.cruise_speed_mps, config.service.period_ns / 1e9
         )
+
+    def holding_place(self, observation: ArmObservation) -> ArmGoal:
+        """Where the flange is, within :data:`DEFAULT_TOLERANCE_M`."""
+        x, y, z = (
+            float(v) for v in forward_kinematics(self.model, observation.positions_rad).position_m
+        )
+        return ArmGoal(x, y, z, DEFAULT_TOLERANCE_M)
 
     def tunables(self) -> dict[str, Tunable]:
         """:data:`TUNABLE`."""
@@ -311,16 +322,15 @@ class ArmKind(
             )
         )
 
-    def status(self, last: ArmTickRecord, goal: ArmGoal | None) -> Message:
+    def tick_status(self, last: ArmTickRecord, goal: ArmGoal) -> Message:
         """Flange, goal, distance, peak, joints."""
         out = status_message(last)
-        if goal is not None:
-            out["goal"] = {
-                "x_m": goal.x_m,
-                "y_m": goal.y_m,
-                "z_m": goal.z_m,
-                "tolerance_m": goal.tolerance_m,
-            }
+        out["goal"] = {
+            "x_m": goal.x_m,
+            "y_m": goal.y_m,
+            "z_m": goal.z_m,
+            "tolerance_m": goal.tolerance_m,
+        }
         return out
 
     def describe(self, last: ArmTickRecord) -> tuple[str, str]:

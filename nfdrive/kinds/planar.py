@@ -253,21 +253,24 @@ class PlanarKind(
         """``[goal]``, or the arena's."""
         return self.config.goal or self.driver.suggested_goal()
 
-    def goals(self, goal: Goal2D) -> PlanarGoals:
+    def goals(self, goal: Goal2D | None) -> PlanarGoals:
         """Goals inside ``[workspace]``, or the known world's extent (see :meth:`workspace`)."""
         workspace = self.config.workspace or self.default_workspace(goal)
         return PlanarGoals(
             workspace, self.config.robot.max_linear_mps, self.config.service.period_ns / 1e9
         )
 
-    def default_workspace(self, goal: Goal2D) -> Workspace | None:
+    def default_workspace(self, goal: Goal2D | None) -> Workspace | None:
         """Without ``[workspace]``: the known world's extent (and start and goal) plus a margin
         of a tenth of its size; with no known world, goals are not bounded."""
         world = self.driver.world_geometry()
         if world is None:
             return None
-        xs = [world.start.x_m, goal.x_m]
-        ys = [world.start.y_m, goal.y_m]
+        xs = [world.start.x_m]
+        ys = [world.start.y_m]
+        if goal is not None:
+            xs.append(goal.x_m)
+            ys.append(goal.y_m)
         if world.circles.size:
             xs += [
                 float(np.min(world.circles[:, 0] - world.circles[:, 2])),
@@ -283,6 +286,11 @@ class PlanarKind(
                 ys += [float(np.min(points[:, 1])), float(np.max(points[:, 1]))]
         margin = 0.1 * max(max(xs) - min(xs), max(ys) - min(ys), 1.0)
         return Workspace(min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin)
+
+    def holding_place(self, observation: PlanarObservation) -> Goal2D:
+        """Where the base stands, within :data:`DEFAULT_TOLERANCE_M`."""
+        pose = observation.pose
+        return Goal2D(pose.x_m, pose.y_m, DEFAULT_TOLERANCE_M)
 
     def tunables(self) -> dict[str, Tunable]:
         """:data:`TUNABLE`, the cruise speed capped at the robot's."""
@@ -434,7 +442,7 @@ class PlanarKind(
         """The controller's field directions (an injected planner has its own), a copy."""
         return np.array(self.planner.directions_rad, dtype=np.float64)
 
-    def status(self, last: TickRecord, goal: Goal2D | None) -> Message:
+    def tick_status(self, last: TickRecord, goal: Goal2D) -> Message:
         """Pose, goal, distance, peak, command (the record's goal: the one it aimed at)."""
         return status_message(last)
 

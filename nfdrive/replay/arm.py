@@ -54,7 +54,13 @@ from nfdrive.runtime.schema import Where, parse_dataclass
 __all__ = ["ArmSettings", "ArmTrace", "arm_settings", "replay_arm", "replay_arm_log"]
 
 #: Modes the arm service imposes whatever the controller says (taken from the log).
-HELD = (ArmLogMode.COLLIDED, ArmLogMode.FAULT, ArmLogMode.ESTOP, ArmLogMode.STOPPED)
+HELD = (
+    ArmLogMode.COLLIDED,
+    ArmLogMode.FAULT,
+    ArmLogMode.ESTOP,
+    ArmLogMode.STOPPED,
+    ArmLogMode.IDLE,
+)
 SECTIONS = ("controller", "service")
 
 

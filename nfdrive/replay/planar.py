@@ -209,7 +209,7 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
         observation = observation_at(data, i)
         period_s = int(data.period_ns[i]) / 1e9
         out = controller.update(observation, goal_at(data, i), now, period_s)
-        paused = logged is Mode.STOPPED
+        paused = logged in (Mode.STOPPED, Mode.IDLE)  # idle: stopped until the first goal
         verdict = safety.filter(zero if paused else out.command, observation, now, period_s)
         if verdict.fault is not None:
             faults[i] = verdict.fault
@@ -218,7 +218,7 @@ def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
         elif verdict.fault is not None:
             command, mode = safety.stop(), Mode.FAULT
         elif paused:
-            command, mode = verdict.command, Mode.STOPPED
+            command, mode = verdict.command, logged
         else:
             command, mode = verdict.command, CONTROLLER_MODE[out.mode]
         modes.append(mode)

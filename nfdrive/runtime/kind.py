@@ -76,6 +76,11 @@ class TickView(Protocol):
         """The field's peak."""
         ...
 
+    @property
+    def goal(self) -> Any:
+        """The goal the tick aimed at."""
+        ...
+
 
 R = TypeVar("R", bound=TickView)  # the tick record
 D = TypeVar("D", bound=Driver[Any, Any])  # the driver
@@ -87,6 +92,8 @@ class ServiceMode(StrEnum):
     holds these values too."""
 
     STOPPED = "stopped"
+    #: No goal yet (a config without ``[goal]``): holding, waiting for ``cmd/goal``.
+    IDLE = "idle"
     ESTOP = "estop"
     FAULT = "fault"
     COLLIDED = "collided"
@@ -187,6 +194,7 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
         self.controller: Controller = (
             controller if controller is not None else self.make_controller()
         )
+        self._holding_place: G | None = None
 
     @classmethod
     @abc.abstractmethod
@@ -203,8 +211,24 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
         """The config's goal, or the one the driver brings (a simulated scene's)."""
 
     @abc.abstractmethod
-    def goals(self, goal: G) -> GoalParser:
-        """The parser of ``cmd/goal`` (once the driver is configured: its world is known)."""
+    def goals(self, goal: G | None) -> GoalParser:
+        """The parser of ``cmd/goal`` (once the driver is configured: its world is known;
+        ``goal``: the first one, None when the service starts idle)."""
+
+    def aim(self, goal: G | None, observation: O) -> G:
+        """The goal the controller and the tick record get: ``goal``, or while the service is
+        idle (no goal yet) the place where the robot stood when it began to wait. The robot
+        holds there (the gate sends the stop command); the record needs a goal, and the
+        controller's field runs as it does while stopped, so a replay reads the same ticks."""
+        if goal is not None:
+            return goal
+        if self._holding_place is None:
+            self._holding_place = self.holding_place(observation)
+        return self._holding_place
+
+    @abc.abstractmethod
+    def holding_place(self, observation: O) -> G:
+        """A goal where the robot is now (its base, an arm's flange), for :meth:`aim`."""
 
     @abc.abstractmethod
     def tunables(self) -> dict[str, Tunable]:
@@ -274,9 +298,17 @@ class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):
     ) -> LogLayout[Any, Any]:
         """The log's layout, on the run's header (at the first tick)."""
 
-    @abc.abstractmethod
     def status(self, last: R, goal: G | None) -> Message:
-        """What ``status`` answers about the newest tick (``goal``: the one aimed at now)."""
+        """What ``status`` answers about the newest tick (``goal``: the one aimed at now; None
+        while idle: then no goal and no distance, whatever the record holds)."""
+        out = self.tick_status(last, goal if goal is not None else last.goal)
+        if goal is None:
+            out.update(goal=None, distance_to_goal_m=None)
+        return out
+
+    @abc.abstractmethod
+    def tick_status(self, last: R, goal: G) -> Message:
+        """The kind's part of :meth:`status`, with the goal aimed at."""
 
     @abc.abstractmethod
     def describe(self, last: R) -> tuple[str, str]:

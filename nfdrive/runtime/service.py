@@ -20,12 +20,14 @@ the fault (and the e-stop latch), starting a faulted driver again, and leaves th
 it is answered once that has been tried. ``cmd/resume`` (or a new goal) moves it; a resume while
 latched or faulted is refused with the reason. A fault whose cause persists (data still stale)
 comes back on the next tick. The e-stop is latched by the desk on the caller's thread and
-applied at the start of the next tick, before any queued command.
+applied at the start of the next tick, before any queued command. Without a goal (no ``[goal]``
+and none from the driver: hardware) it starts idle: ACTIVE, mode ``idle``, the kind's stop
+command each tick until ``cmd/goal`` (``cmd/resume`` refused); on the virtual clock only with a
+duration (else ConfigError naming ``goal``). A simulated arena's own goal is used as before.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
@@ -36,7 +38,7 @@ from nfdrive.drivers import Driver, DriverState
 from nfdrive.errors import ConfigError, DriverError
 from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.zenoh_link import error_message
-from nfdrive.kinds import create_driver, kind_for_config
+from nfdrive.kinds import create_driver, kind_for_config, restart_driver
 from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.commands import Command, CommandDesk, CommandKind
 from nfdrive.runtime.config import Config
@@ -151,10 +153,10 @@ class Service:
             self.driver.configure()
             self.state = Lifecycle.INACTIVE
             self.goal = self.kind.initial_goal()
-            if self.goal is None:
+            if self.goal is None and self.virtual and duration_s is None:
                 raise ConfigError(
-                    f"{self.config.source}: goal: missing key (driver {self.config.driver!r} "
-                    "brings no goal of its own)"
+                    f"{self.config.source}: goal: missing key: on the virtual clock a run without "
+                    "a goal would wait for one forever (give [goal], or a duration to hold)"
                 )
             self.desk.take_goals(self.kind.goals(self.goal), self.goal)
             if self.use_zenoh:
@@ -168,7 +170,8 @@ class Service:
             self._loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
             start_ns = self._loop.deadlines.next_ns - cfg.period_ns
             next_status = [start_ns]
-            self._event(start_ns, "start", f"driver {self.config.driver}, goal {self.goal}")
+            aim = "no goal: idle" if self.goal is None else f"goal {self.goal}"
+            self._event(start_ns, "start", f"driver {self.config.driver}, {aim}")
             if self._stop_early:
                 self._loop.request_stop()
             end = self._loop.run(
@@ -220,6 +223,8 @@ class Service:
                 refusal = "e-stop is latched: send cmd/reset first"
             elif self.state is Lifecycle.FAULT:
                 refusal = f"faulted ({self._tally.fault}): send cmd/reset first"
+            elif self.goal is None:
+                refusal = "idle: no goal to resume: send cmd/goal"
             else:
                 self._move_on()
                 self._event(now_ns, "resume", "moving again")
@@ -272,24 +277,14 @@ class Service:
         return None
 
     def _restart_driver(self, now_ns: int) -> str | None:
-        """Bring a faulted driver back while the robot stays stopped: its own ``reset()`` (the
-        device's start-up again) where it has one, else a fresh instance of the same class,
-        configured and activated again. Returns why it failed, if it did.
+        """Bring a faulted driver back while the robot stays stopped (:func:`restart_driver`).
+        Returns why it failed, if it did.
 
         The loop waits for it: nothing is commanded meanwhile, and the overrun is counted.
         """
         name = self.config.driver
         try:
-            if self.driver.can_reset:
-                self.driver.reset()
-            else:
-                with contextlib.suppress(DriverError):
-                    self.driver.close()
-                self.driver = self.kind.driver = type(self.driver).create(
-                    self.config.driver_options, self.config.driver_context()
-                )
-                self.driver.configure()
-            self.driver.activate()
+            self.driver = self.kind.driver = restart_driver(self.driver, self.config)
         except DriverError as exc:
             failure = f"driver {name}: restart failed: {exc}"
             self._tally.fault = failure
@@ -320,9 +315,10 @@ class Service:
             # Someone else commands the device: stop now; only cmd/reset + cmd/resume move it.
             self._fault(now_ns, f"driver {name}: {lost}")
         self.telemetry.driver_notes(now_ns, self.driver)
-        out = kind.update(observation, goal, now_ns, period_s)
+        idle, aim = goal is None, kind.aim(goal, observation)  # idle: no goal yet, held
+        out = kind.update(observation, aim, now_ns, period_s)
         # One pass through the gate per tick: a stop ramps down within the limits.
-        command, fault = kind.gate(out, observation, now_ns, period_s, self.paused)
+        command, fault = kind.gate(out, observation, now_ns, period_s, self.paused or idle)
         if fault is not None:
             self._fault(now_ns, fault)
         mode: str
@@ -336,18 +332,19 @@ class Service:
         elif self.paused:
             mode = ServiceMode.STOPPED
         else:
-            mode = kind.mode(out)
+            mode = ServiceMode.IDLE if idle else kind.mode(out)
         self._write(command)
-        self._tally.account(now_ns, kind.judge(tick, observation, out, mode, command), mode)
+        judged = kind.judge(tick, observation, out, mode, command)
+        if mode is ServiceMode.IDLE:
+            judged = dataclasses.replace(judged, mode_event=self.telemetry.waiting_for_goal)
+        self._tally.account(now_ns, judged, mode)
         health = self.telemetry.health(self, period_ns, work_start)
         stamp = self.telemetry.stamp(now_ns)
-        self._record(
-            kind.record(tick, now_ns, stamp, observation, goal, out, mode, command, health)
-        )
+        self._record(kind.record(tick, now_ns, stamp, observation, aim, out, mode, command, health))
 
     def _record(self, record: Any) -> None:
         self.last = record
-        self.telemetry.tick(record, self.kind, self._observation, self.goal)
+        self.telemetry.tick(record, self.kind, self._observation, record.goal)
 
     def _write(self, command: Any) -> None:
         if command is None:

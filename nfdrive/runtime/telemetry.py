@@ -33,6 +33,7 @@ from nfdrive.io.layouts import LogLayout
 from nfdrive.io.live import LiveView
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, Message
+from nfdrive.io.zenoh_access import robot_prefix
 from nfdrive.io.zenoh_link import QueryHandler, ZenohLink
 from nfdrive.runtime.clock import Clock
 from nfdrive.runtime.config import Config
@@ -126,6 +127,11 @@ class Telemetry:
         self._next_diagnostics_ns = 0
         self._next_counters_ns = 0
         self._counters: dict[str, int | float | str] = {}
+
+    @property
+    def waiting_for_goal(self) -> str:
+        """What the service says while idle: where it waits for a goal."""
+        return f"waiting for a goal on {robot_prefix(self.config.service.robot_id)}/cmd/goal"
 
     @property
     def dropped(self) -> int:

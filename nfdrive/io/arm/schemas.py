@@ -57,6 +57,8 @@ class ArmLogMode(StrEnum):
     UNREACHABLE = "unreachable"
     GOAL_IN_OBSTACLE = "goal_in_obstacle"
     STOPPED = "stopped"
+    #: No goal yet: holding, waiting for ``cmd/goal`` (a config without ``[goal]``).
+    IDLE = "idle"
     ESTOP = "estop"
     FAULT = "fault"
     COLLIDED = "collided"

@@ -28,6 +28,8 @@ class Mode(StrEnum):
     COLLAPSED = "collapsed"
     #: Stopped on request (``cmd/stop``, or a reset that waits for ``cmd/resume``).
     STOPPED = "stopped"
+    #: No goal yet: holding, waiting for ``cmd/goal`` (a config without ``[goal]``).
+    IDLE = "idle"
     #: The emergency stop is latched until ``cmd/reset``.
     ESTOP = "estop"
     FAULT = "fault"
