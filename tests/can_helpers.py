@@ -122,9 +122,14 @@ def no_leaked_buses() -> Iterator[None]:
         pytest.fail(f"test left CAN buses open on {sorted(map(str, leaked))}")
 
 
+#: The target of the paper's arena: the shipped hardware configs start idle without it.
+PAPER_GOAL = load_arena(PAPER_ARENA).goal
+
+
 def base_config(**changes: Any) -> PlanarConfig:
-    """``configs/can_base.toml`` with driver options replaced."""
-    config = load_config(CAN_BASE_CONFIG)
+    """``configs/can_base.toml`` with driver options replaced, and the paper's goal (the
+    shipped file has none: it starts idle)."""
+    config = dataclasses.replace(load_config(CAN_BASE_CONFIG), goal=PAPER_GOAL)
     if changes:
         options = dataclasses.replace(config.driver_options, **changes)
         config = dataclasses.replace(config, driver_options=options)

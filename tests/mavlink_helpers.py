@@ -31,11 +31,14 @@ from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import load_config, with_driver_options
 from nfdrive.runtime.service import RunResult, Service, create_driver
+from nfdrive.sim.arena import load_arena
 
 REPO = Path(__file__).resolve().parents[1]
 ROVER_CONFIG = REPO / "configs" / "mavlink_rover.toml"
 PROXIMITY_CONFIG = REPO / "configs" / "mavlink_proximity.toml"
 PAPER_ARENA = REPO / "configs" / "arenas" / "paper_fig2.toml"
+#: The target of the paper's arena: the shipped rover configs start idle without it.
+PAPER_GOAL = load_arena(PAPER_ARENA).goal
 
 
 def free_udp_port() -> int:
@@ -154,7 +157,8 @@ def rover_config(
     observation_age_s: float = 0.5,
     **driver_options: Any,
 ) -> PlanarConfig:
-    """A shipped MAVLink config on ``port``; ``fast`` triples the speed (15 units/s).
+    """A shipped MAVLink config on ``port`` with the paper arena's goal; ``fast`` triples the
+    speed (15 units/s).
 
     The loop's stale-data limit is 0.5 s here (shipped: 0.25 s): on a loaded 2-core machine
     the emulator's process is now and then held up for longer than 0.25 s, and a stale-pose
@@ -165,6 +169,7 @@ def rover_config(
     config = dataclasses.replace(
         config,
         service=dataclasses.replace(config.service, max_observation_age_s=observation_age_s),
+        goal=PAPER_GOAL,  # the shipped files have none: they start idle
     )
     return faster(config) if fast else config
 

@@ -55,10 +55,16 @@ from .can_helpers import (  # noqa: F401 - fixtures
 pytestmark = pytest.mark.timeout(60 * TIME_SCALE)
 
 
+#: The fig. 8 target: the shipped ``configs/can_arm.toml`` has none (it starts idle).
+FIG8_GOAL_M = (0.6, 0.15, 0.4)
+
+
 def arm_config(cruise_speed_mps: float = 0.4, **changes: object) -> ArmConfig:
-    """``configs/can_arm.toml``, faster, with driver options replaced."""
+    """``configs/can_arm.toml``, faster, with driver options replaced; the fig. 8 target
+    unless ``goal_m`` says otherwise."""
     config = load_any_config(CAN_ARM_CONFIG)
     assert isinstance(config, ArmConfig)
+    changes = {"goal_m": FIG8_GOAL_M, "goal_tolerance_m": 0.01, **changes}
     options = dataclasses.replace(config.driver_options, **changes)
     controller = dataclasses.replace(config.controller, cruise_speed_mps=cruise_speed_mps)
     return dataclasses.replace(config, driver_options=options, controller=controller)
@@ -665,3 +671,66 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
     assert goal is not None
     flange = forward_kinematics(r.driver.model, truth.positions_rad).position_m
     assert float(np.linalg.norm(flange - goal.position_m)) < 2 * goal.tolerance_m
+
+
+def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goal() -> None:
+    """``configs/can_arm.toml`` without a goal: the daemon starts idle and holds every joint
+    where the encoders stood (the arm's stop command), ``cmd/resume`` is refused, and a
+    ``cmd/goal`` with ``z_m`` takes the flange there."""
+    from nfdrive.client import CommandRefusedError, Robot
+
+    from .daemon_helpers import free_port, wait_for, wait_ready
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = arm_config(goal_m=())
+    # As in the recovery test: a reading late on a loaded machine is not this test's subject.
+    service_cfg = dataclasses.replace(config.service, max_observation_age_s=0.5)
+    config = dataclasses.replace(
+        config,
+        service=service_cfg,
+        zenoh=dataclasses.replace(config.zenoh, enabled=True, listen=(endpoint,)),
+    )
+    idle_ticks = 50
+    goal_m = FIG8_GOAL_M
+    with arm_rig(config) as r:
+        start = r.arm.positions_rad()
+        service = Service(r.config, MonotonicClock(), driver=r.driver, zenoh=True)
+        results: list[RunResult] = []
+        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
+        runner.start()
+        robot = Robot(r.config.service.robot_id, connect=[endpoint])
+        try:
+            status = wait_ready(robot)
+            assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
+            wait_until("idle ticks", lambda: len(r.driver.sent) >= idle_ticks, 30.0)
+            status = robot.status()
+            assert (status["mode"], status["goal"]) == ("idle", None), status
+            # Every write while idle held the same targets: where the joints stood at the start.
+            sent = list(r.driver.sent)
+            assert all(targets == sent[0] for targets in sent), sent
+            # The flange stayed put: one controller step (cruise speed x period) is the least a
+            # commanded move would have shifted it.
+            period_s = r.config.service.period_ns / 1e9
+            step_m = r.config.controller.cruise_speed_mps * period_s
+            model = r.driver.model
+            moved = forward_kinematics(model, r.arm.positions_rad()).position_m - (
+                forward_kinematics(model, start).position_m
+            )
+            assert float(np.linalg.norm(moved)) < step_m
+            with pytest.raises(CommandRefusedError, match="idle: no goal to resume"):
+                robot.resume()
+            reply = robot.set_goal(goal_m[0], goal_m[1], 0.01, z_m=goal_m[2])
+            assert reply["ok"] is True, reply
+            # About 5 s at 0.4 m/s: a no-hang bound for a loaded machine.
+            wait_for(lambda: robot.status()["mode"] in ("reached", "fault"), 60.0, "the target")
+            assert robot.status()["mode"] == "reached", robot.status()
+        finally:
+            robot.close()
+            service.request_stop()
+            runner.join(timeout=30.0)
+        assert not runner.is_alive()
+        truth = r.arm.truth()
+    assert results[0].reached, results[0]
+    assert not truth.collided
+    flange = forward_kinematics(r.driver.model, truth.positions_rad).position_m
+    assert float(np.linalg.norm(flange - np.asarray(goal_m))) < 2 * 0.01

@@ -8,14 +8,16 @@ paper's, unchanged. It runs on python-can's ``virtual`` bus always, and on ``vca
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import threading
 
 import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
-from nfdrive.runtime.service import Outcome, Service
+from nfdrive.runtime.service import Outcome, RunResult, Service
 from nfdrive.sim.emulators.can_devices import BaseTruth
 
 from .can_helpers import (  # noqa: F401 - fixtures
@@ -97,3 +99,77 @@ def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str
     assert counters.tpdo_right >= 0.95 * result.ticks
     assert counters.gate.unknown_id == 0
     assert counters.gate.wrong_length == 0
+
+
+def test_a_base_without_a_goal_starts_idle_holds_still_then_drives_to_nfdrive_goal(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A hardware config without ``[goal]`` (the CAN base's driver brings none) starts the
+    daemon idle: active, mode ``idle``, zero velocity on the drives, ``cmd/resume`` refused;
+    the robot stands still until ``nfdrive goal X Y`` sends it off, and it reaches that goal."""
+    from nfdrive.cli import main
+    from nfdrive.client import Robot
+    from nfdrive.operate import EXIT_OK, EXIT_REFUSED
+
+    from .daemon_helpers import free_port, wait_for, wait_ready
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = fast(base_config())
+    config = dataclasses.replace(
+        config,
+        goal=None,
+        zenoh=dataclasses.replace(config.zenoh, enabled=True, listen=(endpoint,)),
+    )
+    idle_ticks = 50
+    with rig(config) as r:
+        start = r.base.truth().pose
+        events: list[EventRecord] = []
+        service = Service(
+            r.config, MonotonicClock(), driver=r.driver, zenoh=True, on_event=events.append
+        )
+        results: list[RunResult] = []
+        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
+        runner.start()
+        robot = Robot(r.config.service.robot_id, connect=[endpoint])
+        robot_id = r.config.service.robot_id
+        at = ["--robot", robot_id, "--connect", endpoint, "--timeout", "20"]
+        try:
+            status = wait_ready(robot)
+            assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
+            wait_for(
+                lambda: service.last is not None and service.last.tick >= idle_ticks,
+                30.0,
+                f"{idle_ticks} idle ticks",
+            )
+            status = robot.status()
+            assert (status["mode"], status["goal"]) == ("idle", None), status
+            assert status["command"] == {"linear_mps": 0.0, "angular_radps": 0.0}, status
+            # Standing where it started: had any tick commanded motion, the base would have
+            # moved at least half a tick's acceleration over one tick, a * dt^2 / 2.
+            period_s = r.config.service.period_ns / 1e9
+            least_m = 0.5 * r.config.robot.max_linear_accel_mps2 * period_s**2
+            held = r.base.truth().pose
+            assert math.hypot(held.x_m - start.x_m, held.y_m - start.y_m) < least_m
+            assert r.base.wheel_speeds_counts() == (0.0, 0.0)
+            assert main(["resume", *at]) == EXIT_REFUSED
+            assert "idle: no goal to resume: send cmd/goal" in capsys.readouterr().err
+            # Off to a goal 40 m ahead, given from the shell.
+            assert main(["goal", "40", "0", "--tolerance", "2", *at]) == EXIT_OK
+            assert "goal (40, 0) m within 2 m: accepted" in capsys.readouterr().out
+            # About 3 s at 15 m/s: a no-hang bound for a loaded machine.
+            wait_for(lambda: robot.status()["mode"] in ("reached", "fault"), 30.0, "the goal")
+            assert robot.status()["mode"] == "reached", robot.status()
+        finally:
+            robot.close()
+            service.request_stop()
+            runner.join(timeout=30.0)
+        assert not runner.is_alive()
+        truth = r.base.truth()
+    kinds = [event.kind for event in events]
+    idle = [event for event in events if event.kind == "idle"]
+    assert len(idle) == 1, kinds
+    assert idle[0].detail == f"waiting for a goal on nfdrive/{robot_id}/cmd/goal"
+    assert kinds.index("idle") < kinds.index("goal") < kinds.index("outcome_reached"), kinds
+    assert not truth.collided
+    assert math.hypot(truth.pose.x_m - 40.0, truth.pose.y_m) < 2 * 2.0
+    assert results[0].reached, results[0]

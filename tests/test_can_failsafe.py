@@ -107,6 +107,9 @@ def daemon_config(r: Rig, tmp_path: Path) -> Path:
         and field.name in table["driver"]["can_base"]
     }
     table["driver"]["can_base"].update(options)
+    goal = r.config.goal  # the paper's: the shipped file has none (it starts idle)
+    assert goal is not None
+    table["goal"] = {"x_m": goal.x_m, "y_m": goal.y_m, "tolerance_m": goal.tolerance_m}
     table["service"]["rate_hz"] = r.config.service.rate_hz
     table["service"]["max_observation_age_s"] = r.config.service.max_observation_age_s
     path = tmp_path / "can_base_daemon.toml"

@@ -275,10 +275,12 @@ def test_the_shipped_rover_configs_check(capsys: pytest.CaptureFixture[str]) -> 
 
     for path in (ROVER_CONFIG, PROXIMITY_CONFIG):
         assert main(["check", str(path)]) == 0
-        assert "driver mavlink" in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert "driver mavlink" in out
+        # Hardware starts idle: no [goal], the robot held until an operator sends one.
+        assert "starts idle and waits for a goal on nfdrive/rover1/cmd/goal" in out
         config = load_config(path)
-        assert config.goal is not None
-        assert (config.goal.x_m, config.goal.y_m) == (280.0, 0.0)
+        assert config.goal is None
         assert config.robot.radius_m == 2.0
         assert config.driver_options.connection.startswith("udpin:127.0.0.1:")
     # The lidar beside the autopilot: pose and actuation from MAVLink, the scan from it.
