@@ -240,6 +240,19 @@ class Driver(ABC, Generic[ObsT, CmdT]):
         load: e.g. that referenced files load, and that the driver's deadlines fit the loop
         period. Raises ConfigError naming the key; may be overridden."""
 
+    @classmethod
+    def options_goal(cls, options: Any) -> Any:
+        """The goal the options bring (a simulated arena's or scene's target), read without
+        touching the device (``nfdrive check``, the banner); None by default, as on hardware."""
+        return None
+
+    @classmethod
+    def describe(cls, options: Any) -> tuple[str, ...]:
+        """What ``nfdrive check`` says of the driver, a line each in plain words: where it
+        connects, and the guards it configures on the device (what stops the robot when our
+        process or the link is lost). Nothing by default; may be overridden."""
+        return ()
+
     # -- what the service consults every tick ----------------------------------------------
     def authority_lost(self) -> str | None:
         """Why the device does not take our commands now, or took them away since the last

@@ -22,10 +22,10 @@ from types import FrameType
 from typing import TypeVar
 
 from nfdrive import __version__
-from nfdrive.console import Console, banner, setup_logging
+from nfdrive.console import Console, banner, plan, setup_logging
 from nfdrive.errors import ConfigError, DriverInitializationError, LogError
+from nfdrive.kinds import planned_goal
 from nfdrive.kinds.arm import ArmConfig
-from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.operate import (
     PASSWORD_ENV,
     add_connection_options,
@@ -190,7 +190,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         zenoh=not args.no_zenoh,
         notifier=SystemdNotifier(),
     )
-    console.opening = banner(config, log_path=service.telemetry.log_path, zenoh=service.use_zenoh)
+    console.opening = banner(
+        config,
+        log_path=service.telemetry.log_path,
+        zenoh=service.use_zenoh,
+        goal=planned_goal(config),
+    )
     return _run_until_signal(service, args, console)
 
 
@@ -330,12 +335,11 @@ def _sim_config(args: argparse.Namespace, config: Config) -> Config:
 
 # -- the rest -------------------------------------------------------------------------------------
 def _cmd_check(args: argparse.Namespace) -> int:
+    from nfdrive.drivers.registry import load_driver
+
     config = load_any_config(args.config)  # the driver's own checks included
-    assert isinstance(config, PlanarConfig | ArmConfig)
-    print(
-        f"{config.source}: ok (driver {config.driver}, {config.controller.neurons} neurons, "
-        f"{config.service.rate_hz:g} Hz)"
-    )
+    describe = load_driver(config.driver).describe
+    print(plan(config, planned_goal(config), describe(config.driver_options)))
     return EXIT_OK
 
 

@@ -21,6 +21,9 @@ from typing import TextIO
 
 from nfdrive import __version__
 from nfdrive.io.messages import EventRecord
+from nfdrive.io.zenoh_access import robot_prefix
+from nfdrive.io.zenoh_link import ZenohSettings
+from nfdrive.kinds.arm import ArmConfig
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.runtime.config import Config
 from nfdrive.runtime.telemetry import Status
@@ -97,25 +100,130 @@ def setup_logging(stream: TextIO | None = None) -> logging.Handler:
     return handler
 
 
-def banner(config: Config, *, log_path: Path | None, zenoh: bool) -> str:
+def banner(config: Config, *, log_path: Path | None, zenoh: bool, goal: object | None) -> str:
     """The start-up line: version, config, robot id, driver, control rate and controller,
-    where the command plane listens and connects, and the log."""
-    source = config.range_source
-    driver = config.driver if source is None else f"{config.driver} + {source[0]}"
-    if isinstance(config, PlanarConfig):
-        controller = "paper" if config.plus is None else "plus"
-    else:
-        controller = "arm"
+    the goal (or that it starts idle), where the command plane listens and connects, and the
+    log."""
     plane = "zenoh off"
     if zenoh and config.zenoh.enabled:
-        z = config.zenoh
-        listen = ", ".join(z.listen) or "nowhere"
-        connect = ", ".join(z.connect) or "nothing"
-        plane = f"zenoh {z.mode.value} listening on {listen}, connecting to {connect}"
+        plane = f"zenoh {_endpoints(config)}"
     return (
         f"nfdrive {__version__}: config {config.source}, robot {config.service.robot_id}, "
-        f"driver {driver}, {config.service.rate_hz:g} Hz, controller {controller}; {plane}; "
+        f"driver {_driver(config)}, {config.service.rate_hz:g} Hz, controller "
+        f"{_controller(config)}; goal {_goal(config, goal)}; {plane}; "
         f"log {log_path if log_path is not None else 'off'}"
+    )
+
+
+def plan(config: Config, goal: object | None, driver_lines: tuple[str, ...]) -> str:
+    """What ``nfdrive run CONFIG`` will do, in plain words (``nfdrive check``): the kind, the
+    driver with its endpoints and the guards it sets on the device, the rate and the stale-data
+    limit, the goal, the log, Zenoh, the live view, the robot's limits. ``goal``: the config's
+    or the driver's (None: it starts idle); ``driver_lines``: the driver's own description."""
+    service = config.service
+    lines = [
+        f"{config.source}: ok: robot {service.robot_id}, driver {config.driver}, "
+        f"{service.rate_hz:g} Hz; what nfdrive run does:"
+    ]
+
+    def say(key: str, text: str) -> None:
+        lines.append(f"  {key:<10}{text}")
+
+    say("kind", f"{_kind(config)}, controller {_controller(config)}")
+    say("driver", _driver(config))
+    for line in driver_lines:
+        say("", line)
+    say(
+        "rate",
+        f"{service.rate_hz:g} Hz, a tick every {1e3 / service.rate_hz:g} ms; an observation "
+        f"older than {service.max_observation_age_s:g} s stops the robot (fault)",
+    )
+    say("goal", _goal(config, goal))
+    say("log", _log(config))
+    z = config.zenoh
+    if z.enabled:
+        say("zenoh", f"{_endpoints(config)}; multicast scouting off")
+        say("", f"commands and telemetry under {robot_prefix(service.robot_id)}/; {_access(z)}")
+    else:
+        say("zenoh", "off: no goals, commands or telemetry over the network")
+    listen = config.foxglove.listen
+    say("live view", "off" if listen is None else f"Foxglove WebSocket on ws://{listen}")
+    for line in _limits(config):
+        say("limits", line)
+    return "\n".join(lines)
+
+
+def _kind(config: Config) -> str:
+    if isinstance(config, PlanarConfig):
+        return "mobile base (differential drive)"
+    return f"arm ({config.driver_options.model})"
+
+
+def _driver(config: Config) -> str:
+    source = config.range_source
+    return config.driver if source is None else f"{config.driver}, ranges from {source[0]}"
+
+
+def _controller(config: Config) -> str:
+    if isinstance(config, PlanarConfig):
+        return "paper" if config.plus is None else "plus"
+    return "arm"
+
+
+def _goal(config: Config, goal: object | None) -> str:
+    if goal is None:
+        key = f"{robot_prefix(config.service.robot_id)}/cmd/goal"
+        return f"none: starts idle and waits for a goal on {key}"
+    return str(goal)
+
+
+def _endpoints(config: Config) -> str:
+    z = config.zenoh
+    listen = ", ".join(z.listen) or "nowhere"
+    connect = ", ".join(z.connect) or "nothing"
+    return f"{z.mode.value} listening on {listen}, connecting to {connect}"
+
+
+def _access(z: ZenohSettings) -> str:
+    parts = []
+    if z.user is not None or z.credentials_file is not None:
+        parts.append(f"usrpwd authentication{'' if z.user is None else f' as {z.user}'}")
+    if z.tls_root_ca is not None:
+        parts.append("TLS")
+    if z.operators or z.viewers:
+        operators = ", ".join(z.operators) or "none"
+        viewers = ", ".join(z.viewers) or "none"
+        parts.append(f"access control: operators {operators}, viewers {viewers}")
+    return "; ".join(parts) if parts else "no authentication (loopback only)"
+
+
+def _log(config: Config) -> str:
+    log = config.log
+    if log.path is None:
+        return "off (nfdrive run --log PATH records one)"
+    pieces = []
+    if log.max_bytes is not None:
+        pieces.append(f"{log.max_bytes / 1e6:g} MB")
+    if log.max_duration_s is not None:
+        pieces.append(f"{log.max_duration_s:g} s")
+    rotation = f"a new piece every {' or '.join(pieces)}" if pieces else "one file, no rotation"
+    return f"MCAP to {log.path}, {rotation}"
+
+
+def _limits(config: Config) -> tuple[str, ...]:
+    if isinstance(config, PlanarConfig):
+        r = config.robot
+        return (
+            f"radius {r.radius_m:g} m, at most {r.max_linear_mps:g} m/s and "
+            f"{r.max_angular_radps:g} rad/s, accelerating at {r.max_linear_accel_mps2:g} m/s^2 "
+            f"and {r.max_angular_accel_radps2:g} rad/s^2",
+            f"cruise speed {config.controller.cruise_speed_mps:g} m/s",
+        )
+    assert isinstance(config, ArmConfig)
+    controller = config.controller
+    return (
+        f"the flange at {controller.cruise_speed_mps:g} m/s, keeping {controller.clearance_m:g} "
+        "m from the obstacles; joint targets beyond the model's limits are refused",
     )
 
 

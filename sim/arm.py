@@ -77,6 +77,11 @@ class SimArmDriver(ArmDriver):
         self._collided = False
 
     @classmethod
+    def describe(cls, options: Any) -> tuple[str, ...]:
+        """The simulated arm's model."""
+        return (f"simulated arm {options.model}, the obstacle model given in the config",)
+
+    @classmethod
     def check_config(cls, options: Any, context: DriverContext) -> None:
         """The start configuration must be inside the limits and free of the obstacles."""
         model = options.arm_model
@@ -91,10 +96,15 @@ class SimArmDriver(ArmDriver):
             )
 
     # -- ground truth -------------------------------------------------------------------------
+    @classmethod
+    def options_goal(cls, options: Any) -> ArmGoal:
+        """The scene's target."""
+        x, y, z = options.goal_m
+        return ArmGoal(x, y, z, options.goal_tolerance_m)
+
     def suggested_goal(self) -> ArmGoal:
         """The scene's target."""
-        x, y, z = self.config.goal_m
-        return ArmGoal(x, y, z, self.config.goal_tolerance_m)
+        return self.options_goal(self.config)
 
     @property
     def positions_rad(self) -> FloatArray:

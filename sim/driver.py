@@ -159,6 +159,20 @@ class SimPlanarDriver(PlanarDriver):
         """Load the arena, so that a missing or broken one is refused before anything starts."""
         load_arena(options.arena, options.arena_index)
 
+    @classmethod
+    def options_goal(cls, options: Any) -> Goal2D:
+        """The arena's target."""
+        return load_arena(options.arena, options.arena_index).goal
+
+    @classmethod
+    def describe(cls, options: Any) -> tuple[str, ...]:
+        """The arena, the seed and the simulated sensor."""
+        arena = load_arena(options.arena, options.arena_index)
+        return (
+            f"simulated: arena {arena.name} ({options.arena}), seed {options.seed}, a lidar of "
+            f"{options.beams} beams over {options.fov_deg:g} deg up to {options.range_max_m:g} m",
+        )
+
     # -- ground truth -------------------------------------------------------------------------
     def suggested_goal(self) -> Goal2D | None:
         """The arena's target."""

@@ -208,6 +208,74 @@ def test_check_accepts_the_shipped_configs(capsys: pytest.CaptureFixture[str]) -
     for config in sorted(CONFIGS.glob("*.toml")):
         assert main(["check", str(config)]) == 0, config
     assert "ok" in capsys.readouterr().out
+    for config in sorted(CONFIGS.glob("*.toml")):
+        main(["check", str(config)])
+        out = capsys.readouterr().out
+        # Plain words only: no Python reprs of goals, paths, enums or None.
+        for repr_text in ("Goal2D(", "ArmGoal(", "Path(", "<", "None", "ZenohMode"):
+            assert repr_text not in out, (config, out)
+
+
+def check_says(capsys: pytest.CaptureFixture[str], path: Path) -> str:
+    assert main(["check", str(path)]) == 0
+    out: str = capsys.readouterr().out
+    return out
+
+
+def test_check_says_a_hardware_config_starts_idle_and_names_its_guards(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out = check_says(capsys, CONFIGS / "can_base.toml")
+    assert out.startswith(f"{CONFIGS / 'can_base.toml'}: ok: robot base1, driver can_base, 100 Hz")
+    assert "mobile base" in out
+    assert "goal      none: starts idle and waits for a goal on nfdrive/base1/cmd/goal" in out
+    assert "python-can virtual channel nfdrive-base" in out
+    # The device's own guards against a dead master, with the numbers written to the drives.
+    assert "a drive that hears none for 300 ms quick-stops by itself (0x1016, 0x6007)" in out
+    assert "RPDO deadline 0.2 s written to the drives" in out
+    assert "an observation older than 0.25 s stops the robot" in out
+    assert "zenoh     off" in out
+    assert "at most 5 m/s and 1.5 rad/s" in out
+
+    out = check_says(capsys, CONFIGS / "mavlink_rover.toml")
+    assert "MAVLink 2 on udpin:127.0.0.1:14550" in out
+    assert "ranges from sim_lidar" in out
+    assert "no autopilot heartbeat for 2 s is a fault" in out
+    assert "ArduPilot Rover stops after 3 s (GUIDED)" in out
+    assert "COM_OF_LOSS_T (1 s configured here)" in out
+    assert "starts idle and waits for a goal on nfdrive/rover1/cmd/goal" in out
+
+    out = check_says(capsys, CONFIGS / "can_arm.toml")
+    assert "arm (iiwa14)" in out
+    assert "starts idle and waits for a goal on nfdrive/arm1/cmd/goal" in out
+    assert "RPDO deadline 0.1 s" in out
+
+
+def test_check_says_the_goal_the_log_zenoh_and_the_live_view(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = check_says(capsys, CONFIGS / "default.toml")
+    assert "goal      (280, 0) m within 3 m" in out  # the arena's: a simulated world brings it
+    assert "arena paper-fig2" in out
+    assert "log       off" in out
+    assert "peer listening on tcp/127.0.0.1:7447, connecting to nothing" in out
+    assert "multicast scouting off" in out
+    assert "live view off" in out
+    config = tmp_path / "logged.toml"
+    log = tmp_path / "run.mcap"
+    text = (CONFIGS / "default.toml").read_text()
+    text = text.replace('"arenas/paper_fig2.toml"', f'"{ARENAS / "paper_fig2.toml"}"')
+    text = text.replace(
+        "[log]\n",
+        f'[goal]\nx_m = 20.0\ny_m = 5.0\ntolerance_m = 1.0\n\n[log]\npath = "{log}"\n'
+        "max_bytes = 100000000\nmax_duration_s = 600.0\n",
+    )
+    text = text.replace("# [foxglove]", '[foxglove]\nlisten = "127.0.0.1:8765"\n#')
+    config.write_text(text)
+    out = check_says(capsys, config)
+    assert "goal      (20, 5) m within 1 m" in out
+    assert f"MCAP to {log}, a new piece every 100 MB or 600 s" in out
+    assert "Foxglove WebSocket on ws://127.0.0.1:8765" in out
 
 
 def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -> None:

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import can
 import numpy as np
@@ -145,12 +145,17 @@ class CanArmDriver(CanopenDriver, ArmDriver):
         self._step_limits: list[float | None] = [None] * JOINTS
 
     # -- what callers may inspect ----------------------------------------------------------------
+    @classmethod
+    def options_goal(cls, options: Any) -> ArmGoal | None:
+        """The configured scene's target, if the config has one (none: it starts idle)."""
+        if not options.goal_m:
+            return None
+        x, y, z = options.goal_m
+        return ArmGoal(x, y, z, options.goal_tolerance_m)
+
     def suggested_goal(self) -> ArmGoal | None:
         """The configured scene's target, if the config has one."""
-        if not self.config.goal_m:
-            return None
-        x, y, z = self.config.goal_m
-        return ArmGoal(x, y, z, self.config.goal_tolerance_m)
+        return self.options_goal(self.config)
 
     def joint_name(self, index: int) -> str:
         """The joint's drive, as messages name it (``node 2 (joint 2)``)."""

@@ -59,6 +59,27 @@ class CanopenDriver(Driver[Any, Any]):
                 f"{deadline_s:g} s",
             )
 
+    @classmethod
+    def describe(cls, options: Any) -> tuple[str, ...]:
+        """The bus, the heartbeats both ways, the RPDO deadline."""
+        bus = f"CAN: python-can {options.interface} channel {options.channel}"
+        if options.interface != "virtual":
+            bus += f" at {options.bitrate // 1000} kbit/s"
+        misses = options.heartbeat_misses
+        deadline_s = options.rpdo_deadline_s
+        return (
+            bus,
+            f"the drives heartbeat every {options.heartbeat_period_s:g} s; {misses} missed is "
+            "a fault that stops the robot",
+            f"the master (node {options.master_node_id}) heartbeats every "
+            f"{options.master_heartbeat_period_s:g} s; a drive that hears none for "
+            f"{options.consumer_timeout_ms} ms quick-stops by itself (0x1016, 0x6007)",
+            f"RPDO deadline {deadline_s:g} s written to the drives (a drive that acts on it "
+            "quick-stops without a set-point that long)"
+            if deadline_s
+            else "RPDO deadline off",
+        )
+
     # -- what callers may inspect ----------------------------------------------------------------
     @property
     def all_drives(self) -> tuple[Cia402Drive, ...]:

@@ -504,6 +504,26 @@ class MavlinkDriver(PlanarDriver):
                 f"a loop period of {period_s:g} s against {options.px4_offboard_loss_s:g} s",
             )
 
+    @classmethod
+    def describe(cls, options: Any) -> tuple[str, ...]:
+        """The link, the autopilot, its own set-point timeout and our heartbeat watch."""
+        link = f"MAVLink 2 on {options.connection}"
+        if options.connection.startswith(("/dev/", "COM")):  # a serial device
+            link += f" at {options.baud} baud"
+        mode = "switches to GUIDED / OFFBOARD" if options.set_mode else "needs GUIDED / OFFBOARD"
+        arms = "arms the vehicle" if options.arm else "needs the pilot to arm"
+        return (
+            f"{link}, autopilot {options.autopilot.name.lower()} (system "
+            f"{options.target_system}, component {options.target_component}); {mode} itself, "
+            f"{arms}",
+            f"no autopilot heartbeat for {options.heartbeat_timeout_s:g} s is a fault that "
+            f"stops the robot; a pose older than {options.max_pose_age_s:g} s or ranges older "
+            f"than {options.max_range_age_s:g} s are stale",
+            f"without our set-points ArduPilot Rover stops after "
+            f"{cls.ARDUPILOT_SETPOINT_TIMEOUT_S:g} s (GUIDED); PX4 takes its offboard-loss "
+            f"failsafe after COM_OF_LOSS_T ({options.px4_offboard_loss_s:g} s configured here)",
+        )
+
     # -- what the link knows ------------------------------------------------------------------
     @property
     def stats(self) -> MavlinkStats:

@@ -23,7 +23,15 @@ from nfdrive.runtime.kind import AnyKind
 #: A robot kind's class.
 Kind = type[AnyKind]
 
-__all__ = ["Kind", "create_driver", "kind_for_config", "kind_for_driver", "kinds", "restart_driver"]
+__all__ = [
+    "Kind",
+    "create_driver",
+    "kind_for_config",
+    "kind_for_driver",
+    "kinds",
+    "planned_goal",
+    "restart_driver",
+]
 
 
 def kinds() -> tuple[Kind, ...]:
@@ -52,6 +60,15 @@ def kind_for_config(config: Any) -> Kind:
         if isinstance(config, kind.config_type):
             return kind
     raise TypeError(f"{type(config).__name__} is no robot kind's config")
+
+
+def planned_goal(config: Config) -> Any:
+    """The goal a run of ``config`` starts with, read without touching the device: ``[goal]``,
+    else the one the driver's options bring (a simulated world's); None: it starts idle."""
+    goal = getattr(config, "goal", None)  # every kind's config has one
+    return (
+        goal if goal is not None else load_driver(config.driver).options_goal(config.driver_options)
+    )
 
 
 def create_driver(config: Config) -> Driver[Any, Any]:
