@@ -210,3 +210,44 @@ def test_reset_restarts_a_faulted_driver_and_resume_moves_on() -> None:
     result = results[0]
     assert isinstance(result, RunResult)
     assert result.outcome is Outcome.REACHED
+
+
+@pytest.mark.parametrize("side_m", [3.0, -2.0, 6.0])
+def test_a_goal_beside_the_moving_robot_inside_its_turning_circle_is_reached(
+    side_m: float,
+) -> None:
+    """The default robot (5 m/s, 1.5 rad/s: a tightest turn of 3.3 m radius at full speed)
+    gets a new goal beside it while it drives at full speed, as ``nfdrive goal`` gives one.
+    The paper's speed law alone kept it circling the goal for ever (the field's peak trails
+    the sweeping goal bearing and asks for exactly the orbit's turn); slowing down until the
+    tightest turn passes through the goal brings it in."""
+    config = load_config(REPO / "configs" / "default.toml")
+    robot = config.robot
+    # The bound: brake from top speed (v / a), turn the heading once all the way round
+    # (2 pi / w_max), and drive a full turning circle's circumference at top speed
+    # (2 pi v / w_max, over v): one more lap than the loop the robot needs to come round.
+    brake_s = robot.max_linear_mps / robot.max_linear_accel_mps2
+    bound_s = brake_s + 2.0 * (2.0 * math.pi / robot.max_angular_radps)
+    sent: list[float] = []
+
+    def on_status(status: object) -> None:
+        del status
+        record = service.last
+        # Once at full speed (the cruise speed times the peak's factor, 0.9 and more here).
+        if sent or record.command.linear_mps < 0.9 * robot.max_linear_mps:
+            return
+        pose = record.pose
+        x = pose.x_m - side_m * math.sin(pose.yaw_rad)
+        y = pose.y_m + side_m * math.cos(pose.yaw_rad)
+        sent.append(record.tick * config.service.period_ns / 1e9)
+        payload = f'{{"x_m": {x}, "y_m": {y}, "tolerance_m": 1.0}}'.encode()
+        service.desk.submit("cmd/goal", payload, lambda ok, message: None)
+
+    service_cfg = dataclasses.replace(config.service, status_period_s=0.1, timeout_s=60.0)
+    config = dataclasses.replace(config, service=service_cfg)
+    service = Service(config, VirtualClock(), on_status=on_status)
+    result = service.run()
+    assert sent, "never at full speed"
+    assert result.outcome is Outcome.REACHED, result
+    assert result.reach_time_s is not None
+    assert result.reach_time_s - sent[0] < bound_s, (result.reach_time_s - sent[0], bound_s)

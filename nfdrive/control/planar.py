@@ -285,6 +285,22 @@ class PlanarController:
         )
         apply_obstacles(self._target, blocked, p.obstacle_level, out=self._stimulus)
 
+    def _reachable_speed(self, distance_m: float, yaw_rad: float) -> float:
+        """The fastest speed at which the robot's tightest turn still passes through the goal.
+
+        Not in the paper, whose goals lie far ahead. The circle tangent to the heading through
+        a goal at ``d`` and bearing ``e`` has the radius ``d / (2 |sin e|)``; at speed ``v``
+        the tightest turn has the radius ``v / w_max``. Faster than ``w_max d / (2 |sin e|)``
+        the goal lies inside the circle the robot can turn in: it would circle it for ever
+        (the field's peak trails the goal as its bearing sweeps round, and the turn it asks
+        for matches the orbit's). Where the goal lies ahead, or further than that circle, the
+        bound is above any speed and changes nothing."""
+        bearing = math.atan2(self._goal_vec[1], self._goal_vec[0]) - yaw_rad
+        across = abs(math.sin(bearing))
+        if across == 0.0:
+            return math.inf
+        return self.robot.max_angular_radps * distance_m / (2.0 * across)
+
     def _limit_speed(self, yaw_rad: float, speed_mps: float) -> float:
         """A further cap on the eq. 10 speed (none in the paper; extensions may override)."""
         del yaw_rad
@@ -322,6 +338,7 @@ class PlanarController:
             mode = PlanarMode.MOVING
             error = wrap_angle(float(self.directions_rad[selection.index]) - pose.yaw_rad)
             speed = min(p.cruise_speed_mps, self.robot.max_linear_mps) * factor
+            speed = min(speed, self._reachable_speed(distance, pose.yaw_rad))
             speed = self._limit_speed(pose.yaw_rad, speed)
             linear = 0.0 if abs(error) > p.turn_in_place_rad else speed * max(0.0, math.cos(error))
             wanted = VelocityCommand(linear, p.heading_gain_per_s * error)
