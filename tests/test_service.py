@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from nfdrive.drivers import DriverState, available_drivers, load_driver
-from nfdrive.errors import DriverInitializationError, DriverOperationError, DriverStateError
+from nfdrive.errors import (
+    ConfigError,
+    DriverInitializationError,
+    DriverOperationError,
+    DriverStateError,
+)
 from nfdrive.interfaces import PlanarObservation, Pose2D, RangeScan, RobotSpec, VelocityCommand
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import Lifecycle
@@ -251,3 +256,35 @@ def test_a_goal_beside_the_moving_robot_inside_its_turning_circle_is_reached(
     assert result.outcome is Outcome.REACHED, result
     assert result.reach_time_s is not None
     assert result.reach_time_s - sent[0] < bound_s, (result.reach_time_s - sent[0], bound_s)
+
+
+class GoallessSimDriver(SimPlanarDriver):
+    """The simulated robot in its arena, bringing no goal: as a hardware driver brings none."""
+
+    def suggested_goal(self) -> None:
+        return None
+
+
+def test_no_goal_on_the_virtual_clock_is_refused_naming_goal_unless_it_has_a_duration(
+    tmp_path: Path,
+) -> None:
+    config = load_config(REPO / "configs" / "default.toml")
+    assert config.goal is None
+    driver = GoallessSimDriver(config.driver_options, config.robot)
+    with pytest.raises(ConfigError, match=r"default\.toml: goal: missing key: on the virtual"):
+        Service(config, VirtualClock(), driver=driver).run()
+    assert driver.state is DriverState.CLOSED  # configured, then closed: nothing left open
+    # With a duration it holds, idle, and the log says so tick by tick.
+    log = tmp_path / "idle.mcap"
+    driver = GoallessSimDriver(config.driver_options, config.robot)
+    result = Service(config, VirtualClock(), driver=driver, log_path=log).run(duration_s=2.0)
+    assert result.outcome is Outcome.INTERRUPTED, result
+    assert result.path_length_m == 0.0
+    data = read_log(log, LogData)
+    ticks = len(data.mode)
+    assert ticks >= round(2.0 * config.service.rate_hz)
+    assert {str(m) for m in data.mode} == {"idle"}
+    assert not np.any(data.linear_mps)
+    assert not np.any(data.angular_radps)
+    idle = [e for e in data.events if e.kind == "idle"]
+    assert [e.detail for e in idle] == ["waiting for a goal on nfdrive/r1/cmd/goal"]

@@ -295,6 +295,8 @@ class Telemetry:
         last, kind = view.last, view.kind
         where, motion = ("-", "-") if last is None else kind.describe(last)
         distance, peak = (math.nan, math.nan) if last is None else kind.distance_and_peak(last)
+        if view.goal is None:  # idle: the record's goal is only where the robot holds
+            distance = math.nan
         return Status(
             tick=tick,
             time_s=elapsed_ns / 1e9,
