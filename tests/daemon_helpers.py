@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,6 +22,7 @@ import pytest
 import zenoh
 
 from nfdrive.client import DaemonUnreachableError, Robot, open_session
+from nfdrive.runtime.service import RunResult, Service
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / "configs" / "default.toml"
@@ -98,6 +100,26 @@ def daemon(tmp_path: Path, config: Path, *args: str, name: str = "daemon") -> It
         yield process
     finally:
         process.end()
+
+
+@contextmanager
+def service_thread(service: Service, endpoint: str) -> Iterator[tuple[Robot, list[RunResult]]]:
+    """``service.run(60 s)`` on a thread of this process (its Zenoh link listening on
+    ``endpoint``; in-process emulated devices need it there), and a client of it, waited on
+    until ready (:func:`wait_ready`); on exit the client closed, the run stopped and joined.
+    The list holds the run's result once it ended."""
+    results: list[RunResult] = []
+    runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
+    runner.start()
+    robot = Robot(service.config.service.robot_id, connect=[endpoint])
+    try:
+        wait_ready(robot)
+        yield robot, results
+    finally:
+        robot.close()
+        service.request_stop()
+        runner.join(timeout=30.0)
+    assert not runner.is_alive()
 
 
 def wait_ready(robot: Robot, timeout_s: float = 20.0) -> dict[str, object]:

@@ -610,9 +610,9 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
     are on python-can's in-process ``virtual`` bus), driven by the client as an operator would:
     a joint's drive faults on the way, ``cmd/reset`` brings the drives back up (the arm stays
     where it stopped), ``cmd/resume`` takes it on to the fig. 8 target."""
-    from nfdrive.client import CommandRefusedError, Robot
+    from nfdrive.client import CommandRefusedError
 
-    from .daemon_helpers import free_port, wait_for, wait_ready
+    from .daemon_helpers import free_port, service_thread, wait_for
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = arm_config()
@@ -629,12 +629,7 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
         service = Service(
             r.config, MonotonicClock(), driver=r.driver, zenoh=True, on_event=events.append
         )
-        results: list[RunResult] = []
-        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
-        runner.start()
-        robot = Robot(r.config.service.robot_id, connect=[endpoint])
-        try:
-            wait_ready(robot)
+        with service_thread(service, endpoint) as (robot, results):
             wait_for(lambda: robot.state()["mode"] == "moving", 10.0, "the arm on its way")
             r.arm.joints[1].inject_fault()  # joint 2's drive: overcurrent
             wait_for(lambda: robot.state()["lifecycle"] == "fault", 5.0, "the fault")
@@ -656,11 +651,6 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
             # About 5 s at full rate: a no-hang bound for a loaded machine.
             wait_for(lambda: robot.state()["mode"] in ("reached", "fault"), 60.0, "the target")
             assert robot.state()["mode"] == "reached", (robot.status(), [e.kind for e in events])
-        finally:
-            robot.close()
-            service.request_stop()
-            runner.join(timeout=30.0)
-        assert not runner.is_alive()
         truth = r.arm.truth()
     kinds = [event.kind for event in events]
     assert "driver_restarted" in kinds, kinds
@@ -677,9 +667,9 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
     """``configs/can_arm.toml`` without a goal: the daemon starts idle and holds every joint
     where the encoders stood (the arm's stop command), ``cmd/resume`` is refused, and a
     ``cmd/goal`` with ``z_m`` takes the flange there."""
-    from nfdrive.client import CommandRefusedError, Robot
+    from nfdrive.client import CommandRefusedError
 
-    from .daemon_helpers import free_port, wait_for, wait_ready
+    from .daemon_helpers import free_port, service_thread, wait_for
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = arm_config(goal_m=())
@@ -695,12 +685,8 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
     with arm_rig(config) as r:
         start = r.arm.positions_rad()
         service = Service(r.config, MonotonicClock(), driver=r.driver, zenoh=True)
-        results: list[RunResult] = []
-        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
-        runner.start()
-        robot = Robot(r.config.service.robot_id, connect=[endpoint])
-        try:
-            status = wait_ready(robot)
+        with service_thread(service, endpoint) as (robot, results):
+            status = robot.status()
             assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
             wait_until("idle ticks", lambda: len(r.driver.sent) >= idle_ticks, 30.0)
             status = robot.status()
@@ -724,11 +710,6 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
             # About 5 s at 0.4 m/s: a no-hang bound for a loaded machine.
             wait_for(lambda: robot.status()["mode"] in ("reached", "fault"), 60.0, "the target")
             assert robot.status()["mode"] == "reached", robot.status()
-        finally:
-            robot.close()
-            service.request_stop()
-            runner.join(timeout=30.0)
-        assert not runner.is_alive()
         truth = r.arm.truth()
     assert results[0].reached, results[0]
     assert not truth.collided

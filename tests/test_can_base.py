@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 
 import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
-from nfdrive.runtime.service import Outcome, RunResult, Service
+from nfdrive.runtime.service import Outcome, Service
 from nfdrive.sim.emulators.can_devices import BaseTruth
 
 from .can_helpers import (  # noqa: F401 - fixtures
@@ -108,10 +107,9 @@ def test_a_base_without_a_goal_starts_idle_holds_still_then_drives_to_nfdrive_go
     daemon idle: active, mode ``idle``, zero velocity on the drives, ``cmd/resume`` refused;
     the robot stands still until ``nfdrive goal X Y`` sends it off, and it reaches that goal."""
     from nfdrive.cli import main
-    from nfdrive.client import Robot
     from nfdrive.operate import EXIT_OK, EXIT_REFUSED
 
-    from .daemon_helpers import free_port, wait_for, wait_ready
+    from .daemon_helpers import free_port, service_thread, wait_for
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = fast(base_config())
@@ -127,14 +125,10 @@ def test_a_base_without_a_goal_starts_idle_holds_still_then_drives_to_nfdrive_go
         service = Service(
             r.config, MonotonicClock(), driver=r.driver, zenoh=True, on_event=events.append
         )
-        results: list[RunResult] = []
-        runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
-        runner.start()
-        robot = Robot(r.config.service.robot_id, connect=[endpoint])
         robot_id = r.config.service.robot_id
         at = ["--robot", robot_id, "--connect", endpoint, "--timeout", "20"]
-        try:
-            status = wait_ready(robot)
+        with service_thread(service, endpoint) as (robot, results):
+            status = robot.status()
             assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
             wait_for(
                 lambda: service.last is not None and service.last.tick >= idle_ticks,
@@ -159,11 +153,6 @@ def test_a_base_without_a_goal_starts_idle_holds_still_then_drives_to_nfdrive_go
             # About 3 s at 15 m/s: a no-hang bound for a loaded machine.
             wait_for(lambda: robot.status()["mode"] in ("reached", "fault"), 30.0, "the goal")
             assert robot.status()["mode"] == "reached", robot.status()
-        finally:
-            robot.close()
-            service.request_stop()
-            runner.join(timeout=30.0)
-        assert not runner.is_alive()
         truth = r.base.truth()
     kinds = [event.kind for event in events]
     idle = [event for event in events if event.kind == "idle"]

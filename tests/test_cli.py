@@ -222,33 +222,45 @@ def check_says(capsys: pytest.CaptureFixture[str], path: Path) -> str:
     return out
 
 
+#: What ``nfdrive check`` says of each shipped hardware config: it starts idle, where it
+#: connects, and the guards it writes to the device, with their numbers.
+HARDWARE_PLANS = {
+    "can_base.toml": (
+        "ok: robot base1, driver can_base, 100 Hz",
+        "mobile base",
+        "goal      none: starts idle and waits for a goal on nfdrive/base1/cmd/goal",
+        "python-can virtual channel nfdrive-base",
+        # The drives' own guard against a dead master: the heartbeat consumer time written.
+        "a drive that hears none for 300 ms quick-stops by itself (0x1016, 0x6007)",
+        "RPDO deadline 0.2 s written to the drives",
+        "an observation older than 0.25 s stops the robot",
+        "zenoh     off",
+        "at most 5 m/s and 1.5 rad/s",
+    ),
+    "mavlink_rover.toml": (
+        "MAVLink 2 on udpin:127.0.0.1:14550",
+        "ranges from sim_lidar",
+        "no autopilot heartbeat for 2 s is a fault",
+        "ArduPilot Rover stops after 3 s (GUIDED)",
+        "COM_OF_LOSS_T (1 s configured here)",
+        "goal      none: starts idle and waits for a goal on nfdrive/rover1/cmd/goal",
+    ),
+    "can_arm.toml": (
+        "arm (iiwa14)",
+        "goal      none: starts idle and waits for a goal on nfdrive/arm1/cmd/goal",
+        "RPDO deadline 0.1 s",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HARDWARE_PLANS))
 def test_check_says_a_hardware_config_starts_idle_and_names_its_guards(
-    capsys: pytest.CaptureFixture[str],
+    name: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    out = check_says(capsys, CONFIGS / "can_base.toml")
-    assert out.startswith(f"{CONFIGS / 'can_base.toml'}: ok: robot base1, driver can_base, 100 Hz")
-    assert "mobile base" in out
-    assert "goal      none: starts idle and waits for a goal on nfdrive/base1/cmd/goal" in out
-    assert "python-can virtual channel nfdrive-base" in out
-    # The device's own guards against a dead master, with the numbers written to the drives.
-    assert "a drive that hears none for 300 ms quick-stops by itself (0x1016, 0x6007)" in out
-    assert "RPDO deadline 0.2 s written to the drives" in out
-    assert "an observation older than 0.25 s stops the robot" in out
-    assert "zenoh     off" in out
-    assert "at most 5 m/s and 1.5 rad/s" in out
-
-    out = check_says(capsys, CONFIGS / "mavlink_rover.toml")
-    assert "MAVLink 2 on udpin:127.0.0.1:14550" in out
-    assert "ranges from sim_lidar" in out
-    assert "no autopilot heartbeat for 2 s is a fault" in out
-    assert "ArduPilot Rover stops after 3 s (GUIDED)" in out
-    assert "COM_OF_LOSS_T (1 s configured here)" in out
-    assert "starts idle and waits for a goal on nfdrive/rover1/cmd/goal" in out
-
-    out = check_says(capsys, CONFIGS / "can_arm.toml")
-    assert "arm (iiwa14)" in out
-    assert "starts idle and waits for a goal on nfdrive/arm1/cmd/goal" in out
-    assert "RPDO deadline 0.1 s" in out
+    out = check_says(capsys, CONFIGS / name)
+    assert out.startswith(f"{CONFIGS / name}: ok: "), out
+    for phrase in HARDWARE_PLANS[name]:
+        assert phrase in out, (phrase, out)
 
 
 def test_check_says_the_goal_the_log_zenoh_and_the_live_view(
