@@ -527,3 +527,32 @@ def test_an_arm_run_with_operator_commands_replays_bit_exact(tmp_path: Path) -> 
     modes = summary["modes"]["logged"]
     assert modes["stopped"] > 0
     assert modes["estop"] > 0
+
+
+def test_a_log_that_starts_idle_then_gets_a_goal_replays_bit_exact(tmp_path: Path) -> None:
+    """A run without a goal holds idle, then drives to the goal that comes: its log is valid
+    in every channel (mode ``idle`` included) and replays tick for tick, the idle ticks as
+    the stops they were."""
+    from .test_service import GoallessSimDriver
+
+    config = load_config()  # the embedded default: the paper's arena
+    log = tmp_path / "idle_then_goal.mcap"
+
+    def on_status(status: object) -> None:
+        del status
+        if service.goal is None and service.last.tick >= 50:  # a second idle at 50 Hz
+            payload = b'{"x_m": 20.0, "y_m": 5.0, "tolerance_m": 1.0}'
+            service.desk.submit("cmd/goal", payload, lambda ok, message: None)
+
+    service_cfg = dataclasses.replace(config.service, status_period_s=0.1)
+    config = dataclasses.replace(config, service=service_cfg)
+    driver = GoallessSimDriver(config.driver_options, config.robot)
+    service = Service(config, VirtualClock(), driver=driver, log_path=log, on_status=on_status)
+    result = service.run(duration_s=SIM_SECONDS)
+    assert result.reached, result
+    data = read_log(log, LogData)
+    modes = [str(m) for m in data.mode]
+    assert modes[0] == "idle"
+    assert "moving" in modes
+    _assert_replayable_and_valid(log)
+    _assert_bit_exact(replay([log], tmp_path / "out"))
