@@ -6,7 +6,8 @@ Tables every config has (see ``configs/default.toml`` for every key with its def
                    max_observation_age_s
     [controller]   the kind's controller parameters
     [driver]       name = "<registered driver>", and a table [driver.<name>] of its options
-    [goal]         the kind's goal (optional where the driver's world brings one)
+    [goal]         the kind's goal (optional: else the driver's world's; with neither, as on
+                   hardware, the service starts idle and waits for cmd/goal)
     [log]          path of an MCAP log (optional), queue_size, max_bytes and max_duration_s
                    (split the log into pieces: run.mcap, run.1.mcap, ...)
     [zenoh]        session mode, endpoints, publish rates, payload limit, authentication, ACL

@@ -14,7 +14,8 @@ the arm's in :mod:`nfdrive.kinds.arm`) supplies, for one service:
 - what a tick means for the run (:class:`Judgement`: progress, clearance, reached, stalled);
 - the tick record, the run header and the log layout, the ``status`` answer, the Zenoh
   telemetry and the status line;
-- goal parsing and the tunables for ``cmd/goal`` and ``params``.
+- goal parsing and the tunables for ``cmd/goal`` and ``params``, and the place the robot holds
+  while the service is idle (no goal yet).
 
 A kind holds no driver state and no clock: it sees an observation, a command and a tick.
 """
