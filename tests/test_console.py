@@ -137,6 +137,7 @@ def test_under_journald_each_line_carries_its_priority(tmp_path: Path) -> None:
     assert proc.returncode == 0
     lines = err_path.read_text().splitlines()
     assert lines[0].startswith("<6>nfdrive 0.1.0: config ")
+    assert "; goal (280, 0) m within 3 m;" in lines[0]  # the arena's, in the banner too
     assert "<6>nfdrive: start: driver sim, goal (280, 0) m within 3 m" in lines
     assert all(re.match(r"<[0-7]>", line) for line in lines), lines
     assert not proc.stdout.startswith("<")  # stdout is a pipe here, not the journal
@@ -201,3 +202,14 @@ def test_a_start_up_that_fails_is_one_line_without_a_banner(tmp_path: Path) -> N
         f"nfdrive: error: zenoh: cannot open a session (listen ['{listen}'])"
     )
     assert proc.stdout == ""
+
+
+def test_the_banner_of_a_hardware_config_says_it_starts_idle_and_where_to_send_a_goal() -> None:
+    from nfdrive.console import banner
+    from nfdrive.kinds import planned_goal
+
+    config = load_config(DEFAULT_CONFIG.parent / "can_base.toml")
+    line = banner(config, log_path=None, zenoh=True, goal=planned_goal(config))
+    assert "driver can_base, 100 Hz, controller paper;" in line
+    assert "; goal none: starts idle and waits for a goal on nfdrive/base1/cmd/goal;" in line
+    assert line.endswith("; zenoh off; log off")  # [zenoh] enabled = false in that file
