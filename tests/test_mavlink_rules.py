@@ -340,7 +340,8 @@ def test_a_third_party_range_source_from_the_entry_point_group_joins_the_mavlink
 
     monkeypatch.setattr(registry, "entry_points", entry_points)
     text = ROVER_CONFIG.read_text().replace('ranges = "sim_lidar"', 'ranges = "wall_ahead"')
-    text = text[: text.index("[driver.sim_lidar]")] + text[text.index("[goal]") :]
+    # The lidar's table out, up to the (commented) goal that ends the file.
+    text = text[: text.index("[driver.sim_lidar]")] + text[text.index("# No [goal]") :]
     config = parse_config(text, name="third.toml", base_dir=ROVER_CONFIG.parent)
     assert isinstance(config, PlanarConfig)
     assert config.ranges == "wall_ahead"
