@@ -208,6 +208,86 @@ def test_check_accepts_the_shipped_configs(capsys: pytest.CaptureFixture[str]) -
     for config in sorted(CONFIGS.glob("*.toml")):
         assert main(["check", str(config)]) == 0, config
     assert "ok" in capsys.readouterr().out
+    for config in sorted(CONFIGS.glob("*.toml")):
+        main(["check", str(config)])
+        out = capsys.readouterr().out
+        # Plain words only: no Python reprs of goals, paths, enums or None.
+        for repr_text in ("Goal2D(", "ArmGoal(", "Path(", "<", "None", "ZenohMode"):
+            assert repr_text not in out, (config, out)
+
+
+def check_says(capsys: pytest.CaptureFixture[str], path: Path) -> str:
+    assert main(["check", str(path)]) == 0
+    out: str = capsys.readouterr().out
+    return out
+
+
+#: What ``nfdrive check`` says of each shipped hardware config: it starts idle, where it
+#: connects, and the guards it writes to the device, with their numbers.
+HARDWARE_PLANS = {
+    "can_base.toml": (
+        "ok: robot base1, driver can_base, 100 Hz",
+        "mobile base",
+        "goal      none: starts idle and waits for a goal on nfdrive/base1/cmd/goal",
+        "python-can virtual channel nfdrive-base",
+        # The drives' own guard against a dead master: the heartbeat consumer time written.
+        "a drive that hears none for 300 ms quick-stops by itself (0x1016, 0x6007)",
+        "RPDO deadline 0.2 s written to the drives",
+        "an observation older than 0.25 s stops the robot",
+        "zenoh     off",
+        "at most 5 m/s and 1.5 rad/s",
+    ),
+    "mavlink_rover.toml": (
+        "MAVLink 2 on udpin:127.0.0.1:14550",
+        "ranges from sim_lidar",
+        "no autopilot heartbeat for 2 s is a fault",
+        "ArduPilot Rover stops after 3 s (GUIDED)",
+        "COM_OF_LOSS_T (1 s configured here)",
+        "goal      none: starts idle and waits for a goal on nfdrive/rover1/cmd/goal",
+    ),
+    "can_arm.toml": (
+        "arm (iiwa14)",
+        "goal      none: starts idle and waits for a goal on nfdrive/arm1/cmd/goal",
+        "RPDO deadline 0.1 s",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HARDWARE_PLANS))
+def test_check_says_a_hardware_config_starts_idle_and_names_its_guards(
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = check_says(capsys, CONFIGS / name)
+    assert out.startswith(f"{CONFIGS / name}: ok: "), out
+    for phrase in HARDWARE_PLANS[name]:
+        assert phrase in out, (phrase, out)
+
+
+def test_check_says_the_goal_the_log_zenoh_and_the_live_view(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = check_says(capsys, CONFIGS / "default.toml")
+    assert "goal      (280, 0) m within 3 m" in out  # the arena's: a simulated world brings it
+    assert "arena paper-fig2" in out
+    assert "log       off" in out
+    assert "peer listening on tcp/127.0.0.1:7447, connecting to nothing" in out
+    assert "multicast scouting off" in out
+    assert "live view off" in out
+    config = tmp_path / "logged.toml"
+    log = tmp_path / "run.mcap"
+    text = (CONFIGS / "default.toml").read_text()
+    text = text.replace('"arenas/paper_fig2.toml"', f'"{ARENAS / "paper_fig2.toml"}"')
+    text = text.replace(
+        "[log]\n",
+        f'[goal]\nx_m = 20.0\ny_m = 5.0\ntolerance_m = 1.0\n\n[log]\npath = "{log}"\n'
+        "max_bytes = 100000000\nmax_duration_s = 600.0\n",
+    )
+    text = text.replace("# [foxglove]", '[foxglove]\nlisten = "127.0.0.1:8765"\n#')
+    config.write_text(text)
+    out = check_says(capsys, config)
+    assert "goal      (20, 5) m within 1 m" in out
+    assert f"MCAP to {log}, a new piece every 100 MB or 600 s" in out
+    assert "Foxglove WebSocket on ws://127.0.0.1:8765" in out
 
 
 def test_run_daemon_prints_status_and_stops_cleanly_on_sigterm(tmp_path: Path) -> None:

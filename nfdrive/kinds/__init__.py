@@ -10,19 +10,28 @@ The kinds are imported when first asked for (they import the runtime, which asks
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 from nfdrive.drivers.base import Driver
 from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.drivers.registry import load_driver, load_range_source
-from nfdrive.errors import ConfigError
+from nfdrive.errors import ConfigError, DriverError
 from nfdrive.runtime.config import Config
 from nfdrive.runtime.kind import AnyKind
 
 #: A robot kind's class.
 Kind = type[AnyKind]
 
-__all__ = ["Kind", "create_driver", "kind_for_config", "kind_for_driver", "kinds"]
+__all__ = [
+    "Kind",
+    "create_driver",
+    "kind_for_config",
+    "kind_for_driver",
+    "kinds",
+    "planned_goal",
+    "restart_driver",
+]
 
 
 def kinds() -> tuple[Kind, ...]:
@@ -53,6 +62,15 @@ def kind_for_config(config: Any) -> Kind:
     raise TypeError(f"{type(config).__name__} is no robot kind's config")
 
 
+def planned_goal(config: Config) -> Any:
+    """The goal a run of ``config`` starts with, read without touching the device: ``[goal]``,
+    else the one the driver's options bring (a simulated world's); None: it starts idle."""
+    goal = getattr(config, "goal", None)  # every kind's config has one
+    return (
+        goal if goal is not None else load_driver(config.driver).options_goal(config.driver_options)
+    )
+
+
 def create_driver(config: Config) -> Driver[Any, Any]:
     """The configured driver (not yet configured), built by its class's ``create``, joined with
     its range source when ``[driver] ranges`` names one."""
@@ -73,3 +91,18 @@ def create_driver(config: Config) -> Driver[Any, Any]:
     robot = config.driven_robot
     assert robot is not None, "a range source joins a mobile base only"
     return RangeComposedDriver(make(), load_range_source(name)(options, robot), make)
+
+
+def restart_driver(driver: Driver[Any, Any], config: Config) -> Driver[Any, Any]:
+    """A faulted driver brought back and active: its own ``reset()`` (the device's start-up
+    again) where it has one, else a fresh instance of the same class, configured and activated
+    (the old one closed first). DriverError when that fails."""
+    if driver.can_reset:
+        driver.reset()
+    else:
+        with contextlib.suppress(DriverError):
+            driver.close()
+        driver = type(driver).create(config.driver_options, config.driver_context())
+        driver.configure()
+    driver.activate()
+    return driver
