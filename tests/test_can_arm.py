@@ -605,6 +605,10 @@ def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited(
     ), warnings
 
 
+# The waits below add up to more than the module's 60 s (the target alone has 60 s, as a
+# no-hang bound: a loaded machine stretched a 6 s run to 21 s here, and past 60 s in a full
+# run): the test's own limit covers its waits, start-up and shutdown.
+@pytest.mark.timeout(180 * TIME_SCALE)
 def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
     """The daemon's loop with its Zenoh link on loopback (in this process: the emulated drives
     are on python-can's in-process ``virtual`` bus), driven by the client as an operator would:
@@ -663,6 +667,10 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
     assert float(np.linalg.norm(flange - goal.position_m)) < 2 * goal.tolerance_m
 
 
+# The waits below add up to more than the module's 60 s (the target alone has 60 s, as a
+# no-hang bound: a loaded machine stretched a 6 s run to 21 s here, and past 60 s in a full
+# run): the test's own limit covers its waits, start-up and shutdown.
+@pytest.mark.timeout(180 * TIME_SCALE)
 def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goal() -> None:
     """``configs/can_arm.toml`` without a goal: the daemon starts idle and holds every joint
     where the encoders stood (the arm's stop command), ``cmd/resume`` is refused, and a
