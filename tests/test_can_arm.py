@@ -163,7 +163,10 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
     # the goal, and on a loaded machine one late reading (0.101 s against 0.100 s) faulted it;
     # the stale-data fault has tests of its own.
     scale = time_scale(interface)
-    config = arm_config(cruise_speed_mps=0.4 / scale)
+    # The drives' standstill wait on the close is 5 s, not the config's 1 s: on a loaded machine
+    # the emulated joints' threads were held up past 1 s, the stop then quick-stopped (SWITCH ON
+    # DISABLED, as it should) and the check below of the orderly shutdown failed.
+    config = arm_config(cruise_speed_mps=0.4 / scale, standstill_timeout_s=5.0 * scale)
     config = dataclasses.replace(
         config,
         service=dataclasses.replace(
@@ -481,7 +484,10 @@ def assert_held_then_disabled_at_standstill(r: ArmRig, held: list[int]) -> None:
 def test_a_stop_holds_the_last_commanded_targets_then_disables_at_standstill(
     interface: str,
 ) -> None:
-    with arm_rig(arm_config(), interface) as r:
+    # A standstill wait of 5 s (config: 1 s), as in the fig. 8 test: this test is about what
+    # the stop holds and that it disables at standstill, not about a loaded machine's delays.
+    config = arm_config(standstill_timeout_s=5.0 * time_scale(interface))
+    with arm_rig(config, interface) as r:
         stopping: list[Service] = []
 
         def stop() -> None:  # what SIGINT / SIGTERM do, while the arm moves
