@@ -61,7 +61,7 @@ class JsonReferenceLayout(PlanarLayout):
         *(ChannelSpec(topic, f"reference.{topic.name}", {}) for topic in _ReferenceTopic),
     )
 
-    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message]]:
+    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
         """Scan, pose, state and field, all JSON."""
         return [
             (_ReferenceTopic.SCAN, scan_message(record)),

@@ -20,6 +20,7 @@ import foxglove.messages as _sdk
 import numpy as np
 
 from nfdrive.interfaces import FloatArray
+from nfdrive.io import foxglove_wire as wire
 from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = [
@@ -40,13 +41,12 @@ __all__ = [
     "orientation",
     "planar_pose",
     "pose",
+    "pose_bytes",
     "quaternion_from_rotation",
     "ring_cloud",
     "ring_points",
     "ring_values",
     "rotation_from_quaternion",
-    "sdk_pose",
-    "sdk_time",
     "sphere",
     "stamp_of",
     "time_of",
@@ -250,25 +250,19 @@ def delete_all(stamp_ns: int) -> list[Message]:
     return [{"timestamp": time_of(stamp_ns), "type": 1, "id": ""}]
 
 
-# --- typed messages of every tick -------------------------------------------------------------
-# The messages written every tick are built as foxglove-sdk's types straight away (a dict, then
-# the generic conversion in nfdrive.io.foxglove_schemas, costs twice as much per tick).
+# --- the messages of every tick, as protobuf bytes -----------------------------------------------
+# The messages written every tick are encoded straight into protobuf (nfdrive.io.foxglove_wire:
+# the SDK's types cost 5-16 us a message to build and encode, these 1-3 us); ChannelSpec.encode
+# takes the bytes as they are.
 
-FoxgloveMessage = Any  # one of foxglove.messages' types: what ChannelSpec.encode takes as is
-
-
-def sdk_time(stamp_ns: int) -> Any:
-    """``foxglove.messages.Timestamp`` of a stamp (negative: clamped to 0, as :func:`time_of`)."""
-    sec, nsec = divmod(max(int(stamp_ns), 0), _NS_PER_S)
-    return _sdk.Timestamp(sec, nsec)
+#: Protobuf bytes of one of Foxglove's messages (what ChannelSpec.encode takes as is).
+FoxgloveMessage = bytes
 
 
-def sdk_pose(pose: Message) -> Any:
-    """``foxglove.messages.Pose`` of a pose dict (:func:`pose`, :func:`planar_pose`)."""
-    return _sdk.Pose(
-        position=_sdk.Vector3(**pose["position"]),
-        orientation=_sdk.Quaternion(**pose["orientation"]),
-    )
+def pose_bytes(pose: Message) -> bytes:
+    """``foxglove.Pose`` of a pose dict (:func:`pose`, :func:`planar_pose`) as protobuf."""
+    p, q = pose["position"], pose["orientation"]
+    return wire.pose((p["x"], p["y"], p["z"]), (q["x"], q["y"], q["z"], q["w"]))
 
 
 def frame_transform(
@@ -280,18 +274,14 @@ def frame_transform(
 ) -> FoxgloveMessage:
     """``foxglove.FrameTransform`` of ``child`` in ``parent`` (rotation None: not turned)."""
     x, y, z = (float(v) for v in translation)
-    return _sdk.FrameTransform(
-        timestamp=sdk_time(stamp_ns),
-        parent_frame_id=parent,
-        child_frame_id=child,
-        translation=_sdk.Vector3(x=x, y=y, z=z),
-        rotation=_sdk.Quaternion(**(rotation or _IDENTITY)),
-    )
+    q = rotation or _IDENTITY
+    turn = (q["x"], q["y"], q["z"], q["w"])
+    return wire.frame_transform(stamp_ns, parent, child, (x, y, z), turn)
 
 
 def frame_transforms(transforms: list[FoxgloveMessage]) -> FoxgloveMessage:
     """``foxglove.FrameTransforms`` of :func:`frame_transform` items."""
-    return _sdk.FrameTransforms(transforms=transforms)
+    return wire.frame_transforms(transforms)
 
 
 _FLOAT32 = _sdk.PackedElementFieldNumericType.Float32
@@ -313,15 +303,17 @@ def ring_points(points_m: FloatArray) -> np.ndarray[Any, np.dtype[np.void]]:
     return out
 
 
-def _ring_field(name: str, kind: Any) -> Any:
+def _ring_field(name: str, kind: Any) -> tuple[str, int, int]:
     fields = RING_DTYPE.fields
     assert fields is not None  # a structured dtype
-    return _sdk.PackedElementField(name=name, offset=fields[name][1], type=kind)
+    return name, int(fields[name][1]), int(kind.value)
 
 
-_RING_FIELDS = [_ring_field(name, _FLOAT32) for name in "xyz"] + [
-    _ring_field(name, _FLOAT64) for name in RING_VALUES
-]
+#: ``PointCloud.fields`` of a ring, encoded once.
+_RING_FIELDS = wire.packed_element_fields(
+    [_ring_field(name, _FLOAT32) for name in "xyz"]
+    + [_ring_field(name, _FLOAT64) for name in RING_VALUES]
+)
 
 
 def ring_cloud(
@@ -337,13 +329,8 @@ def ring_cloud(
     in ``frame_id``. Foxglove colours the points by the field chosen (the activation first)."""
     points["activation"] = activation
     points["stimulus"] = stimulus
-    return _sdk.PointCloud(
-        timestamp=sdk_time(stamp_ns),
-        frame_id=frame_id,
-        pose=sdk_pose(origin),
-        point_stride=RING_DTYPE.itemsize,
-        fields=_RING_FIELDS,
-        data=points.tobytes(),
+    return wire.point_cloud(
+        stamp_ns, frame_id, pose_bytes(origin), RING_DTYPE.itemsize, _RING_FIELDS, points.tobytes()
     )
 
 

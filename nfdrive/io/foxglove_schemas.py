@@ -126,8 +126,11 @@ def _build(name: str, data: Mapping[str, Any]) -> Any:
 def encode(name: str, data: Any) -> bytes:
     """``data`` (a dict in the fields of ``foxglove.<Name>``, or already that SDK type) as
     protobuf bytes, through foxglove-sdk's own types (several times faster than filling protobuf
-    messages in Python). KeyError for a field the schema does not have, TypeError/ValueError for
+    messages in Python); bytes (the messages of every tick, :mod:`nfdrive.io.foxglove_wire`) are
+    taken as they are. KeyError for a field the schema does not have, TypeError/ValueError for
     a wrong value."""
+    if isinstance(data, bytes):
+        return data
     message = _build(name, data) if isinstance(data, Mapping) else data
     out: bytes = message.encode()
     return out

@@ -212,11 +212,13 @@ class LogLayout(abc.ABC, Generic[H, R]):
         """What comes once at the start, by topic (the run header first)."""
 
     @abc.abstractmethod
-    def tick_messages(self, record: R) -> list[tuple[str, Message]]:
-        """The messages of one tick, by topic, in the order written (the field last)."""
+    def tick_messages(self, record: R) -> list[tuple[str, Message | bytes]]:
+        """The messages of one tick, by topic, in the order written (the field last): dicts, or
+        Foxglove's messages already protobuf (:mod:`nfdrive.io.foxglove_wire`)."""
 
-    def encode(self, topic: str, message: Message) -> bytes:
-        """The bytes of ``message`` on ``topic`` (protobuf or JSON, as its channel says)."""
+    def encode(self, topic: str, message: Message | bytes) -> bytes:
+        """The bytes of ``message`` on ``topic`` (protobuf or JSON, as its channel says; a
+        Foxglove message already encoded as it is)."""
         return self._specs[topic].encode(message)
 
     def write_start(self, add: AddMessage, stamp_ns: int | None = None) -> None:

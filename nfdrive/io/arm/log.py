@@ -147,7 +147,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
             (ArmTopic.SCENE, arm_scene_message(header, header.start_stamp_ns)),
         ]
 
-    def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message]]:
+    def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message | bytes]]:
         """Links, flange, frames, joints, state, the field's sphere, the field (last, as in
         every layout)."""
         sphere = ring_cloud(

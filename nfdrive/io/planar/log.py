@@ -119,7 +119,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
             (Topic.SCENE, scene_message(header.arena, header.start_stamp_ns)),
         ]
 
-    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message]]:
+    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
         """Scan, frames, pose, state, the field's ring (last: see :mod:`nfdrive.io.layouts`)."""
         angles = record.scan.angles_rad
         # Drivers usually hand the same angles every tick: check the spacing only when they change.

@@ -19,12 +19,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import foxglove.messages as _sdk
 import numpy as np
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray, Goal2D, Pose2D, RangeScan, VelocityCommand, WorldGeometry
+from nfdrive.io import foxglove_wire as wire
 from nfdrive.io.foxglove import (
     GOAL_COLOR,
     LINE_LIST,
@@ -35,12 +35,9 @@ from nfdrive.io.foxglove import (
     contiguous,
     delete_all,
     entity,
-    frame_transform,
-    frame_transforms,
     line,
     planar_pose,
-    sdk_pose,
-    sdk_time,
+    pose_bytes,
     stamp_of,
     time_of,
     yaw_of,
@@ -143,11 +140,9 @@ class TickRecord(LoopHealth):
 def pose_message(tick: TickRecord) -> FoxgloveMessage:
     """``foxglove.PoseInFrame`` of the robot in the world frame."""
     pose = tick.pose
-    return _sdk.PoseInFrame(
-        timestamp=sdk_time(tick.stamp_ns),
-        frame_id=WORLD_FRAME,
-        pose=sdk_pose(planar_pose(pose.x_m, pose.y_m, pose.yaw_rad)),
-    )
+    half = 0.5 * pose.yaw_rad
+    at = wire.pose((pose.x_m, pose.y_m, 0.0), (0.0, 0.0, math.sin(half), math.cos(half)))
+    return wire.pose_in_frame(tick.stamp_ns, WORLD_FRAME, at)
 
 
 def scan_message(tick: TickRecord) -> Message:
@@ -175,31 +170,36 @@ def tf_message(tick: TickRecord) -> FoxgloveMessage:
     """``foxglove.FrameTransforms``: ``base_link`` in ``world`` (the robot's pose) and ``laser``
     on ``base_link`` (the sensor at the robot's centre, as the scan's angles are taken)."""
     pose, stamp = tick.pose, tick.stamp_ns
-    turn = planar_pose(0.0, 0.0, pose.yaw_rad)["orientation"]
-    return frame_transforms(
+    half = 0.5 * pose.yaw_rad
+    turn = (0.0, 0.0, math.sin(half), math.cos(half))
+    return wire.frame_transforms(
         [
-            frame_transform(stamp, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn),
-            frame_transform(stamp, BASE_FRAME, LASER_FRAME, (0.0, 0.0, 0.0)),
+            wire.frame_transform(stamp, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m, 0.0), turn),
+            wire.frame_transform(stamp, BASE_FRAME, LASER_FRAME, _ZERO, _UNTURNED),
         ]
     )
 
 
+_ZERO = (0.0, 0.0, 0.0)
+_UNTURNED = (0.0, 0.0, 0.0, 1.0)
+
+
 def laser_scan(tick: TickRecord) -> FoxgloveMessage:
-    """:func:`scan_message` as foxglove-sdk's ``LaserScan`` (what the log and the live view
-    write every tick; Zenoh sends the dict as JSON)."""
+    """:func:`scan_message` as protobuf (what the log and the live view write every tick; Zenoh
+    sends the dict as JSON)."""
     angles = tick.scan.angles_rad
     count = len(angles)
-    return _sdk.LaserScan(
-        timestamp=sdk_time(tick.stamp_ns),
-        frame_id=LASER_FRAME,
-        pose=_ORIGIN,
-        start_angle=float(angles[0]) if count else 0.0,
-        end_angle=float(angles[-1]) if count else 0.0,
-        ranges=tick.scan.ranges_m.tolist(),
+    return wire.laser_scan(
+        tick.stamp_ns,
+        LASER_FRAME,
+        _ORIGIN,
+        float(angles[0]) if count else 0.0,
+        float(angles[-1]) if count else 0.0,
+        tick.scan.ranges_m,
     )
 
 
-_ORIGIN = sdk_pose(ORIGIN_POSE)
+_ORIGIN = pose_bytes(ORIGIN_POSE)
 
 
 def beams_evenly_spaced(angles_rad: FloatArray) -> bool:

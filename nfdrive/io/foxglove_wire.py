@@ -1,0 +1,212 @@
+"""The protobuf bytes of the Foxglove messages written every tick, straight from numbers and
+numpy arrays: ``foxglove.LaserScan``, ``PointCloud``, ``PoseInFrame`` and ``FrameTransforms``
+in the official schemas (:mod:`nfdrive.io.foxglove_schemas`).
+
+Building foxglove-sdk's message objects and encoding them cost 5-16 us a message on this
+machine (a 360-beam scan 16 us: ``tolist`` and the conversion of every range into the SDK's
+vector), half the recorder's time per tick; these take 1-3 us. The bytes are the same, byte for
+byte, as the SDK's own encoding of the same message (``tests/test_foxglove_wire.py`` checks it
+on random values, ``nan``, ``inf`` and ``-0.0`` included), by the proto3 rules the SDK follows
+(protobuf's encoding guide, "Field presence" and "Packed repeated fields"):
+
+* a scalar field equal to zero (``0``, ``0.0`` and ``-0.0``), an empty string and an empty
+  repeated field are left out; a sub-message given (a time, a pose) is always written, even
+  empty;
+* fields in the order of their numbers; repeated doubles packed: one length, then the
+  little-endian values.
+
+A double keeps its bits (``nan`` payloads included), so reading a log back gives the values
+exactly.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from typing import Final
+
+import numpy as np
+
+from nfdrive.interfaces import FloatArray
+
+__all__ = [
+    "frame_transform",
+    "frame_transforms",
+    "laser_scan",
+    "point_cloud",
+    "pose",
+    "pose_in_frame",
+    "timestamp",
+]
+
+_NS_PER_S: Final = 1_000_000_000
+_DOUBLE = struct.Struct("<d").pack
+_FIXED32 = struct.Struct("<I").pack
+#: The varints of 0..127 (one byte each: lengths of small messages, most tags).
+_SMALL = tuple(bytes((n,)) for n in range(128))
+
+# Keys (field number << 3 | wire type): 0 varint, 1 64-bit, 2 length-delimited, 5 32-bit.
+_VARINT_1, _VARINT_2 = b"\x08", b"\x10"
+_DOUBLE_KEYS = (b"\x09", b"\x11", b"\x19", b"\x21", b"\x29")  # fields 1-5
+_LEN_KEYS = (b"\x0a", b"\x12", b"\x1a", b"\x22", b"\x2a", b"\x32")  # fields 1-6
+_FIXED32_4 = b"\x25"  # PointCloud.point_stride
+
+
+def _varint(value: int) -> bytes:
+    if value < 0x80:
+        return _SMALL[value]
+    out = []
+    while value >= 0x80:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _field(key: bytes, payload: bytes) -> bytes:
+    """A length-delimited field (sub-message, string, bytes, packed values): always written."""
+    return key + _varint(len(payload)) + payload
+
+
+#: Frame ids and field names seen, as their fields (they repeat every tick).
+_TEXTS: dict[tuple[bytes, str], bytes] = {}
+
+
+def _text(key: bytes, text: str) -> bytes:
+    field = _TEXTS.get((key, text))
+    if field is None:
+        field = _field(key, text.encode()) if text else b""
+        if len(_TEXTS) < 1024:
+            _TEXTS[key, text] = field
+    return field
+
+
+def _maybe(key: bytes, value: float) -> bytes:
+    return key + _DOUBLE(value) if value else b""  # 0.0 and -0.0 are falsy, nan is not
+
+
+def _vector3(x: float, y: float, z: float) -> bytes:
+    """``foxglove.Vector3``'s fields, zeros left out."""
+    if x and y and z:
+        return _XYZ(9, x, 17, y, 25, z)
+    k = _DOUBLE_KEYS
+    return _maybe(k[0], x) + _maybe(k[1], y) + _maybe(k[2], z)
+
+
+def _quaternion(x: float, y: float, z: float, w: float) -> bytes:
+    """``foxglove.Quaternion``'s fields, zeros left out."""
+    if x and y and z and w:
+        return _XYZW(9, x, 17, y, 25, z, 33, w)
+    k = _DOUBLE_KEYS
+    return _maybe(k[0], x) + _maybe(k[1], y) + _maybe(k[2], z) + _maybe(k[3], w)
+
+
+_XYZ = struct.Struct("<BdBdBd").pack
+_XYZW = struct.Struct("<BdBdBdBd").pack
+
+
+def timestamp(stamp_ns: int) -> bytes:
+    """``google.protobuf.Timestamp`` of a stamp (negative: clamped to 0, as
+    :func:`nfdrive.io.foxglove.time_of`). The last one is kept: a tick's messages share it."""
+    global _last_time
+    last_stamp, last_bytes = _last_time  # one tuple: consistent even across threads
+    if stamp_ns == last_stamp:
+        return last_bytes
+    sec, nsec = divmod(max(int(stamp_ns), 0), _NS_PER_S)
+    out = _VARINT_1 + _varint(sec) if sec else b""
+    out = out + _VARINT_2 + _varint(nsec) if nsec else out
+    _last_time = (stamp_ns, out)
+    return out
+
+
+_last_time: tuple[int, bytes] = (0, b"")
+
+
+def pose(position: Sequence[float], orientation: Sequence[float]) -> bytes:
+    """``foxglove.Pose``: ``position`` (x, y, z) and ``orientation`` (x, y, z, w)."""
+    return _field(_LEN_KEYS[0], _vector3(*position)) + _field(
+        _LEN_KEYS[1], _quaternion(*orientation)
+    )
+
+
+def pose_in_frame(stamp_ns: int, frame_id: str, pose_bytes: bytes) -> bytes:
+    """``foxglove.PoseInFrame``; ``pose_bytes`` from :func:`pose`."""
+    return (
+        _field(_LEN_KEYS[0], timestamp(stamp_ns))
+        + _text(_LEN_KEYS[1], frame_id)
+        + _field(_LEN_KEYS[2], pose_bytes)
+    )
+
+
+def laser_scan(
+    stamp_ns: int,
+    frame_id: str,
+    pose_bytes: bytes,
+    start_angle: float,
+    end_angle: float,
+    ranges: FloatArray,
+) -> bytes:
+    """``foxglove.LaserScan`` without intensities; ``ranges`` as float64, bit for bit."""
+    values = np.ascontiguousarray(ranges, dtype="<f8").tobytes()
+    return b"".join(
+        (
+            _field(_LEN_KEYS[0], timestamp(stamp_ns)),
+            _text(_LEN_KEYS[1], frame_id),
+            _field(_LEN_KEYS[2], pose_bytes),
+            _maybe(_DOUBLE_KEYS[3], start_angle),
+            _maybe(_DOUBLE_KEYS[4], end_angle),
+            _LEN_KEYS[5] + _varint(len(values)) if values else b"",
+            values,
+        )
+    )
+
+
+def packed_element_fields(fields: Sequence[tuple[str, int, int]]) -> bytes:
+    """Field 5 of ``foxglove.PointCloud`` (``fields``): ``(name, offset, numeric type)`` each,
+    encoded once for a cloud's layout and passed to :func:`point_cloud`."""
+    out = b""
+    for name, offset, kind in fields:
+        item = _text(_LEN_KEYS[0], name)
+        item += b"\x15" + _FIXED32(offset) if offset else b""  # field 2, a fixed32
+        item += b"\x18" + _varint(kind) if kind else b""  # field 3, an enum: a varint
+        out += _field(_LEN_KEYS[4], item)
+    return out
+
+
+def point_cloud(
+    stamp_ns: int, frame_id: str, pose_bytes: bytes, stride: int, fields: bytes, data: bytes
+) -> bytes:
+    """``foxglove.PointCloud``; ``fields`` from :func:`packed_element_fields`."""
+    return b"".join(
+        (
+            _field(_LEN_KEYS[0], timestamp(stamp_ns)),
+            _text(_LEN_KEYS[1], frame_id),
+            _field(_LEN_KEYS[2], pose_bytes),
+            _FIXED32_4 + _FIXED32(stride) if stride else b"",
+            fields,
+            _LEN_KEYS[5] + _varint(len(data)) if data else b"",
+            data,
+        )
+    )
+
+
+def frame_transform(
+    stamp_ns: int,
+    parent: str,
+    child: str,
+    translation: Sequence[float],
+    rotation: Sequence[float],
+) -> bytes:
+    """``foxglove.FrameTransform`` of ``child`` in ``parent``; ``rotation`` (x, y, z, w)."""
+    return (
+        _field(_LEN_KEYS[0], timestamp(stamp_ns))
+        + _text(_LEN_KEYS[1], parent)
+        + _text(_LEN_KEYS[2], child)
+        + _field(_LEN_KEYS[3], _vector3(*translation))
+        + _field(_LEN_KEYS[4], _quaternion(*rotation))
+    )
+
+
+def frame_transforms(transforms: Sequence[bytes]) -> bytes:
+    """``foxglove.FrameTransforms`` of :func:`frame_transform` items."""
+    return b"".join(_field(_LEN_KEYS[0], item) for item in transforms)
