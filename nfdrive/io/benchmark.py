@@ -1,6 +1,8 @@
 """Measure what recording costs: writer time per tick and throughput with synthetic ticks, the
-log as written today against the log it replaced, kept here as the reference: JSON messages
-(``nfdrive.Field`` with the activation and stimulus as JSON arrays) through mcap's Python writer.
+log as written today against the logs it replaced, kept here as references: JSON messages
+(``nfdrive.Field`` with the activation and stimulus as JSON arrays) through mcap's Python writer,
+and the same Foxglove log as today's with its messages built as foxglove-sdk objects and encoded
+by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB chunks.
 
 ``nfdrive bench`` (or a developer: ``python3 -m nfdrive.io.benchmark``) calls
 ``compare_recorders``; nothing here runs at import.
@@ -8,6 +10,7 @@ log as written today against the log it replaced, kept here as the reference: JS
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import tempfile
@@ -15,13 +18,15 @@ import time
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
+from typing import Any
 
+import foxglove.messages as _sdk
 from mcap.writer import CompressionType, Writer
 
-from nfdrive.io.foxglove import planar_pose, time_of
+from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, time_of
 from nfdrive.io.mcap_log import McapRecorder
-from nfdrive.io.messages import WORLD_FRAME, ChannelSpec, Message
-from nfdrive.io.planar.log import PlanarLayout
+from nfdrive.io.messages import BASE_FRAME, LASER_FRAME, WORLD_FRAME, ChannelSpec, Message
+from nfdrive.io.planar.log import RING_HEIGHT_M, PlanarLayout
 from nfdrive.io.planar.records import (
     TickRecord,
     field_message,
@@ -34,6 +39,7 @@ from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 __all__ = [
     "CURRENT_RECORDER",
     "REFERENCE_RECORDER",
+    "SDK_RECORDER",
     "RecorderBenchmark",
     "benchmark_recorder",
     "benchmark_reference",
@@ -71,6 +77,102 @@ class JsonReferenceLayout(PlanarLayout):
         ]
 
 
+class SdkReferenceLayout(PlanarLayout):
+    """Today's log with each tick's Foxglove messages built as foxglove-sdk objects, as the
+    recorder did before :mod:`nfdrive.io.foxglove_wire` (the same bytes, slower)."""
+
+    def tick_messages(self, record: TickRecord) -> list[tuple[str, Any]]:
+        """Scan, frames, pose and ring as SDK objects; the state as today."""
+        stamp, pose = _sdk_time(record.stamp_ns), record.pose
+        half = 0.5 * pose.yaw_rad
+        turn = _sdk.Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+        angles = record.scan.angles_rad
+        centre = planar_pose(pose.x_m, pose.y_m, 0.0, RING_HEIGHT_M)
+        self._ring["activation"] = record.activation
+        self._ring["stimulus"] = record.stimulus
+        return [
+            (
+                Topic.SCAN,
+                _sdk.LaserScan(
+                    timestamp=stamp,
+                    frame_id=LASER_FRAME,
+                    pose=_sdk_pose(ORIGIN_POSE),
+                    start_angle=float(angles[0]),
+                    end_angle=float(angles[-1]),
+                    ranges=record.scan.ranges_m.tolist(),
+                ),
+            ),
+            (
+                Topic.TF,
+                _sdk.FrameTransforms(
+                    transforms=[
+                        _sdk_frame(stamp, WORLD_FRAME, BASE_FRAME, (pose.x_m, pose.y_m), turn),
+                        _sdk_frame(stamp, BASE_FRAME, LASER_FRAME, (0.0, 0.0), _UNTURNED),
+                    ]
+                ),
+            ),
+            (
+                Topic.POSE,
+                _sdk.PoseInFrame(
+                    timestamp=stamp,
+                    frame_id=WORLD_FRAME,
+                    pose=_sdk_pose(planar_pose(pose.x_m, pose.y_m, pose.yaw_rad)),
+                ),
+            ),
+            (Topic.STATE, state_message(record, beams_even=self.beams_even(record))),
+            (
+                Topic.RING,
+                _sdk.PointCloud(
+                    timestamp=stamp,
+                    frame_id=WORLD_FRAME,
+                    pose=_sdk_pose(centre),
+                    point_stride=RING_DTYPE.itemsize,
+                    fields=_SDK_RING_FIELDS,
+                    data=self._ring.tobytes(),
+                ),
+            ),
+        ]
+
+
+def _sdk_time(stamp_ns: int) -> Any:
+    return _sdk.Timestamp(*divmod(max(stamp_ns, 0), 1_000_000_000))
+
+
+def _sdk_pose(pose: Message) -> Any:
+    return _sdk.Pose(
+        position=_sdk.Vector3(**pose["position"]),
+        orientation=_sdk.Quaternion(**pose["orientation"]),
+    )
+
+
+def _sdk_frame(stamp: Any, parent: str, child: str, xy: tuple[float, float], turn: Any) -> Any:
+    return _sdk.FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=_sdk.Vector3(x=xy[0], y=xy[1], z=0.0),
+        rotation=turn,
+    )
+
+
+def _sdk_ring_fields() -> list[Any]:
+    fields = RING_DTYPE.fields
+    assert fields is not None
+    kinds = {4: _sdk.PackedElementFieldNumericType.Float32}
+    return [
+        _sdk.PackedElementField(
+            name=name,
+            offset=fields[name][1],
+            type=kinds.get(fields[name][0].itemsize, _sdk.PackedElementFieldNumericType.Float64),
+        )
+        for name in RING_DTYPE.names or ()
+    ]
+
+
+_SDK_RING_FIELDS = _sdk_ring_fields()
+_UNTURNED = _sdk.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
 def _reference_pose(record: TickRecord) -> Message:
     pose = record.pose
     return {
@@ -82,10 +184,12 @@ def _reference_pose(record: TickRecord) -> Message:
 
 @dataclass(frozen=True, slots=True)
 class RecorderBenchmark:
-    """Results: writer-thread time per tick, caller time per ``record``, ticks/s end to end."""
+    """Results: writer-thread time per tick (wall and CPU), caller time per ``record``, ticks/s
+    end to end."""
 
     ticks: int
     writer_us_per_tick: float
+    writer_cpu_us_per_tick: float
     caller_us_per_record: float
     ticks_per_s: float
     bytes_per_tick: float
@@ -120,15 +224,16 @@ def benchmark_reference(
             writer.add_message(ids[topic], stamp_ns, data, stamp_ns, sequence)
 
         layout.write_start(add)
-        started = time.perf_counter_ns()
+        started, started_cpu = time.perf_counter_ns(), time.thread_time_ns()
         for record in records:
             layout.write_tick(add, record)
         writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
-        finished = time.perf_counter_ns()
+        finished, cpu_ns = time.perf_counter_ns(), time.thread_time_ns() - started_cpu
     busy_us = (finished - started) / 1000.0
     return RecorderBenchmark(
         ticks=ticks,
         writer_us_per_tick=busy_us / ticks,
+        writer_cpu_us_per_tick=cpu_ns / 1000.0 / ticks,
         caller_us_per_record=0.0,
         ticks_per_s=ticks / (busy_us / 1e6),
         bytes_per_tick=os.path.getsize(path) / ticks,
@@ -142,13 +247,17 @@ def benchmark_recorder(
     neurons: int = 360,
     beams: int = 360,
     compression: CompressionType = CompressionType.ZSTD,
+    layout_type: type[PlanarLayout] = PlanarLayout,
+    chunk_size: int = McapRecorder.DEFAULT_CHUNK_SIZE,
 ) -> RecorderBenchmark:
     """Record ``ticks`` synthetic ticks (made beforehand) as fast as the writer takes them."""
     header = synthetic_header(neurons=neurons)
     records = list(synthetic_ticks(header, ticks, beams=beams))
-    layout = PlanarLayout(header)
+    layout = layout_type(header)
     started = time.perf_counter_ns()
-    with McapRecorder(path, layout, block_when_full=True, compression=compression) as recorder:
+    with McapRecorder(
+        path, layout, block_when_full=True, compression=compression, chunk_size=chunk_size
+    ) as recorder:
         for record in records:
             recorder.record(record)
         queued = time.perf_counter_ns()
@@ -157,50 +266,71 @@ def benchmark_recorder(
     return RecorderBenchmark(
         ticks=ticks,
         writer_us_per_tick=stats.writer_us_per_tick,
+        writer_cpu_us_per_tick=stats.writer_cpu_us_per_tick,
         caller_us_per_record=(queued - started) / 1000.0 / ticks,
         ticks_per_s=ticks / ((finished - started) / 1e9),
         bytes_per_tick=os.path.getsize(path) / ticks,
     )
 
 
-#: The log as it was, and as the recorder writes it now (labels of :data:`CASES`).
+#: The logs as they were, and as the recorder writes it now (labels of :data:`CASES`).
 REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
+SDK_RECORDER = "before: Foxglove protobuf as SDK objects, zstd, 1 MB chunks"
 CURRENT_RECORDER = "now: Foxglove protobuf, foxglove-sdk writer, zstd"
-#: The cases of :func:`compare_recorders`: label -> (reference layout?, compression).
-CASES: dict[str, tuple[bool, CompressionType]] = {
-    REFERENCE_RECORDER: (True, CompressionType.ZSTD),
-    CURRENT_RECORDER: (False, CompressionType.ZSTD),
-    "Foxglove protobuf, lz4": (False, CompressionType.LZ4),
-    "Foxglove protobuf, no compression": (False, CompressionType.NONE),
+_MB = 1024 * 1024
+#: The cases of :func:`compare_recorders`: label -> (layout, compression, chunk size); a layout
+#: None is the JSON reference through mcap's Python writer.
+CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType, int]] = {
+    REFERENCE_RECORDER: (None, CompressionType.ZSTD, _MB),
+    SDK_RECORDER: (SdkReferenceLayout, CompressionType.ZSTD, _MB),
+    CURRENT_RECORDER: (PlanarLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
+    "now, 1 MB chunks": (PlanarLayout, CompressionType.ZSTD, _MB),
+    "now, lz4": (PlanarLayout, CompressionType.LZ4, McapRecorder.DEFAULT_CHUNK_SIZE),
+    "now, no compression": (PlanarLayout, CompressionType.NONE, McapRecorder.DEFAULT_CHUNK_SIZE),
 }
 
 
 def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, RecorderBenchmark]:
     """Every case of :data:`CASES`, interleaved ``rounds`` times in this process (a shared
-    machine's load hits them alike); per case the round with the median writer time."""
+    machine's load hits them alike); per case the round with the median writer CPU time."""
     runs: dict[str, list[RecorderBenchmark]] = {label: [] for label in CASES}
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(rounds):
-            for label, (reference, compression) in CASES.items():
+        for round_index in range(rounds):
+            labels = list(CASES)
+            shift = round_index % len(labels)  # a different case first in each round
+            for label in labels[shift:] + labels[:shift]:
+                layout, compression, chunk_size = CASES[label]
                 path = Path(tmp) / "bench.mcap"
-                bench = benchmark_reference if reference else benchmark_recorder
-                runs[label].append(bench(path, ticks=ticks, compression=compression))
+                if layout is None:
+                    result = benchmark_reference(path, ticks=ticks, compression=compression)
+                else:
+                    result = benchmark_recorder(
+                        path,
+                        ticks=ticks,
+                        compression=compression,
+                        layout_type=layout,
+                        chunk_size=chunk_size,
+                    )
+                runs[label].append(result)
     out: dict[str, RecorderBenchmark] = {}
     for label, results in runs.items():
-        median = statistics.median_low(r.writer_us_per_tick for r in results)
-        out[label] = next(r for r in results if r.writer_us_per_tick == median)
+        median = statistics.median_low(r.writer_cpu_us_per_tick for r in results)
+        out[label] = next(r for r in results if r.writer_cpu_us_per_tick == median)
     return out
 
 
 def main() -> None:
     """Print :func:`compare_recorders` as a table, with each case's ratio to the reference."""
     results = compare_recorders()
-    base = next(iter(results.values())).writer_us_per_tick
-    print(f"{'case':50} {'writer us/tick':>14} {'x before':>9} {'record() us':>11} {'B/tick':>8}")
+    base = next(iter(results.values())).writer_cpu_us_per_tick
+    print(
+        f"{'case':60} {'writer CPU us/tick':>18} {'x before':>9} {'wall us/tick':>12} "
+        f"{'record() us':>11} {'B/tick':>8}"
+    )
     for label, r in results.items():
         print(
-            f"{label:50} {r.writer_us_per_tick:14.1f} {base / r.writer_us_per_tick:9.2f} "
-            f"{r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
+            f"{label:60} {r.writer_cpu_us_per_tick:18.1f} {base / r.writer_cpu_us_per_tick:9.2f} "
+            f"{r.writer_us_per_tick:12.1f} {r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
         )
 
 

@@ -319,18 +319,19 @@ _RING_FIELDS = wire.packed_element_fields(
 def ring_cloud(
     stamp_ns: int,
     frame_id: str,
-    origin: Message,
+    origin: bytes,
     points: np.ndarray[Any, np.dtype[np.void]],
     activation: FloatArray,
     stimulus: FloatArray,
 ) -> FoxgloveMessage:
     """``foxglove.PointCloud`` of a field as a ring: ``points`` (from :func:`ring_points`) with
-    the field's ``activation`` and ``stimulus`` as float64 fields, placed at ``origin`` (a Pose)
-    in ``frame_id``. Foxglove colours the points by the field chosen (the activation first)."""
+    the field's ``activation`` and ``stimulus`` as float64 fields, placed at ``origin`` (a Pose,
+    :func:`pose_bytes`) in ``frame_id``. Foxglove colours the points by the field chosen (the
+    activation first)."""
     points["activation"] = activation
     points["stimulus"] = stimulus
     return wire.point_cloud(
-        stamp_ns, frame_id, pose_bytes(origin), RING_DTYPE.itemsize, _RING_FIELDS, points.tobytes()
+        stamp_ns, frame_id, origin, RING_DTYPE.itemsize, _RING_FIELDS, points.tobytes()
     )
 
 

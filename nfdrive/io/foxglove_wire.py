@@ -89,16 +89,30 @@ def _vector3(x: float, y: float, z: float) -> bytes:
     """``foxglove.Vector3``'s fields, zeros left out."""
     if x and y and z:
         return _XYZ(9, x, 17, y, 25, z)
-    k = _DOUBLE_KEYS
-    return _maybe(k[0], x) + _maybe(k[1], y) + _maybe(k[2], z)
+    return _with_zeros((x, y, z))
 
 
 def _quaternion(x: float, y: float, z: float, w: float) -> bytes:
     """``foxglove.Quaternion``'s fields, zeros left out."""
     if x and y and z and w:
         return _XYZW(9, x, 17, y, 25, z, 33, w)
-    k = _DOUBLE_KEYS
-    return _maybe(k[0], x) + _maybe(k[1], y) + _maybe(k[2], z) + _maybe(k[3], w)
+    return _with_zeros((x, y, z, w))
+
+
+def _with_zeros(values: tuple[float, ...]) -> bytes:
+    out = _ORIGIN_AND_IDENTITY.get(values)
+    if out is None:
+        out = b"".join(
+            [key + _DOUBLE(v) for key, v in zip(_DOUBLE_KEYS, values, strict=False) if v]
+        )
+    return out
+
+
+#: The origin and the identity rotation, written every tick (no field at all, and w alone).
+_ORIGIN_AND_IDENTITY = {
+    (0.0, 0.0, 0.0): b"",
+    (0.0, 0.0, 0.0, 1.0): b"\x21" + struct.pack("<d", 1.0),
+}
 
 
 _XYZ = struct.Struct("<BdBdBd").pack
@@ -107,35 +121,41 @@ _XYZW = struct.Struct("<BdBdBdBd").pack
 
 def timestamp(stamp_ns: int) -> bytes:
     """``google.protobuf.Timestamp`` of a stamp (negative: clamped to 0, as
-    :func:`nfdrive.io.foxglove.time_of`). The last one is kept: a tick's messages share it."""
-    global _last_time
-    last_stamp, last_bytes = _last_time  # one tuple: consistent even across threads
-    if stamp_ns == last_stamp:
-        return last_bytes
+    :func:`nfdrive.io.foxglove.time_of`)."""
     sec, nsec = divmod(max(int(stamp_ns), 0), _NS_PER_S)
     out = _VARINT_1 + _varint(sec) if sec else b""
-    out = out + _VARINT_2 + _varint(nsec) if nsec else out
-    _last_time = (stamp_ns, out)
-    return out
+    return out + _VARINT_2 + _varint(nsec) if nsec else out
 
 
-_last_time: tuple[int, bytes] = (0, b"")
+def _time_field(stamp_ns: int) -> bytes:
+    """Field 1 of every message here, its time. The last one is kept: a tick's messages share
+    it."""
+    global _last_time
+    last_stamp, last_field = _last_time  # one tuple: consistent even across threads
+    if stamp_ns != last_stamp:
+        last_field = _field(_LEN_KEYS[0], timestamp(stamp_ns))
+        _last_time = (stamp_ns, last_field)
+    return last_field
+
+
+_last_time: tuple[int, bytes] = (-1, b"")
+
+
+def _short(key: bytes, payload: bytes) -> bytes:
+    """A sub-message field shorter than 128 bytes (vectors, quaternions, poses)."""
+    return key + _SMALL[len(payload)] + payload
 
 
 def pose(position: Sequence[float], orientation: Sequence[float]) -> bytes:
     """``foxglove.Pose``: ``position`` (x, y, z) and ``orientation`` (x, y, z, w)."""
-    return _field(_LEN_KEYS[0], _vector3(*position)) + _field(
+    return _short(_LEN_KEYS[0], _vector3(*position)) + _short(
         _LEN_KEYS[1], _quaternion(*orientation)
     )
 
 
 def pose_in_frame(stamp_ns: int, frame_id: str, pose_bytes: bytes) -> bytes:
     """``foxglove.PoseInFrame``; ``pose_bytes`` from :func:`pose`."""
-    return (
-        _field(_LEN_KEYS[0], timestamp(stamp_ns))
-        + _text(_LEN_KEYS[1], frame_id)
-        + _field(_LEN_KEYS[2], pose_bytes)
-    )
+    return _time_field(stamp_ns) + _text(_LEN_KEYS[1], frame_id) + _short(_LEN_KEYS[2], pose_bytes)
 
 
 def laser_scan(
@@ -150,9 +170,9 @@ def laser_scan(
     values = np.ascontiguousarray(ranges, dtype="<f8").tobytes()
     return b"".join(
         (
-            _field(_LEN_KEYS[0], timestamp(stamp_ns)),
+            _time_field(stamp_ns),
             _text(_LEN_KEYS[1], frame_id),
-            _field(_LEN_KEYS[2], pose_bytes),
+            _short(_LEN_KEYS[2], pose_bytes),
             _maybe(_DOUBLE_KEYS[3], start_angle),
             _maybe(_DOUBLE_KEYS[4], end_angle),
             _LEN_KEYS[5] + _varint(len(values)) if values else b"",
@@ -179,9 +199,9 @@ def point_cloud(
     """``foxglove.PointCloud``; ``fields`` from :func:`packed_element_fields`."""
     return b"".join(
         (
-            _field(_LEN_KEYS[0], timestamp(stamp_ns)),
+            _time_field(stamp_ns),
             _text(_LEN_KEYS[1], frame_id),
-            _field(_LEN_KEYS[2], pose_bytes),
+            _short(_LEN_KEYS[2], pose_bytes),
             _FIXED32_4 + _FIXED32(stride) if stride else b"",
             fields,
             _LEN_KEYS[5] + _varint(len(data)) if data else b"",
@@ -198,12 +218,14 @@ def frame_transform(
     rotation: Sequence[float],
 ) -> bytes:
     """``foxglove.FrameTransform`` of ``child`` in ``parent``; ``rotation`` (x, y, z, w)."""
-    return (
-        _field(_LEN_KEYS[0], timestamp(stamp_ns))
-        + _text(_LEN_KEYS[1], parent)
-        + _text(_LEN_KEYS[2], child)
-        + _field(_LEN_KEYS[3], _vector3(*translation))
-        + _field(_LEN_KEYS[4], _quaternion(*rotation))
+    return b"".join(
+        (
+            _time_field(stamp_ns),
+            _text(_LEN_KEYS[1], parent),
+            _text(_LEN_KEYS[2], child),
+            _short(_LEN_KEYS[3], _vector3(*translation)),
+            _short(_LEN_KEYS[4], _quaternion(*rotation)),
+        )
     )
 
 

@@ -115,17 +115,26 @@ _STOP: Final = _Stop()
 
 @dataclass(frozen=True, slots=True)
 class RecorderStats:
-    """Counters of a recorder; ``writer_busy_ns`` is the writer thread's time encoding+writing."""
+    """Counters of a recorder; ``writer_busy_ns`` is the writer thread's time encoding+writing
+    (wall time: on a loaded machine it includes the time other processes had the core, and
+    waits for the GIL), ``writer_cpu_ns`` the CPU time of that work (the thread's own clock:
+    what it costs the machine, and about how long it holds the GIL)."""
 
     ticks_written: int
     events_written: int
     dropped: int
     writer_busy_ns: int
+    writer_cpu_ns: int = 0
 
     @property
     def writer_us_per_tick(self) -> float:
         """Mean writer time per tick in microseconds (events included, they are rare)."""
         return self.writer_busy_ns / 1000.0 / max(self.ticks_written, 1)
+
+    @property
+    def writer_cpu_us_per_tick(self) -> float:
+        """Mean writer CPU time per tick in microseconds (events included)."""
+        return self.writer_cpu_ns / 1000.0 / max(self.ticks_written, 1)
 
 
 class McapRecorder:
@@ -184,6 +193,7 @@ class McapRecorder:
         self._ticks_written = 0
         self._events_written = 0
         self._busy_ns = 0
+        self._cpu_ns = 0
         self._last_stamp_ns = layout.start_stamp_ns
         self._options = (compression, chunk_size)
         self._max_bytes = max_bytes
@@ -289,7 +299,7 @@ class McapRecorder:
     def stats(self) -> RecorderStats:
         """Current counters (read without locking: approximate while running)."""
         return RecorderStats(
-            self._ticks_written, self._events_written, self._dropped, self._busy_ns
+            self._ticks_written, self._events_written, self._dropped, self._busy_ns, self._cpu_ns
         )
 
     def record(self, tick: Any) -> None:
@@ -367,7 +377,7 @@ class McapRecorder:
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
         # The SDK numbers each channel's messages from 1: one message per tick and channel, so a
         # tick's messages share their sequence (what reading matches them by).
-        self._channels[topic].log(data, log_time=stamp_ns)
+        self._channels[topic].base.log(data, stamp_ns)  # bytes: past Channel.log's type checks
         self._check_sink()
 
     def _check_sink(self) -> None:
@@ -389,17 +399,18 @@ class McapRecorder:
 
     def _write_loop(self) -> None:
         get = self._queue.get
-        clock = time.perf_counter_ns
+        clock, cpu = time.perf_counter_ns, time.thread_time_ns
         while True:
             item = get()
             if isinstance(item, _Stop):
                 break
-            started = clock()
+            started, started_cpu = clock(), cpu()
             if isinstance(item, EventRecord):
                 self._write_event(item)
             else:
                 self._write_tick(item)
             self._busy_ns += clock() - started
+            self._cpu_ns += cpu() - started_cpu
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))

@@ -29,7 +29,7 @@ from nfdrive.io.arm.records import (
     tf_message,
 )
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
-from nfdrive.io.foxglove import pose, ring_cloud, ring_points
+from nfdrive.io.foxglove import pose, pose_bytes, ring_cloud, ring_points
 from nfdrive.io.health import LoopHealth, health_columns
 from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
 from nfdrive.io.messages import WORLD_FRAME, Message
@@ -153,7 +153,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
         sphere = ring_cloud(
             record.stamp_ns,
             WORLD_FRAME,
-            pose(record.points_m[-1]),
+            pose_bytes(pose(record.points_m[-1])),
             self._sphere,
             record.activation,
             record.stimulus,

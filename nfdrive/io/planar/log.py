@@ -18,7 +18,8 @@ import numpy.typing as npt
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
-from nfdrive.io.foxglove import planar_pose, ring_cloud, ring_points, ring_values, stamp_of
+from nfdrive.io import foxglove_wire as wire
+from nfdrive.io.foxglove import ring_cloud, ring_points, ring_values, stamp_of
 from nfdrive.io.health import decode_health, health_columns
 from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
 from nfdrive.io.messages import WORLD_FRAME, Message
@@ -121,14 +122,8 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
         """Scan, frames, pose, state, the field's ring (last: see :mod:`nfdrive.io.layouts`)."""
-        angles = record.scan.angles_rad
-        # Drivers usually hand the same angles every tick: check the spacing only when they change.
-        last = self._last_angles
-        if angles is not last and (last is None or not np.array_equal(angles, last)):
-            self._last_angles_even = beams_evenly_spaced(angles)
-        self._last_angles = angles
         stamp, pose = record.stamp_ns, record.pose
-        centre = planar_pose(pose.x_m, pose.y_m, 0.0, RING_HEIGHT_M)
+        centre = wire.pose((pose.x_m, pose.y_m, RING_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
         ring = ring_cloud(
             stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
         )
@@ -136,9 +131,19 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
             (Topic.SCAN, laser_scan(record)),
             (Topic.TF, tf_message(record)),
             (Topic.POSE, pose_message(record)),
-            (Topic.STATE, state_message(record, beams_even=self._last_angles_even)),
+            (Topic.STATE, state_message(record, beams_even=self.beams_even(record))),
             (Topic.RING, ring),
         ]
+
+    def beams_even(self, record: TickRecord) -> bool:
+        """Whether the tick's beams are evenly spaced (:func:`beams_evenly_spaced`). Drivers
+        usually hand the same angles every tick: the spacing is checked only when they change."""
+        angles = record.scan.angles_rad
+        last = self._last_angles
+        if angles is not last and (last is None or not np.array_equal(angles, last)):
+            self._last_angles_even = beams_evenly_spaced(angles)
+        self._last_angles = angles
+        return self._last_angles_even
 
     decode_header = staticmethod(decode_run_header)
 
