@@ -20,6 +20,7 @@ from websockets.typing import Subprotocol
 from nfdrive.errors import ConfigError, LogError
 from nfdrive.io.foxglove_schemas import decode
 from nfdrive.io.live import LiveView, loopback_address
+from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.planar.log import PlanarLayout
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 from nfdrive.runtime.config import default_config_path, parse_config
@@ -49,9 +50,14 @@ async def _connect(port: int, timeout_s: float) -> ClientConnection:
 
 
 async def _receive_scan_and_pose(
-    port: int, count: int, timeout_s: float, on_subscribed: Any = None
+    port: int,
+    count: int,
+    timeout_s: float,
+    on_subscribed: Any = None,
+    payloads: dict[tuple[str, int], bytes] | None = None,
 ) -> dict[str, list[tuple[int, dict[str, Any]]]]:
-    """Subscribe to scan and pose and collect ``count`` messages of each: (log time, message)."""
+    """Subscribe to scan and pose and collect ``count`` messages of each: (log time, message);
+    their bytes into ``payloads`` by (topic, log time) if given."""
     ws = await _connect(port, timeout_s)
     try:
         deadline = time.monotonic() + timeout_s
@@ -86,6 +92,8 @@ async def _receive_scan_and_pose(
                 subscription, log_time = struct.unpack_from("<IQ", data, 1)
                 topic = topics[subscription]
                 got[topic].append((log_time, decode(WANTED[topic], data[13:])))
+                if payloads is not None:
+                    payloads[topic, log_time] = data[13:]
         return got
     finally:
         await ws.close()
@@ -111,6 +119,48 @@ def test_a_client_subscribes_to_scan_and_pose_and_receives_them() -> None:
         assert scan["timestamp"] == {"sec": 0, "nsec": tick.stamp_ns}
     for log_time, pose in got["/nfdrive/pose"]:
         assert pose["pose"]["position"]["x"] == by_stamp[log_time].pose.x_m
+
+
+def test_with_a_log_each_tick_is_encoded_once_and_the_view_sends_the_logs_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    header = synthetic_header()
+    ticks = list(synthetic_ticks(header, 400))
+    built: list[int] = []
+    tick_messages = PlanarLayout.tick_messages
+
+    def counted(self: PlanarLayout, record: Any) -> Any:
+        built.append(record.tick)
+        return tick_messages(self, record)
+
+    monkeypatch.setattr(PlanarLayout, "tick_messages", counted)
+    path = tmp_path / "both.mcap"
+    payloads: dict[tuple[str, int], bytes] = {}
+    with LiveView("127.0.0.1:0", PlanarLayout, name="r1") as view:
+
+        def feed() -> None:
+            view.start(header)
+            layout = PlanarLayout(header)
+            with McapRecorder(
+                path, layout, block_when_full=True, on_encoded=view.offer_encoded
+            ) as recorder:
+                for tick in ticks:
+                    recorder.record(tick)
+
+        got = asyncio.run(_receive_scan_and_pose(view.port, 3, 30.0, feed, payloads))
+
+    # Built (and encoded) once per tick: by the recorder, never again by the view's thread.
+    assert sorted(built) == [tick.tick for tick in ticks]
+    by_stamp = {tick.stamp_ns: tick for tick in ticks}
+    for log_time, scan in got["/nfdrive/scan"]:
+        assert scan["ranges"] == list(by_stamp[log_time].scan.ranges_m)
+    logged = log_channels(path)
+    for topic in WANTED:
+        in_log = dict(zip(logged.log_times[topic], logged.raw[topic], strict=True))
+        sent = {stamp: data for (where, stamp), data in payloads.items() if where == topic}
+        assert sent, topic
+        for stamp, data in sent.items():
+            assert data == in_log[stamp], topic
 
 
 def test_live_view_listens_on_loopback_only() -> None:

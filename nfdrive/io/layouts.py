@@ -228,11 +228,17 @@ class LogLayout(abc.ABC, Generic[H, R]):
         for topic, message in self.start_messages():
             add(topic, stamp, self.encode(topic, message), 0)
 
+    def encode_tick(self, record: R) -> list[tuple[str, bytes]]:
+        """The bytes of one tick's messages, by topic, in the order written (encoded once, for
+        the log and the live view alike)."""
+        specs = self._specs
+        return [
+            (topic, specs[topic].encode(message)) for topic, message in self.tick_messages(record)
+        ]
+
     def write_tick(self, add: AddMessage, record: R) -> None:
         """Write the messages of one tick at its stamp, its tick as their sequence."""
-        stamp, tick = record.stamp_ns, record.tick
-        for topic, message in self.tick_messages(record):
-            add(topic, stamp, self.encode(topic, message), tick)
+        write_encoded(add, record.stamp_ns, record.tick, self.encode_tick(record))
 
     def write_event(self, add: AddMessage, event: EventRecord) -> None:
         """Write an event at its stamp: ``nfdrive.Event`` and ``foxglove.Log``."""
@@ -297,6 +303,14 @@ class LogLayout(abc.ABC, Generic[H, R]):
             raise LogError(f"{path!r}: invalid {first} message: {exc!r}") from None
         ordered = tuple(sorted(events, key=lambda event: event.stamp_ns))
         return cls.assemble(LogParts(path, header, complete, ordered, recovered))
+
+
+def write_encoded(
+    add: AddMessage, stamp_ns: int, sequence: int, messages: list[tuple[str, bytes]]
+) -> None:
+    """Write a tick's encoded messages (:meth:`LogLayout.encode_tick`) at ``stamp_ns``."""
+    for topic, data in messages:
+        add(topic, stamp_ns, data, sequence)
 
 
 def message_tick(path: str, raw: RawMessage) -> int:

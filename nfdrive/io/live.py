@@ -11,7 +11,8 @@ handles subscriptions and sends each message only to the clients subscribed to i
 oldest message of a client that falls more than ``BACKLOG`` messages behind (it never waits for
 one). The loop only puts its records on a small queue (``offer``: O(1), never blocks; a full
 queue drops the record and counts it); the view's own thread encodes and logs them, so nothing
-of this runs on the control thread.
+of this runs on the control thread. When the run is also recorded, the recorder's writer thread
+hands the view each tick already encoded (``offer_encoded``), so a tick is encoded once for both.
 
 What comes once (the run header, the scene) is sent again every ``REPEAT_START_S`` of log
 time, so a client that connects late still sees the arena.
@@ -23,13 +24,14 @@ import contextlib
 import ipaddress
 import queue
 import threading
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Final
 
 import foxglove
 
 from nfdrive.errors import LogError
-from nfdrive.io.layouts import LogLayout
+from nfdrive.io.layouts import LogLayout, write_encoded
 from nfdrive.io.messages import EventRecord
 
 __all__ = ["LiveView", "loopback_address"]
@@ -65,6 +67,14 @@ class _Stop:
 
 
 _STOP: Final = _Stop()
+
+
+@dataclass(frozen=True, slots=True)
+class _Encoded:
+    """A tick's messages, encoded by the recorder."""
+
+    stamp_ns: int
+    messages: list[tuple[str, bytes]]
 
 
 class LiveView:
@@ -151,6 +161,12 @@ class LiveView:
         if self._layout is not None:
             self._put(record)
 
+    def offer_encoded(self, stamp_ns: int, messages: list[tuple[str, bytes]]) -> None:
+        """Queue a tick's messages already encoded (by the recorder, for its log): O(1), never
+        blocks, dropped like :meth:`offer`."""
+        if self._layout is not None:
+            self._put(_Encoded(stamp_ns, messages))
+
     def event(self, event: EventRecord) -> None:
         """Queue an event for the view (dropped like a tick when the view lags)."""
         if self._layout is not None:
@@ -189,7 +205,7 @@ class LiveView:
     # --- the view's thread ------------------------------------------------------------------
 
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
-        self._channels[topic].log(data, log_time=stamp_ns)
+        self._channels[topic].base.log(data, stamp_ns)  # bytes: past Channel.log's checks
 
     def _send(self, item: Any, layout: LogLayout[Any, Any]) -> None:
         if isinstance(item, tuple):
@@ -201,7 +217,10 @@ class LiveView:
             if item.stamp_ns >= self._next_start_ns:
                 layout.write_start(self._add, item.stamp_ns)
                 self._next_start_ns = item.stamp_ns + round(self.REPEAT_START_S * 1e9)
-            layout.write_tick(self._add, item)
+            if isinstance(item, _Encoded):
+                write_encoded(self._add, item.stamp_ns, 0, item.messages)
+            else:
+                layout.write_tick(self._add, item)
 
     def _run(self) -> None:
         try:

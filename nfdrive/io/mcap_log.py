@@ -31,6 +31,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import IO, Any, Final
@@ -41,10 +42,10 @@ from mcap.writer import CompressionType
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.io.layouts import LogLayout
+from nfdrive.io.layouts import LogLayout, write_encoded
 from nfdrive.io.messages import EventRecord
 
-__all__ = ["McapRecorder", "RecorderStats", "piece_path"]
+__all__ = ["EncodedTick", "McapRecorder", "RecorderStats", "piece_path"]
 
 #: Event kind written at close when records were dropped.
 DROPPED_EVENT_KIND = "log_dropped"
@@ -112,6 +113,9 @@ _COMPRESSION: dict[CompressionType, MCAPCompression | None] = {
 
 _STOP: Final = _Stop()
 
+#: ``on_encoded(stamp_ns, messages)``: a tick's messages as written, ``(topic, bytes)`` each.
+EncodedTick = Callable[[int, list[tuple[str, bytes]]], None]
+
 
 @dataclass(frozen=True, slots=True)
 class RecorderStats:
@@ -167,8 +171,13 @@ class McapRecorder:
         stream: IO[bytes] | None = None,
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
+        on_encoded: EncodedTick | None = None,
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
+
+        ``on_encoded(stamp_ns, messages)`` is handed each tick's encoded messages on the writer
+        thread once they are written (the live view: each tick is encoded once for both); it
+        must not block.
 
         zstd (level 1) compresses these logs to about 40 %; ``LZ4`` costs about as much and
         compresses less.
@@ -199,6 +208,8 @@ class McapRecorder:
         self._max_bytes = max_bytes
         self._max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
         self._paths: list[str] = []
+        #: Who else gets each tick's encoded messages (None: nobody).
+        self.on_encoded = on_encoded
         self._open_piece(stream, layout.start_stamp_ns)
         self._thread = threading.Thread(
             target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
@@ -388,7 +399,10 @@ class McapRecorder:
         if self._rotation_due(tick.stamp_ns):
             self._finish_piece()
             self._open_piece(None, tick.stamp_ns)
-        self._layout.write_tick(self._add, tick)
+        encoded = self._layout.encode_tick(tick)
+        write_encoded(self._add, tick.stamp_ns, tick.tick, encoded)
+        if self.on_encoded is not None:
+            self.on_encoded(tick.stamp_ns, encoded)
         self._last_stamp_ns = tick.stamp_ns
         self._ticks_written += 1
         self._piece_ticks += 1

@@ -190,8 +190,8 @@ class Telemetry:
         if self.live is not None:
             if self.live.failed:  # said at once, not only at shutdown; the run goes on
                 self._close_live()
-            else:
-                self.live.offer(record)
+            elif self.recorder is None or self.recorder.on_encoded is None:
+                self.live.offer(record)  # else the log's writer hands it over, encoded once
         if self.link is not None:
             self.link.offer(record)
 
@@ -221,6 +221,8 @@ class Telemetry:
     def _close_live(self) -> None:
         """Close the live view; a failure of its thread becomes an event."""
         live, self.live = self.live, None
+        if self.recorder is not None:
+            self.recorder.on_encoded = None  # the log's writer stops handing ticks over
         if live is not None:
             try:
                 live.close()
@@ -314,6 +316,7 @@ class Telemetry:
             queue_size=self.config.log.queue_size,
             max_bytes=self.config.log.max_bytes,
             max_duration_s=self.config.log.max_duration_s,
+            on_encoded=None if self.live is None else self.live.offer_encoded,
         )
         for event in self._waiting:
             recorder.event(event)
