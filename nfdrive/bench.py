@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -54,9 +55,11 @@ from nfdrive.kinematics import (
     reference,
 )
 from nfdrive.navbench.runner import default_robot_path
-from nfdrive.runtime.clock import VirtualClock
+from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.config import load_config
+from nfdrive.runtime.loop import ControlLoop
 from nfdrive.runtime.service import Service, create_driver
+from nfdrive.runtime.timing import PeriodStats
 from nfdrive.sim.arm import FIGURE8
 
 
@@ -361,6 +364,8 @@ class DaemonRun:
     period_median_ms: float
     period_p99_ms: float
     period_max_ms: float
+    #: The machine's 1-minute load average when the run started (2 cores here).
+    load: float = math.nan
 
 
 def free_port() -> int:
@@ -382,18 +387,27 @@ def daemon_config_text(rate_hz: float, state_hz: float) -> str:
 
 
 def daemon_command(
-    folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool, endpoint: str
+    folder: Path,
+    rate_hz: float,
+    seconds: float,
+    *,
+    log_and_zenoh: bool,
+    endpoint: str,
+    zenoh: bool | None = None,
 ) -> list[str]:
     """``nfdrive run`` of the default robot at ``rate_hz`` for ``seconds``, printing its JSON
     summary: with an MCAP log and Zenoh listening on ``endpoint`` (a loopback address; the
-    session never scouts), or with neither."""
-    config = folder / f"daemon-{rate_hz:g}-{'on' if log_and_zenoh else 'off'}.toml"
+    session never scouts), or with neither; ``zenoh`` (if given) says Zenoh apart from the log
+    (``log_and_zenoh`` then says the log alone)."""
+    zenoh = log_and_zenoh if zenoh is None else zenoh
+    name = f"{'log' if log_and_zenoh else 'nolog'}-{'zenoh' if zenoh else 'nozenoh'}"
+    config = folder / f"daemon-{rate_hz:g}-{name}.toml"
     config.write_text(daemon_config_text(rate_hz, min(rate_hz, 100.0)), encoding="utf-8")
     args = [sys.executable, "-m", "nfdrive", "run", str(config), "--duration", str(seconds)]
     args += ["--json", "--listen", endpoint]
     if log_and_zenoh:
-        return [*args, "--log", str(folder / f"daemon-{rate_hz:g}.mcap")]
-    return [*args, "--no-zenoh"]
+        args += ["--log", str(folder / f"daemon-{rate_hz:g}.mcap")]
+    return args if zenoh else [*args, "--no-zenoh"]
 
 
 def daemon_summary(output: str) -> dict[str, object]:
@@ -402,19 +416,38 @@ def daemon_summary(output: str) -> dict[str, object]:
     return summary
 
 
-def daemon_run(folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: bool) -> DaemonRun:
+def daemon_run(
+    folder: Path,
+    rate_hz: float,
+    seconds: float,
+    *,
+    log_and_zenoh: bool,
+    zenoh: bool | None = None,
+) -> DaemonRun:
     """One daemon run as its own process (:func:`daemon_command`)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    args = daemon_command(folder, rate_hz, seconds, log_and_zenoh=log_and_zenoh, endpoint=endpoint)
+    args = daemon_command(
+        folder, rate_hz, seconds, log_and_zenoh=log_and_zenoh, endpoint=endpoint, zenoh=zenoh
+    )
+    load = os.getloadavg()[0]
     done = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 120.0, check=True)
-    summary = daemon_summary(done.stdout)
+    zenoh = log_and_zenoh if zenoh is None else zenoh
+    label = {(True, True): "log and Zenoh", (False, False): "neither"}.get(
+        (log_and_zenoh, zenoh), "log only" if log_and_zenoh else "Zenoh only"
+    )
+    return _daemon_result(label, rate_hz, seconds, daemon_summary(done.stdout), load)
+
+
+def _daemon_result(
+    label: str, rate_hz: float, seconds: float, summary: dict[str, object], load: float
+) -> DaemonRun:
     loop = summary["loop"]
     assert isinstance(loop, dict)
     ticks, overruns = summary["ticks"], summary["overruns"]
     assert isinstance(ticks, int)
     assert isinstance(overruns, int)
     return DaemonRun(
-        "log and Zenoh" if log_and_zenoh else "neither",
+        label,
         rate_hz,
         seconds,
         ticks,
@@ -422,6 +455,7 @@ def daemon_run(folder: Path, rate_hz: float, seconds: float, *, log_and_zenoh: b
         float(loop["period_median_ms"]),
         float(loop["period_p99_ms"]),
         float(loop["period_max_ms"]),
+        load,
     )
 
 
@@ -434,6 +468,90 @@ def daemon_comparison(seconds: float, rate_hz: float = 500.0) -> tuple[DaemonRun
         case = daemon_run(folder, rate_hz, seconds, log_and_zenoh=True)
         base = daemon_run(folder, rate_hz, seconds, log_and_zenoh=False)
     return case, base
+
+
+#: What :func:`daemon_cases` runs: label -> (log, Zenoh); None is the bare loop.
+DAEMON_CASES: dict[str, tuple[bool, bool] | None] = {
+    "neither": (False, False),
+    "Zenoh only": (False, True),
+    "log only": (True, False),
+    "log and Zenoh": (True, True),
+    "bare loop (the machine's share)": None,
+}
+
+
+def bare_loop(seconds: float, rate_hz: float, busy_ms: float) -> dict[str, object]:
+    """The loop alone, as the machine lets it run: :class:`ControlLoop` on the real clock, with
+    a step that spins for ``busy_ms`` (the daemon's median compute) and nothing else in the
+    process (no threads, no I/O). Its overruns are the machine's (other processes taking the
+    cores, the kernel's timer slack), not the daemon's; summarised as ``nfdrive run --json``."""
+    clock = MonotonicClock()
+    loop = ControlLoop(clock, round(1e9 / rate_hz))
+    stats = PeriodStats()
+    busy_ns = round(busy_ms * 1e6)
+
+    def step(tick: int, now_ns: int, period_ns: int, work_start: int) -> bool:
+        stats.add(period_ns, busy_ns)
+        while time.perf_counter_ns() - work_start < busy_ns:
+            pass
+        return True
+
+    end = loop.run(step, duration_s=seconds)
+    return {"ticks": end.ticks, "overruns": loop.deadlines.overruns, "loop": stats.summary()}
+
+
+def bare_loop_run(rate_hz: float, seconds: float, busy_ms: float) -> DaemonRun:
+    """:func:`bare_loop` in a process of its own, as the daemon runs."""
+    code = (
+        "import json, sys; from nfdrive.bench import bare_loop; "
+        "print(json.dumps(bare_loop(*map(float, sys.argv[1:]))))"
+    )
+    args = [sys.executable, "-c", code, str(seconds), str(rate_hz), str(busy_ms)]
+    load = os.getloadavg()[0]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 60.0, check=True)
+    label = next(label for label, case in DAEMON_CASES.items() if case is None)
+    return _daemon_result(label, rate_hz, seconds, daemon_summary(done.stdout), load)
+
+
+def daemon_cases(
+    seconds: float, rounds: int, rate_hz: float = 500.0, busy_ms: float = 0.3
+) -> dict[str, list[DaemonRun]]:
+    """Every case of :data:`DAEMON_CASES`, ``rounds`` times, interleaved (the order rotating
+    from round to round) so that the machine's load falls on all alike; one process at a time
+    (side by side they would share the two cores)."""
+    runs: dict[str, list[DaemonRun]] = {label: [] for label in DAEMON_CASES}
+    labels = list(DAEMON_CASES)
+    with tempfile.TemporaryDirectory() as tmp:
+        for index in range(rounds):
+            shift = index % len(labels)
+            for label in labels[shift:] + labels[:shift]:
+                case = DAEMON_CASES[label]
+                if case is None:
+                    runs[label].append(bare_loop_run(rate_hz, seconds, busy_ms))
+                else:
+                    log, zenoh = case
+                    runs[label].append(
+                        daemon_run(Path(tmp), rate_hz, seconds, log_and_zenoh=log, zenoh=zenoh)
+                    )
+    return runs
+
+
+def _daemon_cases_table(runs: dict[str, list[DaemonRun]]) -> None:
+    first = next(iter(runs.values()))[0]
+    print(
+        f"| daemon at {first.rate_hz:g} Hz, {len(next(iter(runs.values())))} x "
+        f"{first.seconds:g} s interleaved | ticks | overruns | p99 period (ms) | max (ms) "
+        "| load (1 min) |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for label, done in runs.items():
+        print(
+            f"| {label} | {' / '.join(str(r.ticks) for r in done)} "
+            f"| {' / '.join(str(r.overruns) for r in done)} "
+            f"| {' / '.join(f'{r.period_p99_ms:.2f}' for r in done)} "
+            f"| {' / '.join(f'{r.period_max_ms:.1f}' for r in done)} "
+            f"| {' / '.join(f'{r.load:.1f}' for r in done)} |"
+        )
 
 
 def _daemon_table(case: DaemonRun, base: DaemonRun) -> None:
@@ -467,6 +585,8 @@ def _comparison_table(rows: list[Comparison]) -> None:
 
 #: How long each daemon run of :func:`run_benchmarks` lasts (``--quick``, full), s.
 DAEMON_SECONDS = (8.0, 60.0)
+#: How many interleaved rounds of :data:`DAEMON_CASES` it runs (``--quick``, full).
+DAEMON_ROUNDS = (1, 2)
 
 
 def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dict[str, object]:
@@ -519,9 +639,15 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             service = Service(config, VirtualClock(), log_path=log)
             result = service.run()
             rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
-    daemon, daemon_base = daemon_comparison(DAEMON_SECONDS[0] if quick else DAEMON_SECONDS[1])
+    daemon_runs = daemon_cases(
+        DAEMON_SECONDS[0] if quick else DAEMON_SECONDS[1], DAEMON_ROUNDS[0 if quick else 1]
+    )
+    daemon, daemon_base = daemon_runs["log and Zenoh"][0], daemon_runs["neither"][0]
     out: dict[str, object] = {"per_call": results, "rates": rates}
     out["daemon"] = [dataclasses.asdict(daemon), dataclasses.asdict(daemon_base)]
+    out["daemon_cases"] = {
+        label: [dataclasses.asdict(run) for run in done] for label, done in daemon_runs.items()
+    }
     ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
     comparisons = [*planar_rows, *field_rows, *arm_rows]
     out["comparisons"] = [
@@ -551,6 +677,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     _comparison_table(comparisons)
     print()
     _daemon_table(daemon, daemon_base)
+    print()
+    _daemon_cases_table(daemon_runs)
     print()
     print("| neurons | dense kernel (us) | FFT (us) |")
     print("| ---: | ---: | ---: |")

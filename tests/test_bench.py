@@ -65,3 +65,14 @@ def test_the_daemon_case_runs_the_daemon_with_and_without_log_and_zenoh() -> Non
         assert 0 < run.ticks <= 110
         assert run.overruns >= 0
         assert 0.0 < run.period_median_ms <= run.period_p99_ms <= run.period_max_ms
+
+
+def test_the_daemon_cases_run_each_combination_and_the_bare_loop_interleaved() -> None:
+    runs = bench.daemon_cases(seconds=1.0, rounds=1, rate_hz=100.0)
+    assert list(runs) == list(bench.DAEMON_CASES)
+    for label, done in runs.items():
+        assert [run.label for run in done] == [label]
+        # One second at 100 Hz: about 100 ticks; a loaded machine may skip some.
+        assert 0 < done[0].ticks <= 110
+        assert 0.0 < done[0].period_median_ms <= done[0].period_p99_ms <= done[0].period_max_ms
+        assert done[0].load >= 0.0

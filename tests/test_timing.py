@@ -71,3 +71,30 @@ def test_control_loop_ends_by_step_duration_or_timeout() -> None:
     assert (end.ticks, end.timed_out) == (10, False)
     end = ControlLoop(VirtualClock(), 10 * MS).run(lambda *a: True, timeout_s=0.05)
     assert (end.ticks, end.timed_out) == (5, True)
+
+
+def test_a_real_time_loop_runs_with_a_short_switch_interval_and_frozen_start_up() -> None:
+    import gc
+    import sys
+
+    from nfdrive.runtime.clock import MonotonicClock
+    from nfdrive.runtime.loop import REALTIME_SWITCH_INTERVAL_S, ControlLoop
+
+    before = sys.getswitchinterval()
+    seen: list[tuple[float, int]] = []
+
+    def step(tick: int, now_ns: int, period_ns: int, work_start: int) -> bool:
+        seen.append((sys.getswitchinterval(), gc.get_freeze_count()))
+        return tick < 2
+
+    ControlLoop(MonotonicClock(), MS).run(step)
+    # While the real-time loop runs: a thread waking to its deadline waits at most 0.5 ms for
+    # the GIL, and start-up's objects are out of the collector's way; afterwards as before.
+    assert all(interval == REALTIME_SWITCH_INTERVAL_S for interval, _ in seen)
+    assert all(frozen > 0 for _, frozen in seen)
+    assert sys.getswitchinterval() == before
+    assert gc.get_freeze_count() == 0
+    # The virtual clock (simulation, tests) leaves the interpreter alone.
+    seen.clear()
+    ControlLoop(VirtualClock(), MS).run(step)
+    assert seen == [(before, 0)] * 3

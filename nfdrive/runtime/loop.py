@@ -1,17 +1,21 @@
 """The fixed-rate loop skeleton shared by every service: clock, absolute deadlines, overruns,
 the stop flag, an end after a duration or (virtual clock) a timeout, and the systemd watchdog.
 
-What a tick does is the caller's ``step``; the loop owns when it happens.
+What a tick does is the caller's ``step``; the loop owns when it happens. In real time it also
+sets the interpreter up for a loop that must wake on time (:func:`realtime_interpreter`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from nfdrive.runtime.clock import Clock
+from nfdrive.runtime.clock import Clock, VirtualClock
 from nfdrive.runtime.sdnotify import SystemdNotifier
 from nfdrive.runtime.timing import Deadlines
 
@@ -32,14 +36,50 @@ class LoopEnd:
     timed_out: bool
 
 
+#: The GIL switch interval while a real-time loop runs, s (CPython's default: 5 ms).
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+
+
+@contextlib.contextmanager
+def realtime_interpreter(switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S) -> Iterator[None]:
+    """The interpreter set up for a loop that must wake on time, restored afterwards.
+
+    * The GIL switch interval: a thread that wakes from its sleep needs the GIL, and while
+      another thread runs Python (the recorder's writer, the Zenoh publisher) CPython makes it
+      wait up to the switch interval, 5 ms by default, before asking that thread to let go: at
+      500 Hz that is two and a half periods. Here 0.5 ms.
+    * Start-up's objects frozen (``gc.freeze()``, constant time): a collection of the oldest
+      generation walks every object the imports and the set-up made (130 000 in the daemon,
+      30-45 ms of CPU each at start-up here); frozen, they are never walked again. The loop
+      itself frees what it allocates, so no collection ran in 30 s runs at 500 Hz; this keeps
+      one that a slow growth (a longer run) might bring short.
+    """
+    previous = sys.getswitchinterval()
+    gc.freeze()
+    sys.setswitchinterval(switch_interval_s)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+        gc.unfreeze()
+
+
 class ControlLoop:
     """Calls ``step`` on a grid of absolute deadlines until it says stop, a duration or timeout
     passes, or :meth:`request_stop` (safe from a signal handler) is called."""
 
     def __init__(
-        self, clock: Clock, period_ns: int, *, notifier: SystemdNotifier | None = None
+        self,
+        clock: Clock,
+        period_ns: int,
+        *,
+        notifier: SystemdNotifier | None = None,
+        realtime: bool | None = None,
     ) -> None:
+        """``realtime``: run in :func:`realtime_interpreter`; None: on any clock but the
+        virtual one."""
         self.clock = clock
+        self.realtime = not isinstance(clock, VirtualClock) if realtime is None else realtime
         self.period_ns = period_ns
         self.notifier = notifier
         self.deadlines = Deadlines.starting_at(clock.now_ns(), period_ns)
@@ -63,6 +103,17 @@ class ControlLoop:
         timeout_s: float | None = None,
     ) -> LoopEnd:
         """Run ticks; ``after(ticks_done, now_ns)`` runs after each tick that goes on."""
+        setup = realtime_interpreter() if self.realtime else contextlib.nullcontext()
+        with setup:
+            return self._run(step, after, duration_s, timeout_s)
+
+    def _run(
+        self,
+        step: Step,
+        after: Callable[[int, int], None] | None,
+        duration_s: float | None,
+        timeout_s: float | None,
+    ) -> LoopEnd:
         clock = self.clock
         start_ns = self.deadlines.next_ns - self.period_ns
         end_ns = None if duration_s is None else start_ns + round(duration_s * 1e9)
