@@ -54,6 +54,7 @@ class _ReferenceTopic(StrEnum):
     FIELD = "/nfdrive/field"
 
 
+_MB = 1024 * 1024
 _ONCE = (Topic.RUN, Topic.SCENE, Topic.EVENT, Topic.LOG)
 
 
@@ -209,7 +210,7 @@ def benchmark_reference(
     records = list(synthetic_ticks(header, ticks, beams=beams))
     layout = JsonReferenceLayout(header)
     with open(path, "wb") as stream:
-        writer = Writer(stream, compression=compression, chunk_size=McapRecorder.DEFAULT_CHUNK_SIZE)
+        writer = Writer(stream, compression=compression, chunk_size=_MB)
         writer.start(profile="", library="nfdrive reference")
         ids: dict[str, int] = {}
         for spec in layout.channels:
@@ -277,7 +278,6 @@ def benchmark_recorder(
 REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
 SDK_RECORDER = "before: Foxglove protobuf as SDK objects, zstd, 1 MB chunks"
 CURRENT_RECORDER = "now: Foxglove protobuf, foxglove-sdk writer, zstd"
-_MB = 1024 * 1024
 #: The cases of :func:`compare_recorders`: label -> (layout, compression, chunk size); a layout
 #: None is the JSON reference through mcap's Python writer.
 CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType, int]] = {

@@ -155,9 +155,12 @@ class McapRecorder:
 
     #: How long (s) a blocked ``record`` waits before checking that the writer is still alive.
     PUT_POLL_S = 0.25
-    #: Default uncompressed chunk size: about 50 ticks with 360-element arrays, a fraction of a
-    #: second of real time; big enough for zstd to compress well, small enough to lose little.
-    DEFAULT_CHUNK_SIZE = 1024 * 1024
+    #: Default uncompressed chunk size: about 18 ticks with 360-element arrays (14 KB a tick), a
+    #: fraction of a second of real time, what a SIGKILL can lose. 1 MB chunks compress 3 %
+    #: better and cost the writer the same CPU; neither bounds how long one message's write
+    #: holds the GIL (zstd compresses each 128 KB block as the chunk fills, 0.5 ms here, at any
+    #: chunk size): nfdrive.io.benchmark, docs/performance.md.
+    DEFAULT_CHUNK_SIZE = 256 * 1024
 
     def __init__(
         self,
