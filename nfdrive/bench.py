@@ -624,8 +624,9 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         recorders = compare_recorders(ticks=300 if quick else 2000, rounds=1 if quick else 3)
         for label, recorder in recorders.items():
-            results[f"recorder writer thread, per tick (360 neurons, 360 beams), {label}"] = {
-                "median_us": recorder.writer_us_per_tick,
+            # The writer thread's CPU time (its wall time doubles with the machine's load).
+            results[f"recorder writer thread CPU, per tick (360 neurons, 360 beams), {label}"] = {
+                "median_us": recorder.writer_cpu_us_per_tick,
                 "p99_us": math.nan,
                 "calls": recorder.ticks,
             }
@@ -660,7 +661,9 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         (n for n in table if all(table[m][1] < table[m][0] for m in table if m >= n)), None
     )
     out["kernel_apply_us"] = {str(n): {"dense": d, "fft": f} for n, (d, f) in table.items()}
-    ratio_recorder = recorders[REFERENCE_RECORDER].writer_us_per_tick / ours.writer_us_per_tick
+    ratio_recorder = (
+        recorders[REFERENCE_RECORDER].writer_cpu_us_per_tick / ours.writer_cpu_us_per_tick
+    )
     out["ratios"] = {"field N=5760 / N=360": ratio_n, "recorder before / now": ratio_recorder}
 
     print("| case | median (us) | p99 (us) |")
