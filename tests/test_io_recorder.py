@@ -147,4 +147,5 @@ def test_benchmark_reports_writer_cost(tmp_path: Path) -> None:
     result = benchmark_recorder(tmp_path / "bench.mcap", ticks=200)
     assert result.ticks == 200
     assert result.writer_us_per_tick > 0
+    assert result.writer_cpu_us_per_tick > 0  # the writer thread's own clock
     assert result.bytes_per_tick > 1000  # 360-element arrays: kilobytes per tick
