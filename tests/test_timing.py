@@ -98,3 +98,21 @@ def test_a_real_time_loop_runs_with_a_short_switch_interval_and_frozen_start_up(
     seen.clear()
     ControlLoop(VirtualClock(), MS).run(step)
     assert seen == [(before, 0)] * 3
+
+
+def test_overlapping_real_time_loops_restore_the_interpreter_when_the_last_ends() -> None:
+    import gc
+    import sys
+
+    from nfdrive.runtime.loop import REALTIME_SWITCH_INTERVAL_S, realtime_interpreter
+
+    before = sys.getswitchinterval()
+    outer, inner = realtime_interpreter(), realtime_interpreter()
+    outer.__enter__()
+    inner.__enter__()
+    outer.__exit__(None, None, None)  # the first loop ends while the second still runs
+    assert sys.getswitchinterval() == REALTIME_SWITCH_INTERVAL_S
+    assert gc.get_freeze_count() > 0
+    inner.__exit__(None, None, None)
+    assert sys.getswitchinterval() == before
+    assert gc.get_freeze_count() == 0

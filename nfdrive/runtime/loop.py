@@ -54,14 +54,27 @@ def realtime_interpreter(switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S) 
       itself frees what it allocates, so no collection ran in 30 s runs at 500 Hz; this keeps
       one that a slow growth (a longer run) might bring short.
     """
-    previous = sys.getswitchinterval()
-    gc.freeze()
-    sys.setswitchinterval(switch_interval_s)
+    global _realtime_loops, _previous_switch_interval_s
+    # Several services' loops in one process (a fleet, tests): the first sets, the last restores.
+    with _realtime_lock:
+        if not _realtime_loops:
+            _previous_switch_interval_s = sys.getswitchinterval()
+            gc.freeze()
+            sys.setswitchinterval(switch_interval_s)
+        _realtime_loops += 1
     try:
         yield
     finally:
-        sys.setswitchinterval(previous)
-        gc.unfreeze()
+        with _realtime_lock:
+            _realtime_loops -= 1
+            if not _realtime_loops:
+                sys.setswitchinterval(_previous_switch_interval_s)
+                gc.unfreeze()
+
+
+_realtime_lock = threading.Lock()
+_realtime_loops = 0
+_previous_switch_interval_s = sys.getswitchinterval()
 
 
 class ControlLoop:
