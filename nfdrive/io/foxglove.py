@@ -251,9 +251,9 @@ def delete_all(stamp_ns: int) -> list[Message]:
 
 
 # --- the messages of every tick, as protobuf bytes -----------------------------------------------
-# The messages written every tick are encoded straight into protobuf (nfdrive.io.foxglove_wire:
-# the SDK's types cost 5-16 us a message to build and encode, these 1-3 us); ChannelSpec.encode
-# takes the bytes as they are.
+# The messages written every tick are encoded straight into protobuf (nfdrive.io.foxglove_wire,
+# cheaper than building the SDK's types and encoding them); ChannelSpec.encode takes the bytes
+# as they are.
 
 #: Protobuf bytes of one of Foxglove's messages (what ChannelSpec.encode takes as is).
 FoxgloveMessage = bytes

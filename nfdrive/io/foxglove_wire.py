@@ -2,11 +2,13 @@
 numpy arrays: ``foxglove.LaserScan``, ``PointCloud``, ``PoseInFrame`` and ``FrameTransforms``
 in the official schemas (:mod:`nfdrive.io.foxglove_schemas`).
 
-Building foxglove-sdk's message objects and encoding them cost 5-16 us a message on this
-machine (a 360-beam scan 16 us: ``tolist`` and the conversion of every range into the SDK's
-vector), half the recorder's time per tick; these take 1-3 us. The bytes are the same, byte for
-byte, as the SDK's own encoding of the same message (``tests/test_foxglove_wire.py`` checks it
-on random values, ``nan``, ``inf`` and ``-0.0`` included), by the proto3 rules the SDK follows
+Building foxglove-sdk's message objects and having the SDK encode them (the scan's ranges
+through ``tolist()`` and a conversion of every range) cost a tick 43 us of CPU for all its
+messages (the state's JSON, the same either way, included) against 35 us this way
+(``nfdrive.io.benchmark``'s layouts, 360 beams and neurons, thread CPU time; the rest of
+the recorder's time is the MCAP writer's). The bytes are the same, byte for byte, as the SDK's
+own encoding of the same message (``tests/test_foxglove_wire.py`` checks it on random values,
+``nan``, ``inf`` and ``-0.0`` included), by the proto3 rules the SDK follows
 (protobuf's encoding guide, "Field presence" and "Packed repeated fields"):
 
 * a scalar field equal to zero (``0``, ``0.0`` and ``-0.0``), an empty string and an empty
