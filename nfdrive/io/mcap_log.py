@@ -31,6 +31,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import IO, Any, Final
@@ -41,10 +42,10 @@ from mcap.writer import CompressionType
 
 from nfdrive import __version__
 from nfdrive.errors import LogError
-from nfdrive.io.layouts import LogLayout
+from nfdrive.io.layouts import LogLayout, write_encoded
 from nfdrive.io.messages import EventRecord
 
-__all__ = ["McapRecorder", "RecorderStats", "piece_path"]
+__all__ = ["EncodedTick", "McapRecorder", "RecorderStats", "piece_path"]
 
 #: Event kind written at close when records were dropped.
 DROPPED_EVENT_KIND = "log_dropped"
@@ -112,20 +113,32 @@ _COMPRESSION: dict[CompressionType, MCAPCompression | None] = {
 
 _STOP: Final = _Stop()
 
+#: ``on_encoded(stamp_ns, messages)``: a tick's messages as written, ``(topic, bytes)`` each.
+EncodedTick = Callable[[int, list[tuple[str, bytes]]], None]
+
 
 @dataclass(frozen=True, slots=True)
 class RecorderStats:
-    """Counters of a recorder; ``writer_busy_ns`` is the writer thread's time encoding+writing."""
+    """Counters of a recorder; ``writer_busy_ns`` is the writer thread's time encoding+writing
+    (wall time: on a loaded machine it includes the time other processes had the core, and
+    waits for the GIL), ``writer_cpu_ns`` the CPU time of that work (the thread's own clock:
+    what it costs the machine, and about how long it holds the GIL)."""
 
     ticks_written: int
     events_written: int
     dropped: int
     writer_busy_ns: int
+    writer_cpu_ns: int = 0
 
     @property
     def writer_us_per_tick(self) -> float:
         """Mean writer time per tick in microseconds (events included, they are rare)."""
         return self.writer_busy_ns / 1000.0 / max(self.ticks_written, 1)
+
+    @property
+    def writer_cpu_us_per_tick(self) -> float:
+        """Mean writer CPU time per tick in microseconds (events included)."""
+        return self.writer_cpu_ns / 1000.0 / max(self.ticks_written, 1)
 
 
 class McapRecorder:
@@ -142,9 +155,12 @@ class McapRecorder:
 
     #: How long (s) a blocked ``record`` waits before checking that the writer is still alive.
     PUT_POLL_S = 0.25
-    #: Default uncompressed chunk size: about 50 ticks with 360-element arrays, a fraction of a
-    #: second of real time; big enough for zstd to compress well, small enough to lose little.
-    DEFAULT_CHUNK_SIZE = 1024 * 1024
+    #: Default uncompressed chunk size: about 18 ticks with 360-element arrays (14 KB a tick), a
+    #: fraction of a second of real time, what a SIGKILL can lose. 1 MB chunks compress 3 %
+    #: better and cost the writer the same CPU; neither bounds how long one message's write
+    #: holds the GIL (zstd compresses each 128 KB block as the chunk fills, 0.5 ms here, at any
+    #: chunk size): nfdrive.io.benchmark, docs/performance.md.
+    DEFAULT_CHUNK_SIZE = 256 * 1024
 
     def __init__(
         self,
@@ -158,8 +174,13 @@ class McapRecorder:
         stream: IO[bytes] | None = None,
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
+        on_encoded: EncodedTick | None = None,
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
+
+        ``on_encoded(stamp_ns, messages)`` is handed each tick's encoded messages on the writer
+        thread once they are written (the live view: each tick is encoded once for both); it
+        must not block.
 
         zstd (level 1) compresses these logs to about 40 %; ``LZ4`` costs about as much and
         compresses less.
@@ -184,11 +205,14 @@ class McapRecorder:
         self._ticks_written = 0
         self._events_written = 0
         self._busy_ns = 0
+        self._cpu_ns = 0
         self._last_stamp_ns = layout.start_stamp_ns
         self._options = (compression, chunk_size)
         self._max_bytes = max_bytes
         self._max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
         self._paths: list[str] = []
+        #: Who else gets each tick's encoded messages (None: nobody).
+        self.on_encoded = on_encoded
         self._open_piece(stream, layout.start_stamp_ns)
         self._thread = threading.Thread(
             target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
@@ -289,7 +313,7 @@ class McapRecorder:
     def stats(self) -> RecorderStats:
         """Current counters (read without locking: approximate while running)."""
         return RecorderStats(
-            self._ticks_written, self._events_written, self._dropped, self._busy_ns
+            self._ticks_written, self._events_written, self._dropped, self._busy_ns, self._cpu_ns
         )
 
     def record(self, tick: Any) -> None:
@@ -367,7 +391,7 @@ class McapRecorder:
     def _add(self, topic: str, stamp_ns: int, data: bytes, sequence: int = 0) -> None:
         # The SDK numbers each channel's messages from 1: one message per tick and channel, so a
         # tick's messages share their sequence (what reading matches them by).
-        self._channels[topic].log(data, log_time=stamp_ns)
+        self._channels[topic].base.log(data, stamp_ns)  # bytes: past Channel.log's type checks
         self._check_sink()
 
     def _check_sink(self) -> None:
@@ -378,7 +402,10 @@ class McapRecorder:
         if self._rotation_due(tick.stamp_ns):
             self._finish_piece()
             self._open_piece(None, tick.stamp_ns)
-        self._layout.write_tick(self._add, tick)
+        encoded = self._layout.encode_tick(tick)
+        write_encoded(self._add, tick.stamp_ns, tick.tick, encoded)
+        if self.on_encoded is not None:
+            self.on_encoded(tick.stamp_ns, encoded)
         self._last_stamp_ns = tick.stamp_ns
         self._ticks_written += 1
         self._piece_ticks += 1
@@ -389,17 +416,18 @@ class McapRecorder:
 
     def _write_loop(self) -> None:
         get = self._queue.get
-        clock = time.perf_counter_ns
+        clock, cpu = time.perf_counter_ns, time.thread_time_ns
         while True:
             item = get()
             if isinstance(item, _Stop):
                 break
-            started = clock()
+            started, started_cpu = clock(), cpu()
             if isinstance(item, EventRecord):
                 self._write_event(item)
             else:
                 self._write_tick(item)
             self._busy_ns += clock() - started
+            self._cpu_ns += cpu() - started_cpu
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))

@@ -29,7 +29,7 @@ from nfdrive.io.arm.records import (
     tf_message,
 )
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
-from nfdrive.io.foxglove import pose, ring_cloud, ring_points
+from nfdrive.io.foxglove import pose, pose_bytes, ring_cloud, ring_points
 from nfdrive.io.health import LoopHealth, health_columns
 from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
 from nfdrive.io.messages import WORLD_FRAME, Message
@@ -147,13 +147,13 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
             (ArmTopic.SCENE, arm_scene_message(header, header.start_stamp_ns)),
         ]
 
-    def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message]]:
+    def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message | bytes]]:
         """Links, flange, frames, joints, state, the field's sphere, the field (last, as in
         every layout)."""
         sphere = ring_cloud(
             record.stamp_ns,
             WORLD_FRAME,
-            pose(record.points_m[-1]),
+            pose_bytes(pose(record.points_m[-1])),
             self._sphere,
             record.activation,
             record.stimulus,
