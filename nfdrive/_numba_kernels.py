@@ -87,6 +87,103 @@ def euler(activation, stimulus, resting_level, lateral, ratio):  # type: ignore[
         activation[i] += (((stimulus[i] - activation[i]) - resting_level) + lateral[i]) * ratio
 
 
+@intrinsic
+def _gufunc_loop(typingctx, address, args, dimensions, steps):  # type: ignore[no-untyped-def]
+    """Call the C inner loop of a gufunc at ``address`` (numpy's ``PyUFuncGenericFunction``:
+    ``void (char **args, npy_intp *dimensions, npy_intp *steps, void *data)``, ``data``
+    NULL) on the pointers in ``args``: what the gufunc's ``__call__`` does for one
+    transform, without its argument parsing, type resolution and iterator."""
+    del typingctx
+    signature = numba.void(numba.intp, numba.intp, numba.intp, numba.intp)
+
+    def codegen(context, builder, sig, values):  # type: ignore[no-untyped-def]
+        byte_pointer = ir.IntType(8).as_pointer()
+        index_pointer = ir.IntType(64).as_pointer()
+        loop_type = ir.FunctionType(
+            ir.VoidType(), [byte_pointer.as_pointer(), index_pointer, index_pointer, byte_pointer]
+        )
+        loop = builder.inttoptr(values[0], loop_type.as_pointer())
+        builder.call(
+            loop,
+            [
+                builder.inttoptr(values[1], byte_pointer.as_pointer()),
+                builder.inttoptr(values[2], index_pointer),
+                builder.inttoptr(values[3], index_pointer),
+                ir.Constant(byte_pointer, None),
+            ],
+        )
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _transform(loop, source, factor, target, pointers, shape, strides, scratch):  # type: ignore[no-untyped-def]
+    """One 1-D transform through a pocketfft gufunc loop (``(n),()->(m)``, one outer
+    iteration, contiguous arrays), as ``loop(source, factor, out=target)`` calls it."""
+    scratch[0] = factor
+    pointers[0], pointers[1], pointers[2] = (
+        source.ctypes.data,
+        scratch.ctypes.data,
+        target.ctypes.data,
+    )
+    shape[0], shape[1], shape[2] = 1, source.shape[0], target.shape[0]
+    strides[0], strides[1], strides[2] = 0, 0, 0
+    strides[3], strides[4] = source.itemsize, target.itemsize
+    _gufunc_loop(loop, pointers.ctypes.data, shape.ctypes.data, strides.ctypes.data)
+
+
+@numba.njit(
+    numba.void(
+        _VECTOR,
+        _IN,
+        _VECTOR,
+        numba.complex128[:],
+        numba.types.Array(numba.complex128, 1, "A", readonly=True),
+        _VECTOR,
+        _F8,
+        _F8,
+        _F8,
+        _F8,
+        numba.intp,
+        numba.intp,
+    ),
+    cache=True,
+    error_model="numpy",
+)
+def field_step(  # type: ignore[no-untyped-def]
+    activation,
+    stimulus,
+    output,
+    spectrum,
+    kernel_hat,
+    lateral,
+    resting_level,
+    ratio,
+    minus_beta,
+    inverse_scale,
+    forward_loop,
+    inverse_loop,
+):
+    """``NeuralField.step`` with the sigmoid output on ``CirculantInteraction``'s gufuncs, in
+    one call: :func:`sigmoid`, the forward transform (numpy's own loop at
+    ``forward_loop``), the product with the kernel's spectrum as numpy's complex multiply
+    computes it here (``fma(ar, br, -(ai bi))``, ``fma(ar, bi, ai br)``: checked against it
+    when a field is built, ``NeuralField``), the inverse transform, :func:`euler`."""
+    sigmoid(activation, minus_beta, output)
+    pointers = np.empty(3, dtype=np.intp)
+    shape = np.empty(3, dtype=np.intp)
+    strides = np.empty(5, dtype=np.intp)
+    scratch = np.empty(1)
+    _transform(forward_loop, output, 1.0, spectrum, pointers, shape, strides, scratch)
+    for k in range(spectrum.shape[0]):
+        ar, ai = spectrum[k].real, spectrum[k].imag
+        br, bi = kernel_hat[k].real, kernel_hat[k].imag
+        spectrum[k] = complex(_fma(ar, br, -(ai * bi)), _fma(ar, bi, ai * br))
+    _transform(inverse_loop, spectrum, inverse_scale, lateral, pointers, shape, strides, scratch)
+    euler(activation, stimulus, resting_level, lateral, ratio)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _mark_blocked(angles, yaw, ranges, radius, threshold, widths, has_widths, out):  # type: ignore[no-untyped-def]
     """``nfdrive.control.planar.blocked_directions`` of the beams at ``angles + yaw`` into

@@ -16,12 +16,14 @@ controller asks for them when it is built, never inside a tick.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import importlib.util
 import logging
 import os
 from collections.abc import Callable
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +58,7 @@ def kernels() -> Kernels | None:
     return Kernels(
         sigmoid=_numba_kernels.sigmoid,
         euler=_numba_kernels.euler,
+        field_step=_numba_kernels.field_step,
         blocked=_numba_kernels.blocked,
         paper_stimulus=_numba_kernels.paper_stimulus,
         free_travel=_numba_kernels.free_travel,
@@ -89,3 +92,53 @@ def _same_library_functions(
         and np.array_equal(out[2], np.hypot(x, y))
         and np.array_equal(out[3], np.arctan2(y, x))
     )
+
+
+class _UFuncHead(ctypes.Structure):
+    """The head of numpy's ``PyUFuncObject`` (``numpy/ufuncobject.h``, public C API, the
+    same in every numpy 2 release): enough to find a ufunc's C inner loops."""
+
+    _fields_ = [
+        ("ob_refcnt", ctypes.c_ssize_t),
+        ("ob_type", ctypes.c_void_p),
+        ("nin", ctypes.c_int),
+        ("nout", ctypes.c_int),
+        ("nargs", ctypes.c_int),
+        ("identity", ctypes.c_int),
+        ("functions", ctypes.POINTER(ctypes.c_void_p)),
+        ("data", ctypes.c_void_p),
+        ("ntypes", ctypes.c_int),
+        ("reserved1", ctypes.c_int),
+        ("name", ctypes.c_char_p),
+        ("types", ctypes.POINTER(ctypes.c_ubyte)),
+    ]
+
+
+def gufunc_loop(ufunc: Any, dtypes: tuple[type, ...]) -> int | None:
+    """The address of ``ufunc``'s C inner loop for ``dtypes`` (one per argument), or None.
+
+    For the kernels that call numpy's pocketfft loops directly (``field_step``): the loop is
+    the very code the ufunc's call runs, so the results are its own. Only a ufunc whose head
+    reads back as itself (its name, argument counts and type table) is used, and only without
+    per-loop data (``data`` NULL, as pocketfft's real transforms have it); the caller checks
+    the results against the ufunc's own before it relies on them.
+    """
+    if not isinstance(ufunc, np.ufunc) or np.lib.NumpyVersion(np.__version__) < "2.0.0":
+        return None
+    head = _UFuncHead.from_address(id(ufunc))
+    nargs = len(dtypes)
+    if (
+        head.nin != ufunc.nin
+        or head.nout != ufunc.nout
+        or head.nargs != nargs
+        or head.ntypes != ufunc.ntypes
+        or head.name != ufunc.__name__.encode()
+        or head.data
+    ):
+        return None
+    wanted = [np.dtype(dtype).num for dtype in dtypes]
+    for index in range(head.ntypes):
+        if [head.types[index * nargs + k] for k in range(nargs)] == wanted:
+            address = head.functions[index]
+            return int(address) if address else None
+    return None

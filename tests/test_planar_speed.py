@@ -33,6 +33,7 @@ from nfdrive.control.reference import (
 )
 from nfdrive.drivers.base import PlanarDriver
 from nfdrive.field import DEFAULT_FIELD, NeuralField, circle_codebook, circle_interaction
+from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import Goal2D, PlanarObservation
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.navbench.runner import default_robot_path
@@ -135,11 +136,14 @@ def test_first_per_cell_is_numpy_unique(seed: int) -> None:
 
 
 @pytest.mark.parametrize("kernels", PATHS)
-def test_the_field_steps_as_before(kernels: Kernels | None) -> None:
+@pytest.mark.parametrize("n", [90, 256, 360, 361, 1440, 5760])
+def test_the_field_steps_as_before(kernels: Kernels | None, n: int) -> None:
+    """Compiled, the FFT-sized fields take the whole step in one call (numpy's own transform
+    loops called from the kernel, even and odd sizes); every path steps as numpy does."""
     rng = np.random.default_rng(3)
-    n = 360
     fast = NeuralField(DEFAULT_FIELD, circle_interaction(n, DEFAULT_FIELD.kernel), n)
     fast.kernels = kernels
+    assert fast.compiled_step == (kernels is not None and n >= CIRCULANT_MIN_NEURONS)
     numpy_only = NeuralField(DEFAULT_FIELD, circle_interaction(n, DEFAULT_FIELD.kernel), n)
     numpy_only.kernels = None
     for _ in range(300):

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from nfdrive import compiled
-from nfdrive.field.kernel import Interaction, KernelParams
+from nfdrive.field.kernel import CirculantInteraction, Interaction, KernelParams
 from nfdrive.interfaces import FloatArray, require
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 class OutputFunction(enum.Enum):
@@ -92,8 +94,89 @@ class NeuralField:
         self._output_function: Callable[[], FloatArray] = (
             self._step_output if params.output is OutputFunction.STEP else self._sigmoid
         )
-        #: The compiled loops (``nfdrive.compiled``), or None: the numpy passes.
+        self._fused: Callable[[FloatArray, float], None] | None = None
+        self._kernels: compiled.Kernels | None = None
         self.kernels = compiled.kernels()
+
+    @property
+    def kernels(self) -> compiled.Kernels | None:
+        """The compiled loops (``nfdrive.compiled``), or None: the numpy passes."""
+        return self._kernels
+
+    @kernels.setter
+    def kernels(self, kernels: compiled.Kernels | None) -> None:
+        self._kernels = kernels
+        self._fused = None
+        fused = self._compiled_step(kernels)
+        if fused is not None and self._same_as_numpy(fused):
+            self._fused = fused
+
+    @property
+    def compiled_step(self) -> bool:
+        """True when a step is one compiled call (``field_step``), checked to give the numpy
+        passes' results bit for bit when the kernels were set."""
+        return self._fused is not None
+
+    def _compiled_step(
+        self, kernels: compiled.Kernels | None
+    ) -> Callable[[FloatArray, float], None] | None:
+        """The whole step in one compiled call (``field_step``: the sigmoid, the kernel's
+        transforms through numpy's own loops, the Euler update), where it applies."""
+        if kernels is None or self.params.output is not OutputFunction.SIGMOID:
+            return None
+        if not isinstance(self.interaction, CirculantInteraction):
+            return None
+        arguments = self.interaction.compiled_step_arguments()
+        if arguments is None:
+            return None
+        field_step, activation, output = kernels.field_step, self.activation, self._output
+        spectrum, kernel_hat, lateral = arguments.spectrum, arguments.kernel_hat, arguments.lateral
+        resting_level, minus_beta, scale = (
+            self._resting_level,
+            self._minus_beta,
+            arguments.inverse_scale,
+        )
+        forward_loop, inverse_loop = arguments.forward_loop, arguments.inverse_loop
+
+        def fused(stimulus: FloatArray, ratio: float) -> None:
+            field_step(
+                activation,
+                stimulus,
+                output,
+                spectrum,
+                kernel_hat,
+                lateral,
+                resting_level,
+                ratio,
+                minus_beta,
+                scale,
+                forward_loop,
+                inverse_loop,
+            )
+
+        return fused
+
+    def _same_as_numpy(self, fused: Callable[[FloatArray, float], None]) -> bool:
+        """Whether ``fused`` steps exactly as the numpy passes do on this machine (its
+        complex product follows numpy's, which uses fused multiply-adds where the CPU has
+        them), on random activations and stimuli; the activation is left as it was."""
+        kept = self.activation.copy()
+        kernels, self._kernels = self._kernels, None
+        rng = np.random.default_rng(self.n)
+        same = True
+        try:
+            for _ in range(3):
+                start = rng.uniform(-6.0, 6.0, self.n)
+                stimulus = rng.uniform(-4.0, 2.0, self.n)
+                self.activation[:] = start
+                expected = self.step(stimulus, 0.5 * self._tau_s).copy()
+                self.activation[:] = start
+                fused(stimulus, 0.5)
+                same = same and bool(np.array_equal(self.activation, expected))
+        finally:
+            self._kernels = kernels
+            self.activation[:] = kept
+        return same
 
     def reset(self) -> None:
         """Return every neuron to the resting level (no peak)."""
@@ -110,8 +193,8 @@ class NeuralField:
         # 1 / (1 + exp(-beta u)) in place, no temporaries. Only the upper clip of exp's argument
         # (at 60) matters: below -60, 1 + exp(x) is 1.0 exactly with or without it.
         out = self._output
-        if self.kernels is not None:  # the same operations in one pass
-            self.kernels.sigmoid(self.activation, self._minus_beta, out)
+        if self._kernels is not None:  # the same operations in one pass
+            self._kernels.sigmoid(self.activation, self._minus_beta, out)
             return out
         np.multiply(self.activation, self._minus_beta, out=out)
         np.minimum(out, 60.0, out=out)
@@ -124,14 +207,18 @@ class NeuralField:
         ratio = dt_s / self._tau_s
         if not 0.0 < ratio <= 1.0 or not math.isfinite(ratio):
             raise ValueError(f"Euler step dt/tau must be in (0, 1], got {ratio}")
-        lateral = self.interaction.apply(self._output_function())
         activation = self.activation
+        fused = self._fused
+        if fused is not None and stimulus.dtype is _FLOAT64 and stimulus.shape == activation.shape:
+            fused(stimulus, ratio)  # the whole step in one compiled call
+            return activation
+        lateral = self.interaction.apply(self._output_function())
         if (
-            self.kernels is not None
+            self._kernels is not None
             and stimulus.dtype == np.float64
             and stimulus.shape == activation.shape
         ):  # the same operations in one pass
-            self.kernels.euler(activation, stimulus, self._resting_level, lateral, ratio)
+            self._kernels.euler(activation, stimulus, self._resting_level, lateral, ratio)
             return activation
         rate = self._rate
         np.subtract(stimulus, self.activation, out=rate)

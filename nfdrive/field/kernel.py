@@ -14,7 +14,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
+from nfdrive import compiled
 from nfdrive.field.codebook import angular_distances
 from nfdrive.interfaces import FloatArray, require
 
@@ -93,6 +95,19 @@ def _pocketfft(n: int) -> tuple[Any, Any] | None:
     return (forward, inverse) if same else None
 
 
+@dataclass(frozen=True, slots=True)
+class CompiledStepArguments:
+    """A :class:`CirculantInteraction`'s buffers and transforms for ``field_step``."""
+
+    spectrum: NDArray[np.complex128]
+    kernel_hat: NDArray[np.complex128]
+    lateral: FloatArray
+    inverse_scale: float
+    #: Addresses of the C inner loops of the forward and the inverse transform.
+    forward_loop: int
+    inverse_loop: int
+
+
 class CirculantInteraction:
     """A uniform circle: ``w_ij`` depends on ``(j - i) mod N`` only, so the sum is a circular
     convolution, done by real FFT in O(N log N).
@@ -111,6 +126,27 @@ class CirculantInteraction:
         self._out = np.empty(self.n)
         self._inverse_scale = 1.0 / self.n
         self._ufuncs = _pocketfft(self.n) if fast else None
+
+    def compiled_step_arguments(self) -> CompiledStepArguments | None:
+        """What ``field_step`` (:mod:`nfdrive.compiled`) needs to apply this kernel itself:
+        the buffers and the addresses of the gufuncs' C loops for float64, or None where
+        they are not to be had (no gufuncs, or their loops not found: see
+        :func:`nfdrive.compiled.gufunc_loop`)."""
+        if self._ufuncs is None:
+            return None
+        forward, inverse = self._ufuncs
+        forward_loop = compiled.gufunc_loop(forward, (np.float64, np.float64, np.complex128))
+        inverse_loop = compiled.gufunc_loop(inverse, (np.complex128, np.float64, np.float64))
+        if forward_loop is None or inverse_loop is None:
+            return None
+        return CompiledStepArguments(
+            self._spectrum,
+            self._kernel_hat,
+            self._out,
+            self._inverse_scale,
+            forward_loop,
+            inverse_loop,
+        )
 
     @property
     def uses_gufuncs(self) -> bool:
