@@ -10,17 +10,22 @@ that made the controller's tick 2 ms and the joint positions stale.
 
 Each names the numpy code it replaces; the order of the floating-point operations is that
 code's, so the results are the same bit for bit (numba contracts nothing into fused
-multiply-adds unless told to, and calls the C library's ``exp``, ``asin`` and ``atan2``).
+multiply-adds unless told to, and calls the C library's ``exp``, ``asin``, ``atan2``, ``cos``
+and ``sin``).
 """
 
 from __future__ import annotations
 
 import math
+import types
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from llvmlite import ir
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
+
+from nfdrive.kinematics import arm as _arm
 
 _F8 = numba.float64
 _VECTOR = _F8[:]
@@ -427,12 +432,15 @@ def remember(  # type: ignore[no-untyped-def]
 @numba.njit(numba.void(_IN, _IN, _MATRIX), cache=True, error_model="numpy")
 def library_functions(x, y, out):  # type: ignore[no-untyped-def]
     """The C library functions the kernels call, on ``x`` (and ``y``), into the rows of
-    ``out``: exp, asin, hypot, atan2 (compared with numpy's by :mod:`nfdrive.compiled`)."""
+    ``out``: exp, asin, hypot, atan2, cos, sin (compared with numpy's by
+    :mod:`nfdrive.compiled`)."""
     for i in range(x.shape[0]):
         out[0, i] = math.exp(x[i])
         out[1, i] = math.asin(y[i])
         out[2, i] = math.hypot(x[i], y[i])
         out[3, i] = math.atan2(y[i], x[i])
+        out[4, i] = math.cos(x[i])
+        out[5, i] = math.sin(x[i])
 
 
 @numba.njit(
@@ -488,3 +496,352 @@ def plus_stimulus(target, free, bare, narrow, denominator, stop, weight, level, 
                 grade = bare_grade
             room = bare[i]
         out[i] = level if room <= stop else target[i] * grade
+
+
+# -- the arm's kinematics: the closed forms of nfdrive.kinematics.arm, compiled as they are ---
+# ``_inverse`` and ``_forward`` are written over an ``_Elementwise`` of functions: here they run
+# on floats through the C library's cos, sin, atan2 and sqrt (checked against numpy's by
+# :mod:`nfdrive.compiled`), one pose or configuration after the other, with the same operations
+# in the same order as on numpy's arrays, so the results are those of the numpy path bit for
+# bit.
+
+
+#: The closed forms' ``f`` (``_Elementwise``'s names) on floats: a module, so that the kernels
+#: that pass it can be cached (numba takes a module's functions as constants).
+_SCALARS = types.ModuleType("nfdrive._numba_scalars")
+for _name, _function in zip(
+    _arm._Elementwise._fields,
+    (math.cos, math.sin, math.atan2, math.sqrt, min, max),
+    strict=True,
+):
+    setattr(_SCALARS, _name, _function)
+
+
+class _Lengths(NamedTuple):
+    """The lengths ``_inverse`` and ``_forward`` read of an ``ArmModel``."""
+
+    d_bs_m: float
+    d_se_m: float
+    d_ew_m: float
+    d_wf_m: float
+
+
+_zyz_angles = numba.njit(cache=True, error_model="numpy")(_arm._zyz_angles)
+
+
+@overload(_arm._zyz_angles)
+def _zyz_angles_in_kernels(f, m, sign):  # type: ignore[no-untyped-def]
+    """``_inverse`` calls ``_zyz_angles`` by its global name: the compiled one."""
+    del f, m, sign
+
+    def implementation(f, m, sign):  # type: ignore[no-untyped-def]
+        return _zyz_angles(f, m, sign)
+
+    return implementation
+
+
+@overload(_arm._zyz)
+def _zyz_in_kernels(c, s):  # type: ignore[no-untyped-def]
+    """``_forward`` calls ``_zyz`` by its global name: the compiled one."""
+    del c, s
+
+    def implementation(c, s):  # type: ignore[no-untyped-def]
+        return _zyz(c, s)
+
+    return implementation
+
+
+_zyz = numba.njit(cache=True, error_model="numpy")(_arm._zyz)
+_inverse = numba.njit(cache=True, error_model="numpy")(_arm._inverse)
+_forward = numba.njit(cache=True, error_model="numpy")(_arm._forward)
+
+
+@numba.njit(
+    numba.void(
+        _IN,
+        _IN,
+        _IN,
+        _IN2,
+        _IN2,
+        _IN,
+        _IN,
+        _MATRIX,
+        _F8[:, :, :],
+        numba.boolean[:],
+        numba.boolean[:],
+    ),
+    cache=True,
+    error_model="numpy",
+)
+def inverse_kinematics(  # type: ignore[no-untyped-def]
+    lengths,
+    base_points,
+    limits,
+    positions,
+    rotation,
+    angles,
+    signs,
+    joints,
+    points,
+    reachable,
+    valid,
+):
+    """``nfdrive.kinematics.arm.inverse_kinematics`` of the poses ``positions[k]`` with one
+    ``rotation`` and arm angles ``angles[k]`` on one branch ``signs``: the joints, the link
+    points (base, shoulder, elbow, wrist, flange), the reachability and the limits' check."""
+    model = _Lengths(lengths[0], lengths[1], lengths[2], lengths[3])
+    r = rotation
+    rows = (r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], r[2, 1], r[2, 2])
+    branch = (signs[0], signs[1], signs[2])
+    for k in range(positions.shape[0]):
+        p = (positions[k, 0], positions[k, 1], positions[k, 2])
+        # A module of functions and a tuple of lengths for the _Elementwise and the ArmModel.
+        q, wrist, ok = _inverse(_SCALARS, model, p, rows, angles[k], branch)  # type: ignore[arg-type]
+        inside = True
+        for j in range(7):
+            joints[k, j] = q[j]
+            inside = inside and abs(q[j]) <= limits[j]
+        for c in range(3):
+            points[k, 0, c] = base_points[c]
+            points[k, 1, c] = base_points[3 + c]
+            points[k, 2, c] = wrist[c]
+            points[k, 3, c] = wrist[3 + c]
+            points[k, 4, c] = p[c]
+        reachable[k] = ok
+        valid[k] = ok and inside
+
+
+@numba.njit(
+    _F8(_IN, _IN, _IN, _MATRIX, _MATRIX),
+    cache=True,
+    error_model="numpy",
+)
+def forward_kinematics(lengths, base_points, joints, rotation, points):  # type: ignore[no-untyped-def]
+    """``nfdrive.kinematics.arm.forward_kinematics`` of one configuration: the flange's
+    rotation and the link points into ``rotation`` and ``points``; returns the arm angle."""
+    model = _Lengths(lengths[0], lengths[1], lengths[2], lengths[3])
+    c = (
+        math.cos(joints[0]),
+        math.cos(joints[1]),
+        math.cos(joints[2]),
+        math.cos(joints[3]),
+        math.cos(joints[4]),
+        math.cos(joints[5]),
+        math.cos(joints[6]),
+    )
+    s = (
+        math.sin(joints[0]),
+        math.sin(joints[1]),
+        math.sin(joints[2]),
+        math.sin(joints[3]),
+        math.sin(joints[4]),
+        math.sin(joints[5]),
+        math.sin(joints[6]),
+    )
+    rows, link, psi = _forward(_SCALARS, model, c, s)  # type: ignore[arg-type]
+    for i in range(3):
+        for j in range(3):
+            rotation[i, j] = rows[3 * i + j]
+        points[0, i] = base_points[i]
+        points[1, i] = base_points[3 + i]
+        points[2, i] = link[i]
+        points[3, i] = link[3 + i]
+        points[4, i] = link[6 + i]
+    return psi
+
+
+# -- the arm's link clearances: nfdrive.kinematics.geometry's distances, pair by pair ---------
+# The same operations in the same order as the numpy code (its sums over the three coordinates
+# run x, y, z; its clamps are np.maximum and np.minimum, which these helpers reproduce, NaN
+# included), one link and obstacle at a time.
+
+_EPS = 1e-12
+_TINY = 1e-300
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _np_maximum(a, b):  # type: ignore[no-untyped-def]
+    """``np.maximum`` of two floats (NaN if either is)."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _np_minimum(a, b):  # type: ignore[no-untyped-def]
+    """``np.minimum`` of two floats (NaN if either is)."""
+    return a if (a <= b or a != a) else b
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _unit(x):  # type: ignore[no-untyped-def]
+    """``geometry._unit_interval``."""
+    return _np_minimum(_np_maximum(x, 0.0), 1.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _point_segment(p, a, u, safe_uu):  # type: ignore[no-untyped-def]
+    """``geometry._point_segment`` of one point and one segment (3-tuples)."""
+    t = _unit(((p[0] - a[0]) * u[0] + (p[1] - a[1]) * u[1] + (p[2] - a[2]) * u[2]) / safe_uu)
+    g0 = a[0] + t * u[0] - p[0]
+    g1 = a[1] + t * u[1] - p[1]
+    g2 = a[2] + t * u[2] - p[2]
+    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _segment_segment(a1, u, uu, safe_a, a2, v, vv, safe_c):  # type: ignore[no-untyped-def]
+    """``geometry._segment_segment`` of one pair: the link ``a1 + s u`` (``uu = u.u``,
+    ``safe_a = max(uu, eps)``) and the capsule axis ``a2 + t v``."""
+    w0, w1, w2 = a1[0] - a2[0], a1[1] - a2[1], a1[2] - a2[2]
+    a, c = uu, vv
+    b = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    d = u[0] * w0 + u[1] * w1 + u[2] * w2
+    e = v[0] * w0 + v[1] * w1 + v[2] * w2
+    denom = a * c - b * b
+    fallback = 0.0 if c > _EPS else -d / safe_a
+    if denom > _EPS * _np_maximum(a * c, _EPS):
+        s = _unit((b * e - c * d) / _np_maximum(denom, _EPS))
+    else:
+        s = _unit(fallback)
+    t = (b * s + e) / safe_c
+    t_clamped = _unit(t)
+    if t != t_clamped:
+        s = _unit((b * t_clamped - d) / safe_a)
+    if not uu > _EPS:
+        s = 0.0
+    if not vv > _EPS:
+        t_clamped = 0.0
+    g0 = w0 + s * u[0] - t_clamped * v[0]
+    g1 = w1 + s * u[1] - t_clamped * v[1]
+    g2 = w2 + s * u[2] - t_clamped * v[2]
+    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _segment_box(la, d, half, knots):  # type: ignore[no-untyped-def]
+    """``geometry._segment_box`` of one segment ``la + t d`` in the box's frame (3-arrays);
+    ``knots`` is room for 8 floats."""
+    knots[:] = 0.0
+    for c in range(3):
+        if abs(d[c]) > _TINY:
+            knots[c] = (-half[c] - la[c]) / d[c]
+            knots[3 + c] = (half[c] - la[c]) / d[c]
+    knots[7] = 1.0
+    for i in range(8):
+        knots[i] = _np_minimum(_np_maximum(knots[i], 0.0), 1.0)
+    # Ascending, as numpy sorts so few: by insertion, equal values kept in their order.
+    for i in range(1, 8):
+        value = knots[i]
+        j = i
+        while j > 0 and value < knots[j - 1]:
+            knots[j] = knots[j - 1]
+            j -= 1
+        knots[j] = value
+    best = np.inf
+    for i in range(7):
+        lo, hi = knots[i], knots[i + 1]
+        middle = 0.5 * (lo + hi)
+        num = 0.0
+        den = 0.0
+        for c in range(3):
+            work = middle * d[c] + la[c]
+            gap = math.copysign(half[c], work)
+            active = 1.0 if abs(work) > half[c] else 0.0
+            term = ((la[c] - gap) * active) * d[c]
+            square = (d[c] * d[c]) * active
+            if c == 0:
+                num, den = term, square
+            else:
+                num, den = num + term, den + square
+        ratio = -num / den if den > _EPS else 0.0
+        t = _np_minimum(_np_maximum(ratio, lo), hi)
+        total = 0.0
+        for c in range(3):
+            outside = _np_maximum(abs(t * d[c] + la[c]) - half[c], 0.0)
+            total = outside * outside if c == 0 else total + outside * outside
+        best = total if i == 0 else _np_minimum(best, total)
+    return math.sqrt(best)
+
+
+@numba.njit(
+    numba.void(
+        numba.types.Array(_F8, 3, "A", readonly=True),
+        _IN,
+        _IN2,
+        _IN,
+        _IN2,
+        _IN2,
+        _IN,
+        _IN,
+        _IN,
+        _IN2,
+        _IN2,
+        numba.types.Array(_F8, 3, "A", readonly=True),
+        numba.boolean,
+        _F8[:, :, :],
+    ),
+    cache=True,
+    error_model="numpy",
+)
+def link_clearances(  # type: ignore[no-untyped-def]
+    points,
+    link_radii,
+    sphere_centres,
+    sphere_radii,
+    capsule_a,
+    capsule_u,
+    capsule_uu,
+    capsule_safe_uu,
+    capsule_radii,
+    box_centres,
+    box_half,
+    box_rt,
+    axis_aligned,
+    out,
+):
+    """``nfdrive.kinematics.geometry.link_clearances`` of configurations' link points
+    ``(K, 5, 3)`` into ``out (K, 4, M)``, the obstacles in the order spheres, capsules,
+    boxes (the layout's arrays, coordinates first; ``box_rt`` unused when ``axis_aligned``)."""
+    spheres = sphere_radii.shape[0]
+    capsules = capsule_radii.shape[0]
+    la = np.empty(3)
+    d = np.empty(3)
+    half = np.empty(3)
+    knots = np.empty(8)
+    for k in range(points.shape[0]):
+        for link in range(4):
+            a = (points[k, link, 0], points[k, link, 1], points[k, link, 2])
+            u = (
+                points[k, link + 1, 0] - a[0],
+                points[k, link + 1, 1] - a[1],
+                points[k, link + 1, 2] - a[2],
+            )
+            uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+            safe_uu = _np_maximum(uu, _EPS)
+            radius = link_radii[link]
+            for m in range(spheres):
+                p = (sphere_centres[0, m], sphere_centres[1, m], sphere_centres[2, m])
+                core = _point_segment(p, a, u, safe_uu)
+                out[k, link, m] = core - sphere_radii[m] - radius
+            for m in range(capsules):
+                a2 = (capsule_a[0, m], capsule_a[1, m], capsule_a[2, m])
+                v = (capsule_u[0, m], capsule_u[1, m], capsule_u[2, m])
+                core = _segment_segment(a, u, uu, safe_uu, a2, v, capsule_uu[m], capsule_safe_uu[m])
+                out[k, link, spheres + m] = core - capsule_radii[m] - radius
+            for m in range(box_centres.shape[1]):
+                for c in range(3):
+                    half[c] = box_half[c, m]
+                if axis_aligned:
+                    for c in range(3):
+                        la[c] = a[c] - box_centres[c, m]
+                        d[c] = u[c]
+                else:
+                    x0 = a[0] - box_centres[0, m]
+                    x1 = a[1] - box_centres[1, m]
+                    x2 = a[2] - box_centres[2, m]
+                    for c in range(3):
+                        la[c] = box_rt[c, 0, m] * x0 + box_rt[c, 1, m] * x1 + box_rt[c, 2, m] * x2
+                        d[c] = (
+                            box_rt[c, 0, m] * u[0] + box_rt[c, 1, m] * u[1] + box_rt[c, 2, m] * u[2]
+                        )
+                core = _segment_box(la, d, half, knots)
+                out[k, link, spheres + capsules + m] = core - 0.0 - radius

@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,11 +42,20 @@ from nfdrive.field import (
     target_stimulus,
 )
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
-from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
+from nfdrive.interfaces import (
+    ArmGoal,
+    ArmObservation,
+    FloatArray,
+    Goal2D,
+    PlanarObservation,
+    Pose2D,
+    RangeScan,
+)
 from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.kinematics import (
     IIWA14,
+    ArmModel,
     Obstacles,
     branch_of,
     forward_kinematics,
@@ -279,10 +289,23 @@ def reference_kinematics() -> Iterator[None]:
     For the benchmark's baseline only: it swaps the three functions the controller module
     calls for those of :mod:`nfdrive.kinematics.reference`, and puts them back.
     """
+
+    def forward(model: ArmModel, joints: FloatArray, *, kernels: object = None) -> object:
+        del kernels  # the reference has no compiled path
+        return reference.reference_forward_kinematics(model, joints)
+
+    def inverse(*args: Any, kernels: object = None) -> object:
+        del kernels
+        return reference.reference_inverse_kinematics(*args)
+
+    def clearances(*args: Any, kernels: object = None) -> object:
+        del kernels
+        return reference.reference_link_clearances(*args)
+
     swaps = {
-        "forward_kinematics": reference.reference_forward_kinematics,
-        "inverse_kinematics": reference.reference_inverse_kinematics,
-        "link_clearances": reference.reference_link_clearances,
+        "forward_kinematics": forward,
+        "inverse_kinematics": inverse,
+        "link_clearances": clearances,
     }
     saved = {name: getattr(arm_control, name) for name in swaps}
     for name, fn in swaps.items():
@@ -316,6 +339,7 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
     branch = branch_of(q0)
     rotation = pose.rotation
     ref = reference
+    kernels = controller.kernels
     return [
         compare(
             f"arm tick, {n} neurons, {scene.count} obstacles",
@@ -326,21 +350,21 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
         ),
         compare(
             "arm forward kinematics, 1 configuration",
-            lambda: forward_kinematics(model, q0),
+            lambda: forward_kinematics(model, q0, kernels=kernels),
             "reference",
             lambda: ref.reference_forward_kinematics(model, q0),
             rounds,
         ),
         compare(
             f"arm inverse kinematics, {n + 2} poses",
-            lambda: inverse_kinematics(model, positions, rotation, angles, branch),
+            lambda: inverse_kinematics(model, positions, rotation, angles, branch, kernels=kernels),
             "reference",
             lambda: ref.reference_inverse_kinematics(model, positions, rotation, angles, branch),
             rounds,
         ),
         compare(
             f"arm link clearances, 1 configuration, {scene.count} obstacles",
-            lambda: link_clearances(model, pose.points_m, scene),
+            lambda: link_clearances(model, pose.points_m, scene, kernels=kernels),
             "reference",
             lambda: ref.reference_link_clearances(model, pose.points_m, scene),
             rounds,

@@ -1,8 +1,9 @@
 """Optional compiled loops for the hot paths (the ``fast`` extra: numba), numpy without it.
 
 Each kernel here does, element by element and in the same order, the IEEE operations of the
-numpy code it replaces (``+ - * /``, ``sqrt``, comparisons, and ``exp``, ``asin``, ``atan2``
-from the C library, which numpy also calls for float64 on this project's machines), so its
+numpy code it replaces (``+ - * /``, ``sqrt``, comparisons, and ``exp``, ``asin``, ``atan2``,
+``cos``, ``sin`` from the C library, which numpy also calls for float64 on this project's
+machines), so its
 results are the numpy path's bit for bit; the tests run both paths and compare them. What a
 kernel saves is numpy's cost per call (about a microsecond on the arrays of a few hundred
 elements these paths use) and the temporaries: ``docs/performance.md`` has the measurements.
@@ -59,6 +60,9 @@ def kernels() -> Kernels | None:
         sigmoid=_numba_kernels.sigmoid,
         euler=_numba_kernels.euler,
         field_step=_numba_kernels.field_step,
+        inverse_kinematics=_numba_kernels.inverse_kinematics,
+        forward_kinematics=_numba_kernels.forward_kinematics,
+        link_clearances=_numba_kernels.link_clearances,
         blocked=_numba_kernels.blocked,
         paper_stimulus=_numba_kernels.paper_stimulus,
         free_travel=_numba_kernels.free_travel,
@@ -84,13 +88,15 @@ def _same_library_functions(
     rng = np.random.default_rng(17)
     x = np.concatenate([rng.uniform(-60.0, 60.0, 10000), rng.uniform(-8.0, 8.0, 10000)])
     y = rng.uniform(-1.0, 1.0, size=(x.shape[0],))
-    out = np.empty((4, x.shape[0]))
+    out = np.empty((6, x.shape[0]))
     compiled_functions(x, y, out)
     return bool(
         np.array_equal(out[0], np.exp(x))
         and np.array_equal(out[1], np.arcsin(y))
         and np.array_equal(out[2], np.hypot(x, y))
         and np.array_equal(out[3], np.arctan2(y, x))
+        and np.array_equal(out[4], np.cos(x))
+        and np.array_equal(out[5], np.sin(x))
     )
 
 

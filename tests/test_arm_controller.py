@@ -7,12 +7,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-import nfdrive.control.arm as arm_module
+from nfdrive import compiled
+from nfdrive.bench import reference_kinematics
+from nfdrive.compiled import Kernels
 from nfdrive.control import ArmController, ArmControlParams, ArmMode, ArmOutput
 from nfdrive.drivers.base import DriverContext
 from nfdrive.errors import ConfigError, DriverOperationError
 from nfdrive.interfaces import ArmGoal, JointCommand
-from nfdrive.kinematics import IIWA14, forward_kinematics, reference
+from nfdrive.kinematics import IIWA14, forward_kinematics
 from nfdrive.sim.arm import FIGURE8, SimArmConfig, SimArmDriver
 
 PERIOD_S = 0.01
@@ -29,10 +31,18 @@ class Run:
     collided: bool
 
 
-def drive(config: SimArmConfig, goal: ArmGoal | None = None, ticks: int = 1500) -> Run:
-    """The controller on the simulated arm at 100 Hz until it stops moving."""
+def drive(
+    config: SimArmConfig,
+    goal: ArmGoal | None = None,
+    ticks: int = 1500,
+    kernels: Kernels | str | None = "default",
+) -> Run:
+    """The controller on the simulated arm at 100 Hz until it stops moving (on ``kernels``
+    if given: None for numpy alone)."""
     driver = SimArmDriver(config)
     controller = ArmController(ArmControlParams(), driver.model)
+    if not isinstance(kernels, str):
+        controller.use_kernels(kernels)
     goal = goal if goal is not None else driver.suggested_goal()
     joints, clearance = [], []
     with driver:
@@ -186,19 +196,27 @@ def test_skipping_far_obstacles_changes_nothing(monkeypatch: pytest.MonkeyPatch)
     np.testing.assert_array_equal(np.array(skipping), np.array(every))
 
 
-def test_figure_8_on_the_fast_kinematics_is_the_run_on_the_reference_kinematics(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_figure_8_on_the_fast_kinematics_is_the_run_on_the_reference_kinematics() -> None:
     """Issue 17's kinematics reorder floating-point operations: the fig. 8 run is the same run,
     tick for tick, with joint targets within 1e-10 rad (the largest difference seen is 7e-15:
     per-tick rounding that never grows into a different decision; 1e-10 rad moves the flange
     by 0.1 nm)."""
     fast = drive(FIGURE8)
-    monkeypatch.setattr(arm_module, "forward_kinematics", reference.reference_forward_kinematics)
-    monkeypatch.setattr(arm_module, "inverse_kinematics", reference.reference_inverse_kinematics)
-    monkeypatch.setattr(arm_module, "link_clearances", reference.reference_link_clearances)
-    before = drive(FIGURE8)
+    with reference_kinematics():  # the reference's three functions in the controller's module
+        before = drive(FIGURE8)
     assert fast.out.mode is before.out.mode is ArmMode.REACHED
     assert fast.joints.shape == before.joints.shape  # the same number of ticks
     np.testing.assert_allclose(fast.joints, before.joints, rtol=0.0, atol=1e-10)
     np.testing.assert_allclose(fast.clearance, before.clearance, rtol=0.0, atol=1e-10)
+
+
+@pytest.mark.skipif(compiled.kernels() is None, reason="numba is not installed")
+def test_figure_8_on_the_compiled_kernels_is_the_numpy_run_bit_for_bit() -> None:
+    """The compiled kinematics, clearances and field steps do numpy's operations in numpy's
+    order: the fig. 8 run is the same run to the last bit, tick for tick."""
+    compiled_run = drive(FIGURE8)
+    numpy_run = drive(FIGURE8, kernels=None)
+    assert compiled_run.out.mode is numpy_run.out.mode is ArmMode.REACHED
+    np.testing.assert_array_equal(compiled_run.joints, numpy_run.joints)
+    np.testing.assert_array_equal(compiled_run.clearance, numpy_run.clearance)
+    np.testing.assert_array_equal(compiled_run.out.activation, numpy_run.out.activation)

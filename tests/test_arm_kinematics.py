@@ -7,10 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from nfdrive import compiled
 from nfdrive.kinematics import (
     IIWA7,
     IIWA14,
     ArmModel,
+    IKSolution,
     Obstacles,
     all_branches,
     branch_of,
@@ -330,3 +332,70 @@ def test_degenerate_segments_agree_with_the_reference() -> None:
         rtol=0.0,
         atol=AGREE,
     )
+
+
+KERNELS = compiled.kernels()
+needs_kernels = pytest.mark.skipif(KERNELS is None, reason="numba is not installed")
+
+
+def assert_same_solution(got: IKSolution, expected: IKSolution) -> None:
+    for name in ("joints", "reachable", "valid", "points_m"):
+        a, b = np.asarray(getattr(got, name)), np.asarray(getattr(expected, name))
+        assert a.shape == b.shape, name
+        assert a.dtype == b.dtype, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@needs_kernels
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.name)
+def test_compiled_kinematics_are_the_numpy_ones_bit_for_bit(model: ArmModel) -> None:
+    """The compiled kinematics run the same closed forms (``_forward``, ``_inverse``) on floats:
+    the same joints, points, arm angles and flags as numpy, to the last bit, singular and out
+    of reach poses included."""
+    rng = np.random.default_rng(11)
+    q = rng.uniform(-math.pi, math.pi, size=(200, 7))
+    q[0] = 0.0  # straight up
+    q[1, 3] = 0.0  # a straight elbow
+    for joints in q:
+        fast = forward_kinematics(model, joints, kernels=KERNELS)
+        slow = forward_kinematics(model, joints)
+        for name in ("position_m", "rotation", "points_m", "arm_angle_rad"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    position, rotation, psi = random_poses(rng, 300)
+    position[:20] *= 3.0  # out of reach
+    for branch in all_branches():
+        fast_batch = inverse_kinematics(model, position, rotation[0], psi, branch, kernels=KERNELS)
+        batch = inverse_kinematics(model, position, rotation[0], psi, branch)
+        assert 0 < int(batch.valid.sum()) < 300
+        assert_same_solution(fast_batch, batch)
+        for i in (0, 25, 299):
+            assert_same_solution(
+                inverse_kinematics(
+                    model, position[i], rotation[0], float(psi[i]), branch, kernels=KERNELS
+                ),
+                inverse_kinematics(model, position[i], rotation[0], float(psi[i]), branch),
+            )
+
+
+@needs_kernels
+@pytest.mark.parametrize("rotated", [False, True], ids=["axis-aligned", "rotated boxes"])
+def test_compiled_link_clearances_are_the_numpy_ones_bit_for_bit(rotated: bool) -> None:
+    """Pair by pair, the same operations as the numpy distances: every kind of obstacle, a
+    capsule of zero length, a link of zero length, one configuration and many."""
+    model = IIWA14
+    rng = np.random.default_rng(12)
+    points = forward_kinematics(model, rng.uniform(-2.0, 2.0, (200, 7))).points_m
+    points[0, 3] = points[0, 2]  # a forearm of zero length
+    obstacles = random_obstacles(rng, rotated)
+    fast = link_clearances(model, points, obstacles, kernels=KERNELS)
+    slow = link_clearances(model, points, obstacles)
+    assert fast.shape == slow.shape == (200, 4, obstacles.count)
+    np.testing.assert_array_equal(fast, slow)
+    for i in (0, 3):
+        one = link_clearances(model, points[i], obstacles, kernels=KERNELS)
+        np.testing.assert_array_equal(one, link_clearances(model, points[i], obstacles))
+    keep = np.arange(obstacles.count) % 3 == 1
+    np.testing.assert_array_equal(
+        link_clearances(model, points, obstacles.select(keep), kernels=KERNELS), slow[..., keep]
+    )
+    assert link_clearances(model, points, Obstacles.make(), kernels=KERNELS).shape == (200, 4, 0)

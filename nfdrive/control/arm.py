@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nfdrive import compiled
+from nfdrive.compiled import Kernels
 from nfdrive.field import (
     FieldParams,
     KernelParams,
@@ -243,6 +245,15 @@ class ArmController:
         self._checked_goal: ArmGoal | None = None
         self._checked_obstacles: Obstacles | None = None
         self._refusal_result: tuple[ArmMode, str] | None = None
+        #: The compiled kernels (``nfdrive.compiled``) for the kinematics, or None: numpy.
+        self.kernels = compiled.kernels()
+
+    def use_kernels(self, kernels: Kernels | None) -> None:
+        """Run on these compiled kernels, or on numpy alone (None): for the tests and the
+        benchmark, which compare both paths (the same results bit for bit)."""
+        self.kernels = kernels
+        self.field.kernels = kernels
+        self.arm_angle_field.kernels = kernels
 
     def reset(self) -> None:
         """Forget the peaks, the held orientation, branch and preferred arm angle."""
@@ -269,7 +280,7 @@ class ArmController:
         if last is not None and float(np.max(np.abs(q0 - last))) <= p.track_target_within_rad:
             q0 = last
         obstacles = observation.obstacles
-        now = forward_kinematics(model, q0)
+        now = forward_kinematics(model, q0, kernels=self.kernels)
         psi0 = float(now.arm_angle_rad)
         if self._rotation is None:
             self._rotation = now.rotation.copy()
@@ -284,7 +295,8 @@ class ArmController:
         p0 = now.position_m
         to_goal = goal.position_m - p0
         distance = _norm(to_goal)
-        pairs0 = link_clearances(model, now.points_m, obstacles) - p.clearance_m
+        pairs0 = link_clearances(model, now.points_m, obstacles, kernels=self.kernels)
+        pairs0 -= p.clearance_m
         clearance0 = float(pairs0.min()) + p.clearance_m if pairs0.size else math.inf
 
         # Candidates: the flange stepped along every direction, then the arm angle +- a step.
@@ -297,7 +309,9 @@ class ArmController:
         angles = np.full(n + 2, psi0)
         angles[n] += p.arm_angle_step_rad
         angles[n + 1] -= p.arm_angle_step_rad
-        candidates = inverse_kinematics(model, positions, rotation, angles, branch)
+        candidates = inverse_kinematics(
+            model, positions, rotation, angles, branch, kernels=self.kernels
+        )
         dt_virtual = step / p.cruise_speed_mps
         dt_arm = p.arm_angle_step_rad / p.arm_angle_speed_radps
         # Eq. 15, limited like section III's sensor range: extrapolating the distance far
@@ -305,7 +319,8 @@ class ArmController:
         t_target = min(distance, p.contact_horizon_m) / p.cruise_speed_mps
         keep = self._relevant(now.points_m, candidates, pairs0, t_target, dt_virtual, dt_arm)
         near = obstacles.select(keep)
-        pairs = link_clearances(model, candidates.points_m, near) - p.clearance_m
+        pairs = link_clearances(model, candidates.points_m, near, kernels=self.kernels)
+        pairs = pairs - p.clearance_m
         flat = pairs.reshape(n + 2, -1)
         near0 = pairs0[:, keep].reshape(-1)
         contact = self._contact_times(near0, flat, q0, candidates.joints, dt_virtual)
@@ -525,7 +540,12 @@ class ArmController:
             scale = 1.0
             for _ in range(3):
                 sol = inverse_kinematics(
-                    model, p0 + scale * flange_step, rotation, psi0 + scale * arm, branch
+                    model,
+                    p0 + scale * flange_step,
+                    rotation,
+                    psi0 + scale * arm,
+                    branch,
+                    kernels=self.kernels,
                 )
                 if not bool(sol.valid):
                     break

@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from nfdrive.compiled import Kernels
 from nfdrive.interfaces import FloatArray, require
 
 IntArray = npt.NDArray[np.int64]
@@ -64,6 +65,8 @@ class ArmModel:
     _shoulder: FloatArray = field(init=False, repr=False, compare=False)
     #: Base and shoulder points, flattened.
     _base_points: FloatArray = field(init=False, repr=False, compare=False)
+    #: ``d_bs_m, d_se_m, d_ew_m, d_wf_m`` (for the compiled kinematics).
+    _lengths: FloatArray = field(init=False, repr=False, compare=False)
     _capsule_radii: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -90,6 +93,7 @@ class ArmModel:
             ("_velocity_limits", self.max_velocity_radps),
             ("_shoulder", (0.0, 0.0, self.d_bs_m)),
             ("_base_points", (0.0, 0.0, 0.0, 0.0, 0.0, self.d_bs_m)),
+            ("_lengths", (self.d_bs_m, self.d_se_m, self.d_ew_m, self.d_wf_m)),
             ("_capsule_radii", self.link_radii_m),
         ):
             array = np.array(values, dtype=np.float64)
@@ -287,14 +291,25 @@ def _forward(
     return rotation, points, f.atan2(sin_psi, length * cos_psi)
 
 
-def forward_kinematics(model: ArmModel, joints: FloatArray) -> ArmPose:
+def forward_kinematics(
+    model: ArmModel, joints: FloatArray, *, kernels: Kernels | None = None
+) -> ArmPose:
     """Flange pose, arm angle and link points of configurations ``(..., 7)``.
 
     One closed form for the whole chain (the products of the seven joint rotations written
     out): for one configuration it runs on floats, for many on arrays of every configuration.
+    With ``kernels`` (:func:`nfdrive.compiled.kernels`) one configuration is computed by the
+    same closed form compiled, with the same result.
     """
     q = np.asarray(joints, dtype=np.float64)
     lead = q.shape[:-1]
+    if kernels is not None and q.shape == (JOINTS,):
+        flange = np.empty((3, 3))
+        link_points = np.empty((5, 3))
+        angle = kernels.forward_kinematics(
+            model._lengths, model._base_points, q, flange, link_points
+        )
+        return ArmPose(link_points[4].copy(), flange, np.asarray(angle), link_points)
     f = _ARRAYS if lead else _FLOATS
     rotation, points, psi = _forward(f, model, _components(np.cos(q), 1), _components(np.sin(q), 1))
     out = _link_points(model, points, lead)
@@ -396,17 +411,30 @@ def inverse_kinematics(
     rotation: FloatArray,
     arm_angle_rad: FloatArray | float,
     branch: IntArray | tuple[int, int, int],
+    *,
+    kernels: Kernels | None = None,
 ) -> IKSolution:
     """Joints for flange poses, arm angles and branches (signs of q2, q4, q6).
 
     Shapes: ``position_m (..., 3)``, ``rotation (..., 3, 3)``, ``arm_angle_rad (...)``,
     ``branch (..., 3)``; leading axes broadcast. One closed form, on floats for one pose and
-    on arrays for many.
+    on arrays for many. With ``kernels`` (:func:`nfdrive.compiled.kernels`) the poses of one
+    rotation and one branch (``(3,)`` or ``(K, 3)`` positions, as many arm angles) are solved
+    by the same closed form compiled, one after the other, with the same result.
     """
     p = np.asarray(position_m, dtype=np.float64)
     r = np.asarray(rotation, dtype=np.float64)
     psi = np.asarray(arm_angle_rad, dtype=np.float64)
     signs = np.asarray(branch).astype(np.float64)
+    if (
+        kernels is not None
+        and p.ndim <= 2
+        and p.shape[-1] == 3
+        and r.shape == (3, 3)
+        and psi.shape == p.shape[:-1]
+        and signs.shape == (3,)
+    ):
+        return _compiled_inverse(kernels, model, p, r, psi, signs)
     lead = _broadcast_shapes(p.shape[:-1], r.shape[:-2], psi.shape, signs.shape[:-1])
     f = _ARRAYS if lead else _FLOATS
     position = _components(p, 1)
@@ -425,6 +453,39 @@ def inverse_kinematics(
     return IKSolution(
         q, ok, ok & within_limits(model, q), _link_points(model, (*points, *position), lead)
     )
+
+
+def _compiled_inverse(
+    kernels: Kernels,
+    model: ArmModel,
+    p: FloatArray,
+    r: FloatArray,
+    psi: FloatArray,
+    signs: FloatArray,
+) -> IKSolution:
+    """:func:`inverse_kinematics` by the compiled kernel (see there)."""
+    positions = p.reshape(-1, 3)
+    count = positions.shape[0]
+    joints = np.empty((count, JOINTS))
+    points = np.empty((count, 5, 3))
+    reachable = np.empty(count, dtype=np.bool_)
+    valid = np.empty(count, dtype=np.bool_)
+    kernels.inverse_kinematics(
+        model._lengths,
+        model._base_points,
+        model.limits,
+        positions,
+        r,
+        psi.reshape(count),
+        signs,
+        joints,
+        points,
+        reachable,
+        valid,
+    )
+    if p.ndim == 1:
+        return IKSolution(joints[0], reachable.reshape(()), valid[0], points[0])
+    return IKSolution(joints, reachable, valid, points)
 
 
 def within_limits(model: ArmModel, joints: FloatArray) -> BoolArray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from nfdrive.compiled import Kernels
 from nfdrive.interfaces import FloatArray, require
 from nfdrive.kinematics.arm import ArmModel
 
@@ -402,12 +403,20 @@ def _kinds(
     return out
 
 
-def link_clearances(model: ArmModel, points_m: FloatArray, obstacles: Obstacles) -> FloatArray:
-    """``(..., 4, M)``: clearance of every link to every obstacle (spheres, capsules, boxes)."""
+def link_clearances(
+    model: ArmModel, points_m: FloatArray, obstacles: Obstacles, *, kernels: Kernels | None = None
+) -> FloatArray:
+    """``(..., 4, M)``: clearance of every link to every obstacle (spheres, capsules, boxes).
+
+    With ``kernels`` (:func:`nfdrive.compiled.kernels`), for one configuration ``(5, 3)`` or
+    many ``(K, 5, 3)``, the same distances pair by pair, compiled, with the same result.
+    """
     if obstacles.count == 0:
         return np.full((*np.shape(points_m)[:-2], len(LINK_NAMES), 0), np.inf)
     given = np.asarray(points_m, dtype=np.float64)
     ndim = given.ndim
+    if kernels is not None and ndim in (2, 3) and given.shape[-2:] == (5, 3):
+        return _compiled_clearances(kernels, model, given, obstacles)
     # (3, 1, ..., 5): coordinates first, then room for the obstacles' axis (a transpose, as
     # np.moveaxis is, without its argument handling).
     points = np.ascontiguousarray(given.transpose(ndim - 1, *range(ndim - 1))[:, None])
@@ -420,6 +429,37 @@ def link_clearances(model: ArmModel, points_m: FloatArray, obstacles: Obstacles)
         radius = obstacles._layout().radii.reshape(-1, *(1,) * (core.ndim - 1))
     per_pair = core - radius - model.capsule_radii_m
     return per_pair.transpose(*range(1, ndim), 0)
+
+
+def _compiled_clearances(
+    kernels: Kernels, model: ArmModel, points: FloatArray, obstacles: Obstacles
+) -> FloatArray:
+    """:func:`link_clearances` by the compiled kernel (see there)."""
+    layout = obstacles._layout()
+    configurations = points.reshape(-1, 5, 3)
+    out = np.empty((configurations.shape[0], len(LINK_NAMES), obstacles.count))
+    capsules = layout.capsule_axes
+    kernels.link_clearances(
+        configurations,
+        model.capsule_radii_m,
+        layout.sphere_centres,
+        layout.sphere_radii,
+        capsules.a,
+        capsules.u,
+        capsules.uu,
+        capsules.safe_uu,
+        layout.capsule_radii,
+        layout.box_centres,
+        layout.box_half,
+        _NO_ROTATIONS if layout.box_rt is None else layout.box_rt,
+        layout.box_rt is None,
+        out,
+    )
+    return out[0] if points.ndim == 2 else out
+
+
+#: ``box_rt`` for the kernel where every box is axis-aligned (it is not read then).
+_NO_ROTATIONS = np.zeros((3, 3, 1))
 
 
 def min_clearance(model: ArmModel, points_m: FloatArray, obstacles: Obstacles) -> FloatArray:
