@@ -22,6 +22,7 @@ import functools
 import importlib.util
 import logging
 import os
+import sys
 from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
@@ -129,7 +130,11 @@ def gufunc_loop(ufunc: Any, dtypes: tuple[type, ...]) -> int | None:
     per-loop data (``data`` NULL, as pocketfft's real transforms have it); the caller checks
     the results against the ufunc's own before it relies on them.
     """
-    if not isinstance(ufunc, np.ufunc) or np.lib.NumpyVersion(np.__version__) < "2.0.0":
+    if (
+        not isinstance(ufunc, np.ufunc)
+        or np.lib.NumpyVersion(np.__version__) < "2.0.0"
+        or sys.implementation.name != "cpython"  # where id() is the object's address
+    ):
         return None
     head = _UFuncHead.from_address(id(ufunc))
     nargs = len(dtypes)
