@@ -21,7 +21,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -42,20 +41,11 @@ from nfdrive.field import (
     target_stimulus,
 )
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
-from nfdrive.interfaces import (
-    ArmGoal,
-    ArmObservation,
-    FloatArray,
-    Goal2D,
-    PlanarObservation,
-    Pose2D,
-    RangeScan,
-)
+from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
 from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.kinematics import (
     IIWA14,
-    ArmModel,
     Obstacles,
     branch_of,
     forward_kinematics,
@@ -289,23 +279,10 @@ def reference_kinematics() -> Iterator[None]:
     For the benchmark's baseline only: it swaps the three functions the controller module
     calls for those of :mod:`nfdrive.kinematics.reference`, and puts them back.
     """
-
-    def forward(model: ArmModel, joints: FloatArray, *, kernels: object = None) -> object:
-        del kernels  # the reference has no compiled path
-        return reference.reference_forward_kinematics(model, joints)
-
-    def inverse(*args: Any, kernels: object = None) -> object:
-        del kernels
-        return reference.reference_inverse_kinematics(*args)
-
-    def clearances(*args: Any, kernels: object = None) -> object:
-        del kernels
-        return reference.reference_link_clearances(*args)
-
     swaps = {
-        "forward_kinematics": forward,
-        "inverse_kinematics": inverse,
-        "link_clearances": clearances,
+        "forward_kinematics": reference.reference_forward_kinematics,
+        "inverse_kinematics": reference.reference_inverse_kinematics,
+        "link_clearances": reference.reference_link_clearances,
     }
     saved = {name: getattr(arm_control, name) for name in swaps}
     for name, fn in swaps.items():

@@ -74,16 +74,19 @@ def main() -> None:
             max(3, args.rounds // 3),
         )
     )
+    controller_kernels = every.kernels  # numba's, where installed: the controller's path
     pose = forward_kinematics(model, FIGURE8.start_rad)
     n = every.params.neurons
     positions = pose.position_m + 0.01 * np.concatenate([every.codebook, np.zeros((2, 3))])
     branch = branch_of(FIGURE8.start_rad)
     angle = float(pose.arm_angle_rad)
-    points = inverse_kinematics(model, positions, pose.rotation, angle, branch).points_m
+    points = inverse_kinematics(
+        model, positions, pose.rotation, angle, branch, kernels=controller_kernels
+    ).points_m
     show(
         compare(
             f"  distances, {n + 2} configurations, {scene.count} obstacles",
-            lambda: link_clearances(model, points, scene),
+            lambda: link_clearances(model, points, scene, kernels=controller_kernels),
             "reference",
             lambda: reference_link_clearances(model, points, scene),
             max(3, args.rounds // 3),

@@ -87,8 +87,13 @@ def _axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     return out
 
 
-def reference_forward_kinematics(model: ArmModel, joints: FloatArray) -> ArmPose:
-    """Flange pose, arm angle and link points of configurations ``(..., 7)``."""
+def reference_forward_kinematics(
+    model: ArmModel, joints: FloatArray, *, kernels: object = None
+) -> ArmPose:
+    """Flange pose, arm angle and link points of configurations ``(..., 7)``. ``kernels`` is
+    accepted and ignored (the reference has no compiled path), so that it can stand in for
+    :func:`nfdrive.kinematics.forward_kinematics`; likewise below."""
+    del kernels
     q = np.asarray(joints, dtype=np.float64)
     shoulder_frame = _rz(q[..., 0]) @ _ry(q[..., 1]) @ _rz(q[..., 2])
     forearm_frame = shoulder_frame @ _ry(-q[..., 3])
@@ -126,9 +131,12 @@ def reference_inverse_kinematics(
     rotation: FloatArray,
     arm_angle_rad: FloatArray | float,
     branch: IntArray | tuple[int, int, int],
+    *,
+    kernels: object = None,
 ) -> IKSolution:
     """:func:`nfdrive.kinematics.inverse_kinematics` as it was: Rodrigues' turn times the
     reference frame, then the ZYZ angles of both spherical joints."""
+    del kernels
     p = np.asarray(position_m, dtype=np.float64)
     r = np.asarray(rotation, dtype=np.float64)
     psi = np.asarray(arm_angle_rad, dtype=np.float64)
@@ -257,9 +265,10 @@ def _link_capsules(
 
 
 def reference_link_clearances(
-    model: ArmModel, points_m: FloatArray, obstacles: Obstacles
+    model: ArmModel, points_m: FloatArray, obstacles: Obstacles, *, kernels: object = None
 ) -> FloatArray:
     """``(..., 4, M)``: clearance of every link to every obstacle (spheres, capsules, boxes)."""
+    del kernels
     a, b, radii = _link_capsules(model, points_m)
     a = a[..., :, None, :]
     b = b[..., :, None, :]
