@@ -357,7 +357,7 @@ def free_travel_fused(  # type: ignore[no-untyped-def]
     numba.types.Tuple((numba.boolean, _MATRIX, numba.int64[:]))(
         _IN,
         _IN,
-        _IN,
+        _F8,
         _F8,
         _F8,
         _IN2,
@@ -372,10 +372,11 @@ def free_travel_fused(  # type: ignore[no-untyped-def]
     error_model="numpy",
 )
 def remember(  # type: ignore[no-untyped-def]
-    ranges, cos, sin, x, y, old_points, old_seen, now_ns, max_age_ns, radius, cell, per_row
+    ranges, angles, yaw, x, y, old_points, old_seen, now_ns, max_age_ns, radius, cell, per_row
 ):
-    """``PlanarPlusController._remember``'s merge: this scan's points (``x + r cos``,
-    ``y + r sin`` of its finite ranges) before the remembered ones, those too old or too far
+    """``PlanarPlusController._remember``'s merge: this scan's points (``x + r cos(a + yaw)``,
+    ``y + r sin(a + yaw)`` of its finite ranges, the C library's cos and sin being numpy's
+    here, :mod:`nfdrive.compiled`) before the remembered ones, those too old or too far
     dropped, one per grid cell (the first) in the cells' lexicographic order, through a table
     of the cells' box.
     ``(False, ...)`` when the box has more than ``per_row`` cells per point (the caller then
@@ -392,7 +393,8 @@ def remember(  # type: ignore[no-untyped-def]
         if i < fresh:
             if not math.isfinite(ranges[i]):  # a miss: no point
                 continue
-            a, b, s = x + ranges[i] * cos[i], y + ranges[i] * sin[i], now_ns
+            world = angles[i] + yaw
+            a, b, s = x + ranges[i] * math.cos(world), y + ranges[i] * math.sin(world), now_ns
         else:
             a, b, s = old_points[i - fresh, 0], old_points[i - fresh, 1], old_seen[i - fresh]
         if (now_ns - s) <= max_age_ns and math.hypot(a - x, b - y) <= radius:

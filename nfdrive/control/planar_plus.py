@@ -342,11 +342,10 @@ class PlanarPlusController(PlanarController):
         # A sector of a coarse sensor stands for the arc of points it may hold.
         scan_angles, scan_ranges = observation.scan.rays(SECTOR_RAY_STEP_RAD)
         if q.memory_s > 0.0 and self.kernels is not None:  # the same merge, compiled
-            world = scan_angles + pose.yaw_rad  # every beam's: the kernel skips the misses
-            merged, points, seen = self.kernels.remember(
+            merged, points, seen = self.kernels.remember(  # the misses skipped there
                 scan_ranges,
-                np.cos(world),
-                np.sin(world),
+                scan_angles,
+                pose.yaw_rad,
                 pose.x_m,
                 pose.y_m,
                 self._points,
