@@ -12,6 +12,7 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +95,9 @@ class NeuralField:
         self._output_function: Callable[[], FloatArray] = (
             self._step_output if params.output is OutputFunction.STEP else self._sigmoid
         )
-        self._fused: Callable[[FloatArray, float], None] | None = None
+        #: What ``field_step`` takes besides the activation, the stimulus and the ratio (in
+        #: its order, the ratio's place marked by None), or None: no fused step.
+        self._fused: tuple[Any, ...] | None = None
         self._kernels: compiled.Kernels | None = None
         self.kernels = compiled.kernels()
 
@@ -107,7 +110,7 @@ class NeuralField:
     def kernels(self, kernels: compiled.Kernels | None) -> None:
         self._kernels = kernels
         self._fused = None
-        fused = self._compiled_step(kernels)
+        fused = self._compiled_step_arguments(kernels)
         if fused is not None and self._same_as_numpy(fused):
             self._fused = fused
 
@@ -117,11 +120,11 @@ class NeuralField:
         passes' results bit for bit when the kernels were set."""
         return self._fused is not None
 
-    def _compiled_step(
-        self, kernels: compiled.Kernels | None
-    ) -> Callable[[FloatArray, float], None] | None:
-        """The whole step in one compiled call (``field_step``: the sigmoid, the kernel's
-        transforms through numpy's own loops, the Euler update), where it applies."""
+    def _compiled_step_arguments(self, kernels: compiled.Kernels | None) -> tuple[Any, ...] | None:
+        """The arguments of the whole step in one compiled call (``field_step``: the sigmoid,
+        the kernel's transforms through numpy's own loops, the Euler update), where it
+        applies. Held as arguments, not in a closure, so that a copy of the field would step
+        its own arrays."""
         if kernels is None or self.params.output is not OutputFunction.SIGMOID:
             return None
         if not isinstance(self.interaction, CirculantInteraction):
@@ -129,35 +132,39 @@ class NeuralField:
         arguments = self.interaction.compiled_step_arguments()
         if arguments is None:
             return None
-        field_step, activation, output = kernels.field_step, self.activation, self._output
-        spectrum, kernel_hat, lateral = arguments.spectrum, arguments.kernel_hat, arguments.lateral
-        resting_level, minus_beta, scale = (
+        return (
+            self._output,
+            arguments.spectrum,
+            arguments.kernel_hat,
+            arguments.lateral,
             self._resting_level,
             self._minus_beta,
             arguments.inverse_scale,
+            arguments.forward_loop,
+            arguments.inverse_loop,
         )
-        forward_loop, inverse_loop = arguments.forward_loop, arguments.inverse_loop
 
-        def fused(stimulus: FloatArray, ratio: float) -> None:
-            field_step(
-                activation,
-                stimulus,
-                output,
-                spectrum,
-                kernel_hat,
-                lateral,
-                resting_level,
-                ratio,
-                minus_beta,
-                scale,
-                forward_loop,
-                inverse_loop,
-            )
+    def _fused_step(self, fused: tuple[Any, ...], stimulus: FloatArray, ratio: float) -> None:
+        """One step by ``field_step`` with the arguments ``fused``."""
+        assert self._kernels is not None
+        output, spectrum, kernel_hat, lateral, level, minus_beta, scale, forward, inverse = fused
+        self._kernels.field_step(
+            self.activation,
+            stimulus,
+            output,
+            spectrum,
+            kernel_hat,
+            lateral,
+            level,
+            ratio,
+            minus_beta,
+            scale,
+            forward,
+            inverse,
+        )
 
-        return fused
-
-    def _same_as_numpy(self, fused: Callable[[FloatArray, float], None]) -> bool:
-        """Whether ``fused`` steps exactly as the numpy passes do on this machine (its
+    def _same_as_numpy(self, fused: tuple[Any, ...]) -> bool:
+        """Whether the fused step gives exactly what the numpy passes do on this machine (its
         complex product follows numpy's, which uses fused multiply-adds where the CPU has
         them), on random activations and stimuli; the activation is left as it was."""
         kept = self.activation.copy()
@@ -171,7 +178,9 @@ class NeuralField:
                 self.activation[:] = start
                 expected = self.step(stimulus, 0.5 * self._tau_s).copy()
                 self.activation[:] = start
-                fused(stimulus, 0.5)
+                self._kernels = kernels
+                self._fused_step(fused, stimulus, 0.5)
+                self._kernels = None
                 same = same and bool(np.array_equal(self.activation, expected))
         finally:
             self._kernels = kernels
@@ -210,7 +219,7 @@ class NeuralField:
         activation = self.activation
         fused = self._fused
         if fused is not None and stimulus.dtype is _FLOAT64 and stimulus.shape == activation.shape:
-            fused(stimulus, ratio)  # the whole step in one compiled call
+            self._fused_step(fused, stimulus, ratio)  # the whole step in one compiled call
             return activation
         lateral = self.interaction.apply(self._output_function())
         if (
