@@ -319,6 +319,7 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
     branch = branch_of(q0)
     rotation = pose.rotation
     ref = reference
+    kernels = controller.kernels
     return [
         compare(
             f"arm tick, {n} neurons, {scene.count} obstacles",
@@ -329,21 +330,21 @@ def arm_comparisons(rounds: int, obstacles: int = 10) -> list[Comparison]:
         ),
         compare(
             "arm forward kinematics, 1 configuration",
-            lambda: forward_kinematics(model, q0),
+            lambda: forward_kinematics(model, q0, kernels=kernels),
             "reference",
             lambda: ref.reference_forward_kinematics(model, q0),
             rounds,
         ),
         compare(
             f"arm inverse kinematics, {n + 2} poses",
-            lambda: inverse_kinematics(model, positions, rotation, angles, branch),
+            lambda: inverse_kinematics(model, positions, rotation, angles, branch, kernels=kernels),
             "reference",
             lambda: ref.reference_inverse_kinematics(model, positions, rotation, angles, branch),
             rounds,
         ),
         compare(
             f"arm link clearances, 1 configuration, {scene.count} obstacles",
-            lambda: link_clearances(model, pose.points_m, scene),
+            lambda: link_clearances(model, pose.points_m, scene, kernels=kernels),
             "reference",
             lambda: ref.reference_link_clearances(model, pose.points_m, scene),
             rounds,

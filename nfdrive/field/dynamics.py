@@ -12,12 +12,15 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nfdrive import compiled
-from nfdrive.field.kernel import Interaction, KernelParams
+from nfdrive.field.kernel import CirculantInteraction, Interaction, KernelParams
 from nfdrive.interfaces import FloatArray, require
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 class OutputFunction(enum.Enum):
@@ -92,8 +95,97 @@ class NeuralField:
         self._output_function: Callable[[], FloatArray] = (
             self._step_output if params.output is OutputFunction.STEP else self._sigmoid
         )
-        #: The compiled loops (``nfdrive.compiled``), or None: the numpy passes.
+        #: What ``field_step`` takes besides the activation, the stimulus and the ratio (in
+        #: its order, the ratio's place marked by None), or None: no fused step.
+        self._fused: tuple[Any, ...] | None = None
+        self._kernels: compiled.Kernels | None = None
         self.kernels = compiled.kernels()
+
+    @property
+    def kernels(self) -> compiled.Kernels | None:
+        """The compiled loops (``nfdrive.compiled``), or None: the numpy passes."""
+        return self._kernels
+
+    @kernels.setter
+    def kernels(self, kernels: compiled.Kernels | None) -> None:
+        self._kernels = kernels
+        self._fused = None
+        fused = self._compiled_step_arguments(kernels)
+        if fused is not None and self._same_as_numpy(fused):
+            self._fused = fused
+
+    @property
+    def compiled_step(self) -> bool:
+        """True when a step is one compiled call (``field_step``), checked to give the numpy
+        passes' results bit for bit when the kernels were set."""
+        return self._fused is not None
+
+    def _compiled_step_arguments(self, kernels: compiled.Kernels | None) -> tuple[Any, ...] | None:
+        """The arguments of the whole step in one compiled call (``field_step``: the sigmoid,
+        the kernel's transforms through numpy's own loops, the Euler update), where it
+        applies. Held as arguments, not in a closure, so that a copy of the field would step
+        its own arrays."""
+        if kernels is None or self.params.output is not OutputFunction.SIGMOID:
+            return None
+        if not isinstance(self.interaction, CirculantInteraction):
+            return None
+        arguments = self.interaction.compiled_step_arguments()
+        if arguments is None:
+            return None
+        return (
+            self._output,
+            arguments.spectrum,
+            arguments.kernel_hat,
+            arguments.lateral,
+            self._resting_level,
+            self._minus_beta,
+            arguments.inverse_scale,
+            arguments.forward_loop,
+            arguments.inverse_loop,
+        )
+
+    def _fused_step(self, fused: tuple[Any, ...], stimulus: FloatArray, ratio: float) -> None:
+        """One step by ``field_step`` with the arguments ``fused``."""
+        assert self._kernels is not None
+        output, spectrum, kernel_hat, lateral, level, minus_beta, scale, forward, inverse = fused
+        self._kernels.field_step(
+            self.activation,
+            stimulus,
+            output,
+            spectrum,
+            kernel_hat,
+            lateral,
+            level,
+            ratio,
+            minus_beta,
+            scale,
+            forward,
+            inverse,
+        )
+
+    def _same_as_numpy(self, fused: tuple[Any, ...]) -> bool:
+        """Whether the fused step gives exactly what the numpy passes do on this machine (its
+        complex product follows numpy's, which uses fused multiply-adds where the CPU has
+        them), on random activations and stimuli; the activation is left as it was."""
+        kept = self.activation.copy()
+        kernels, self._kernels = self._kernels, None
+        rng = np.random.default_rng(self.n)
+        same = True
+        try:
+            for _ in range(3):
+                start = rng.uniform(-6.0, 6.0, self.n)
+                stimulus = rng.uniform(-4.0, 2.0, self.n)
+                self.activation[:] = start
+                expected = self.step(stimulus, 0.5 * self._tau_s).copy()
+                self.activation[:] = start
+                self._kernels = kernels
+                self._fused_step(fused, stimulus, 0.5)
+                self._kernels = None
+                same = same and bool(np.array_equal(self.activation, expected))
+        finally:
+            self._kernels = kernels
+            self.activation[:] = kept
+        return same
 
     def reset(self) -> None:
         """Return every neuron to the resting level (no peak)."""
@@ -110,8 +202,8 @@ class NeuralField:
         # 1 / (1 + exp(-beta u)) in place, no temporaries. Only the upper clip of exp's argument
         # (at 60) matters: below -60, 1 + exp(x) is 1.0 exactly with or without it.
         out = self._output
-        if self.kernels is not None:  # the same operations in one pass
-            self.kernels.sigmoid(self.activation, self._minus_beta, out)
+        if self._kernels is not None:  # the same operations in one pass
+            self._kernels.sigmoid(self.activation, self._minus_beta, out)
             return out
         np.multiply(self.activation, self._minus_beta, out=out)
         np.minimum(out, 60.0, out=out)
@@ -124,14 +216,18 @@ class NeuralField:
         ratio = dt_s / self._tau_s
         if not 0.0 < ratio <= 1.0 or not math.isfinite(ratio):
             raise ValueError(f"Euler step dt/tau must be in (0, 1], got {ratio}")
-        lateral = self.interaction.apply(self._output_function())
         activation = self.activation
+        fused = self._fused
+        if fused is not None and stimulus.dtype is _FLOAT64 and stimulus.shape == activation.shape:
+            self._fused_step(fused, stimulus, ratio)  # the whole step in one compiled call
+            return activation
+        lateral = self.interaction.apply(self._output_function())
         if (
-            self.kernels is not None
+            self._kernels is not None
             and stimulus.dtype == np.float64
             and stimulus.shape == activation.shape
         ):  # the same operations in one pass
-            self.kernels.euler(activation, stimulus, self._resting_level, lateral, ratio)
+            self._kernels.euler(activation, stimulus, self._resting_level, lateral, ratio)
             return activation
         rate = self._rate
         np.subtract(stimulus, self.activation, out=rate)
