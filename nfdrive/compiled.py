@@ -23,6 +23,7 @@ import importlib.util
 import logging
 import os
 import sys
+import sysconfig
 from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
@@ -132,8 +133,12 @@ def gufunc_loop(ufunc: Any, dtypes: tuple[type, ...]) -> int | None:
     """
     if (
         not isinstance(ufunc, np.ufunc)
-        or np.lib.NumpyVersion(np.__version__) < "2.0.0"
+        or not "2.0.0" <= np.lib.NumpyVersion(np.__version__) < "3.0.0"
         or sys.implementation.name != "cpython"  # where id() is the object's address
+        # The object head above is a release build's with the GIL: a debug build
+        # (Py_TRACE_REFS adds two pointers) or a free-threaded one lays it out otherwise.
+        or hasattr(sys, "gettotalrefcount")
+        or sysconfig.get_config_var("Py_GIL_DISABLED")
     ):
         return None
     head = _UFuncHead.from_address(id(ufunc))
