@@ -9,6 +9,7 @@ time dilated there by ``TIME_SCALE`` in an emulated machine (see ``can_helpers``
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import threading
 import time
@@ -224,7 +225,14 @@ def test_error_passive_or_bus_off_is_a_fault(how: str, interface: str) -> None:
             assert emulator_bus is not None
             emulator_bus.send(frame)
 
-    with rig(fast(base_config()), interface, wrap_bus=wrap) as r:
+    # The stale-data limit is 0.5 s here (shipped: 0.25 s): on a loaded machine a late ring
+    # frame faulted the run as "stale" before the break, and the first fault is what this test
+    # reads; the stale-data fault has its tests.
+    config = fast(base_config())
+    config = dataclasses.replace(
+        config, service=dataclasses.replace(config.service, max_observation_age_s=0.5)
+    )
+    with rig(config, interface, wrap_bus=wrap) as r:
         result, events, _ = run_and_break(r, break_bus)
         assert_moving_then_stopped(r, result)
     _, detail = fault_event(events)
