@@ -103,11 +103,12 @@ class OdometryErrors:
     #: Relative error of the distance travelled: the estimate moves ``(1 + e)`` times as far
     #: (wheel radius off, tyre wear, slip). Realistic: 0.02.
     scale_error: float = 0.0
-    #: Heading error gained per metre travelled (rad/m): unequal wheels on a differential drive.
-    #: Realistic: 0.005.
+    #: Heading error gained per metre travelled (rad/m): unequal wheels on a differential drive
+    #: whose heading comes from the wheels alone. 0.005 for an uncalibrated base without a
+    #: gyro; 0 in the ``robot`` profile, whose heading comes from the IMU (as a Jackal's does).
     yaw_drift_rad_per_m: float = 0.0
-    #: Heading error gained per second, moving or not (rad/s): a gyro's residual bias.
-    #: Realistic: 0.002.
+    #: Heading error gained per second, moving or not (rad/s): a gyro's residual bias after the
+    #: standstill calibration at start-up. Realistic: 0.0007 (0.04 deg/s).
     yaw_bias_radps: float = 0.0
 
     def __post_init__(self) -> None:
@@ -179,7 +180,8 @@ class RealismProfile:
 _LIDAR_SCAN = ScanFaults(dropout_prob=0.01, spurious_prob=0.002, spurious_max_m=1.0)
 _ROBOT = RealismConfig(
     scan=_LIDAR_SCAN,
-    odometry=OdometryErrors(scale_error=0.02, yaw_drift_rad_per_m=0.005, yaw_bias_radps=0.002),
+    # Distance from the wheels, heading from the IMU's gyro (PROFILE_SOURCES).
+    odometry=OdometryErrors(scale_error=0.02, yaw_drift_rad_per_m=0.0, yaw_bias_radps=0.0007),
     actuation=ActuationErrors(lag_time_constant_s=0.15, latency_ticks=1),
 )
 
@@ -211,10 +213,15 @@ PROFILE_SOURCES = {
     "surfaces: 1 %",
     "spurious_prob": "no datasheet figure; mixed pixels and dust: 0.2 % of beams, within 1 m",
     "scale_error": "uncalibrated wheel odometry, Borenstein & Feng (UMBmark, 1996): a few "
-    "percent of distance; taken as 2 %",
-    "yaw_drift_rad_per_m": "a 0.2 % wheel-diameter mismatch on a 0.37 m track (Jackal): "
-    "0.005 rad/m, about 0.3 deg per metre",
-    "yaw_bias_radps": "a MEMS gyro's uncompensated bias, about 0.1 deg/s: 0.002 rad/s",
+    "percent of distance (wheel radius, tyre wear, slip); taken as 2 %",
+    "yaw_drift_rad_per_m": "0 in the robot profile: a Jackal's heading comes from its IMU "
+    "(jackal/jackal, jackal_control/config/robot_localization.yaml: the EKF fuses the IMU's "
+    "yaw and yaw rate, the wheels only their velocities); for a base without a gyro, a 0.2 % "
+    "wheel-diameter mismatch on a 0.37 m track gives 0.005 rad/m",
+    "yaw_bias_radps": "the gyro's bias left after the standstill calibration at start-up: "
+    "ArduPilot's AP_InertialSensor::_init_gyro accepts the offset once successive averages "
+    "agree within GYRO_INIT_MAX_DIFF_DPS = 0.1 deg/s and aims at 0.04 deg/s; taken as "
+    "0.04 deg/s = 0.0007 rad/s",
     "lag_time_constant_s": "first-order velocity response of a small skid-steer base: 0.15 s",
     "latency_ticks": "one control period between the command and the wheels (50 ms at 20 Hz)",
 }

@@ -156,3 +156,37 @@ def test_totals_count_success_on_the_true_pose_and_reached_apart() -> None:
     assert out["success"] == 0.5
     assert out["reached"] == 1.0
     assert out["time_s"] == 20.0  # over the true successes
+
+
+def test_the_run_is_judged_on_the_true_pose_as_barn_judges_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An open 10 m drive to a goal of 1 m, as BARN's, with odometry that over-reads the
+    distance by 2 % and drifts in heading (part 1's levels): the controller, stopping at the
+    edge of the circle by its estimate, used to stop outside it by the truth (0 of 30 BARN
+    worlds). The judge ends the run when the truth enters the circle, and the controller aims
+    deeper in: the run succeeds, truly within 1 m."""
+    from nfdrive.sim import realism
+
+    drifting = realism.RealismProfile(
+        0.0,
+        realism.RealismConfig(
+            odometry=realism.OdometryErrors(
+                scale_error=0.02, yaw_drift_rad_per_m=0.005, yaw_bias_radps=0.002
+            )
+        ),
+    )
+    monkeypatch.setitem(realism.PROFILES, "drifting", drifting)
+    open_field = Arena(
+        name="open",
+        world=World(segments=np.array([[-3.0, -1.0, -3.0, 14.0], [3.0, -1.0, 3.0, 14.0]])),
+        start=Pose2D(0.0, 0.0, np.pi / 2),
+        goal=Goal2D(0.0, 10.0, 1.0),
+        source=Path("open.toml"),
+    )
+    path = write_arena_toml(open_field, tmp_path / "open.toml")
+    document = _bench(tmp_path, "open", str(path), "--planner", "plus", "--realism", "drifting")
+    (run,) = document["runs"]
+    assert run["outcome"] == "reached"
+    assert run["true_goal_distance_m"] <= 1.0
+    assert run["success"] is True

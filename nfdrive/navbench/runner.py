@@ -39,11 +39,13 @@ from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
 from nfdrive.control import PlanarController
+from nfdrive.control.planar import PlanarMode, PlanarOutput
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
 from nfdrive.control.recovery import RecoveringController
 from nfdrive.control.scan_filter import ScanFilteringController
+from nfdrive.control.wrapped import WrappedController
 from nfdrive.errors import ConfigError
-from nfdrive.interfaces import PlanarObservation, RobotSpec
+from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
 from nfdrive.navbench.distributed import Cluster
@@ -70,6 +72,12 @@ T = TypeVar("T")
 CONFIG_REALISM = "config"
 #: "Close to an obstacle": true clearance below this (m); the time spent so is reported.
 NEAR_M = 0.05
+#: With a dead-reckoned pose the controller aims at this share of the judge's goal tolerance
+#: (0.3 m of BARN's 1 m): a controller that stops at the edge of the circle by its estimate
+#: stops outside it by the truth as soon as the estimate is off along the path (it was 0.41 m
+#: off after BARN's 9 m under part 1's ``robot`` odometry). With a perfect pose it aims at the
+#: judge's own circle, as before.
+AIM_SHARE = 0.3
 
 
 def default_robot_path() -> Path:
@@ -237,6 +245,42 @@ class TracingDriver(SimPlanarDriver):
         return observation
 
 
+class GoalJudge(WrappedController):
+    """The benchmark's judge around the controller, as BARN's ``run.py`` judges a run: the
+    run is over when the *true* pose is within the goal's tolerance, whatever the controller
+    believes (it then reports REACHED, and the service ends the run).
+
+    With a dead-reckoned pose (odometry errors on) the controller is handed the goal with its
+    tolerance scaled by :data:`AIM_SHARE`, so that it drives on into the circle instead of
+    stopping at its edge by a drifted estimate; with a perfect pose the estimate is the truth
+    and the controller's own verdict is the judge's, tick for tick.
+    """
+
+    def __init__(self, inner: Any, driver: SimPlanarDriver) -> None:
+        super().__init__(inner)
+        self.driver = driver
+        self.dead_reckoned = driver.config.realism.odometry.active
+        #: Whether the judge ended the run: the true pose within the goal's tolerance.
+        self.true_reached = False
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> PlanarOutput:
+        """The inner controller's tick; REACHED (zero command) once the truth is at the goal."""
+        if not self.dead_reckoned:
+            out: PlanarOutput = self.inner.update(observation, goal, now_ns, period_s)
+            return out
+        aim_m = AIM_SHARE * goal.tolerance_m
+        out = self.inner.update(
+            observation, dataclasses.replace(goal, tolerance_m=aim_m), now_ns, period_s
+        )
+        truth = self.driver.pose
+        if truth.distance_to(goal.x_m, goal.y_m) <= goal.tolerance_m:
+            self.true_reached = True
+            return dataclasses.replace(out, mode=PlanarMode.REACHED, command=VelocityCommand.zero())
+        return out
+
+
 @dataclass(frozen=True, slots=True)
 class Case:
     """One planner, field of view, speed and realism profile."""
@@ -288,19 +332,17 @@ def run_job(job: Job) -> dict[str, Any]:
         log_path = job.log_dir / (
             f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}{realism}-r{job.run}.mcap"
         )
-    controller = make_controller(case.planner, config, case.speed_mps)
-    service = Service(
-        config, VirtualClock(), log_path=log_path, driver=driver, controller=controller
-    )
+    judge = GoalJudge(make_controller(case.planner, config, case.speed_mps), driver)
+    service = Service(config, VirtualClock(), log_path=log_path, driver=driver, controller=judge)
     result = service.run()
     recovering = _wrapped(service.controller, RecoveringController)
-    # Reached by the controller's (estimated) pose and by the true one: with odometry drift
-    # the robot may stop where it only believes the goal is.
+    # Reached by the judge (the true pose at the goal, which ends the run) or by the
+    # controller's own estimate: with odometry drift the robot may stop where it only believes
+    # the goal is, and that is no success.
     goal = arena.goal
     true_goal_m = driver.pose.distance_to(goal.x_m, goal.y_m)
-    success = (
-        result.reached and result.outcome.value == "reached" and true_goal_m <= goal.tolerance_m
-    )
+    at_goal = judge.true_reached or true_goal_m <= goal.tolerance_m
+    success = result.reached and result.outcome.value == "reached" and at_goal
     time_s = result.reach_time_s if result.reach_time_s is not None else result.time_s
     out: dict[str, Any] = {
         "arena": arena.name,
