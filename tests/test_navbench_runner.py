@@ -156,3 +156,36 @@ def test_figures_draw_from_results(tmp_path: Path) -> None:
     ]
     assert success_by_difficulty(runs, tmp_path / "s.png", 0.5).stat().st_size > 0
     assert paths(runs, tmp_path / "p.png", ["gen-clutter-0"], 270.0, 0.5).stat().st_size > 0
+
+
+def test_planner_suffixes_take_their_parameters() -> None:
+    from nfdrive.control.recovery import RecoveringController
+    from nfdrive.control.scan_filter import ScanFilteringController
+    from nfdrive.navbench.runner import make_controller
+
+    config = load_config(default_robot_path())
+    controller = make_controller(
+        "plus:memory_s=10+filter:speckle_tolerance_m=0.2+recover:max_attempts=8", config, 0.5
+    )
+    assert isinstance(controller, RecoveringController)
+    assert controller.recovery.max_attempts == 8
+    assert isinstance(controller.recovery.max_attempts, int)
+    assert isinstance(controller.inner, ScanFilteringController)
+    assert controller.inner.filter.speckle_tolerance_m == 0.2
+    assert controller.inner.inner.plus.memory_s == 10.0
+
+
+@pytest.mark.parametrize(
+    ("planner", "message"),
+    [
+        ("plus+recover:tries=3", "planner +recover: 'tries=3': expected KEY=VALUE"),
+        ("plus+recover:max_attempts=x", "planner +recover: max_attempts: expected a number"),
+        ("plus+filter:body_factor=5", "planner +filter: body_factor"),
+        ("plus+wiggle", "planner suffix +wiggle: expected one of filter, recover"),
+    ],
+)
+def test_bad_suffix_parameters_are_refused_by_name(
+    planner: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["generated:1", "--planner", planner, "--quiet"]) == 2
+    assert message in capsys.readouterr().err

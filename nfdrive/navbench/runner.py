@@ -41,8 +41,8 @@ from typing import Any, TextIO, TypeVar
 from nfdrive.control import PlanarController
 from nfdrive.control.planar import PlanarMode, PlanarOutput
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
-from nfdrive.control.recovery import RecoveringController
-from nfdrive.control.scan_filter import ScanFilteringController
+from nfdrive.control.recovery import RecoveringController, RecoveryParams
+from nfdrive.control.scan_filter import ScanFilteringController, ScanFilterParams
 from nfdrive.control.wrapped import WrappedController
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
@@ -155,40 +155,53 @@ def load_ref(ref: ArenaRef) -> Arena:
 
 
 # -- planners ---------------------------------------------------------------------------------
-def _plus_params(overrides: str) -> PlusParams:
-    changes: dict[str, float] = {}
-    fields = {f.name for f in dataclasses.fields(PlusParams)}
+P = TypeVar("P")
+
+
+def _params(kind: type[P], label: str, overrides: str) -> P:
+    """``kind`` (a parameter dataclass) with the overrides ``KEY=VALUE:KEY=VALUE`` of a
+    planner name's part ``label``; ConfigError naming the part and the key otherwise."""
+    fields = {f.name: f.type for f in dataclasses.fields(kind)}  # type: ignore[arg-type]
+    changes: dict[str, float | int] = {}
     for item in filter(None, overrides.split(":")):
         key, sep, value = item.partition("=")
         if not sep or key not in fields:
-            raise ConfigError(f"planner plus: {item!r}: expected KEY=VALUE, KEY one of {fields}")
+            raise ConfigError(
+                f"planner {label}: {item!r}: expected KEY=VALUE, KEY one of {set(fields)}"
+            )
         try:
-            changes[key] = float(value)
+            changes[key] = int(value) if fields[key] in ("int", int) else float(value)
         except ValueError:
-            raise ConfigError(f"planner plus: {key}: expected a number, got {value!r}") from None
+            raise ConfigError(f"planner {label}: {key}: expected a number, got {value!r}") from None
     try:
-        return PlusParams(**changes)
+        return kind(**changes)
     except ValueError as exc:
-        raise ConfigError(f"planner plus: {exc}") from None
+        raise ConfigError(f"planner {label}: {exc}") from None
 
 
 def make_controller(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     """A fresh controller for planner ``name`` (one of :data:`PLANNERS`; ``plus`` takes
     overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``), wrapped by the
-    :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``)."""
+    :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``; a suffix takes overrides
+    of its parameters the same way, ``+recover:max_attempts=8``)."""
     name, *wrappers = name.split("+")
     controller = _make_planner(name, config, speed_mps)
     for wrapper in wrappers:
-        if wrapper not in WRAPPERS:
-            raise ConfigError(f"planner suffix +{wrapper}: expected one of {', '.join(WRAPPERS)}")
-        controller = WRAPPERS[wrapper](controller, config.robot)
+        suffix, _, overrides = wrapper.partition(":")
+        if suffix not in WRAPPERS:
+            raise ConfigError(f"planner suffix +{suffix}: expected one of {', '.join(WRAPPERS)}")
+        controller = WRAPPERS[suffix](controller, config.robot, overrides)
     return controller
 
 
 #: What a planner's ``+SUFFIX`` wraps it in: a scan filter in front, recovery around it.
-WRAPPERS: dict[str, Callable[[Any, RobotSpec], Any]] = {
-    "filter": lambda inner, robot: ScanFilteringController(inner, robot.radius_m),
-    "recover": lambda inner, robot: RecoveringController(inner),
+WRAPPERS: dict[str, Callable[[Any, RobotSpec, str], Any]] = {
+    "filter": lambda inner, robot, overrides: ScanFilteringController(
+        inner, robot.radius_m, _params(ScanFilterParams, "+filter", overrides)
+    ),
+    "recover": lambda inner, robot, overrides: RecoveringController(
+        inner, _params(RecoveryParams, "+recover", overrides)
+    ),
 }
 
 
@@ -206,7 +219,7 @@ def _make_planner(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     robot = config.robot
     base, _, overrides = name.partition(":")
     if base == "plus":
-        return PlanarPlusController(params, robot, _plus_params(overrides))
+        return PlanarPlusController(params, robot, _params(PlusParams, "plus", overrides))
     if overrides:
         raise ConfigError(f"planner {name!r}: only plus takes overrides")
     factories: dict[str, Callable[[], Any]] = {
@@ -333,7 +346,10 @@ def run_job(job: Job) -> dict[str, Any]:
             f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}{realism}-r{job.run}.mcap"
         )
     judge = GoalJudge(make_controller(case.planner, config, case.speed_mps), driver)
-    service = Service(config, VirtualClock(), log_path=log_path, driver=driver, controller=judge)
+    controller: Any = judge  # a wrapper: its params are the inner controller's (read-only)
+    service = Service(
+        config, VirtualClock(), log_path=log_path, driver=driver, controller=controller
+    )
     result = service.run()
     recovering = _wrapped(service.controller, RecoveringController)
     # Reached by the judge (the true pose at the goal, which ends the run) or by the
