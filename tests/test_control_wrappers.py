@@ -50,6 +50,25 @@ def test_sectors_keep_their_neighbours_and_lose_only_the_body() -> None:
     assert list(out[[0, 2, 3, 4]]) == [5.0, 1.0, 5.0, 9.0]
 
 
+def test_the_median_shrinks_range_noise_keeps_an_edge_and_fills_a_dropped_beam() -> None:
+    rng = np.random.default_rng(3)
+    true = np.where(np.arange(720) < 360, 1.0, 2.0)  # a step from 1 m to 2 m
+    noisy = true + rng.normal(0.0, 0.03, 720)
+    noisy[100] = math.inf  # a dropped beam on the near surface
+    params = ScanFilterParams(speckle_tolerance_m=0.0, median_beams=2)
+    out = filter_scan(_scan(noisy), RADIUS_M, params).ranges_m
+    interior = np.r_[5:355, 365:715]
+    raw_error = np.std((noisy - true)[interior][np.isfinite(noisy[interior])])
+    assert np.std((out - true)[interior]) < 0.65 * raw_error  # median of 5: about 0.54
+    assert out[100] == pytest.approx(1.0, abs=0.1)
+    # The edge stays between the same two beams.
+    assert np.all(out[350:358] < 1.5)
+    assert np.all(out[362:370] > 1.5)
+    # Off by default: the scan passes unchanged.
+    clean = _scan(true)
+    assert filter_scan(clean, RADIUS_M, ScanFilterParams()) is clean
+
+
 # -- recovery ---------------------------------------------------------------------------------
 class _Stuck:
     """An inner controller whose peak collapses while ``collapsed`` says so (else it drives

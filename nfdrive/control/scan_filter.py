@@ -38,6 +38,11 @@ class ScanFilterParams:
     #: A return is kept when a neighbouring beam reads within this of it (m); 0 turns the
     #: speckle rule off.
     speckle_tolerance_m: float = 0.1
+    #: Each range becomes the median over itself and this many neighbouring beams on either
+    #: side (0: off), as a lidar chain's median filter: range noise shrinks (3 cm to about
+    #: 1.6 cm over 5 beams), step edges stay where they are, and a lone dropped beam on a
+    #: surface is filled in. Objects narrower than this many beams are lost.
+    median_beams: int = 0
 
     def __post_init__(self) -> None:
         require(0.0 <= self.body_factor <= 2.0, "body_factor", "in [0, 2]", self.body_factor)
@@ -47,6 +52,7 @@ class ScanFilterParams:
             "a finite number >= 0",
             self.speckle_tolerance_m,
         )
+        require(0 <= self.median_beams <= 10, "median_beams", "in [0, 10]", self.median_beams)
 
 
 def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> RangeScan:
@@ -63,11 +69,24 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
             right = np.abs(r - np.roll(r, -1)) <= tol
         lonely = np.isfinite(r) & ~(left | right)
         drop[order[lonely]] = True
-    if not np.any(drop):
+    if rays and params.median_beams > 0 and ranges.size > 2 * params.median_beams:
+        ranges = _median(ranges, scan.angles_rad, params.median_beams)
+    elif not np.any(drop):
         return scan
     ranges[drop] = math.inf
     ranges.setflags(write=False)
     return dataclasses.replace(scan, ranges_m=ranges)
+
+
+def _median(ranges: FloatArray, angles_rad: FloatArray, half: int) -> FloatArray:
+    """The median over ``2 half + 1`` beams neighbouring in angle (the ends padded with their
+    own values); ``inf`` counts as the farthest range."""
+    order = np.argsort(angles_rad, kind="stable")
+    padded = np.pad(ranges[order], half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    out = np.empty_like(ranges)
+    out[order] = np.median(windows, axis=1)
+    return out
 
 
 class ScanFilteringController(WrappedController):
