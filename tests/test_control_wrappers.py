@@ -69,6 +69,47 @@ def test_the_median_shrinks_range_noise_keeps_an_edge_and_fills_a_dropped_beam()
     assert filter_scan(clean, RADIUS_M, ScanFilterParams()) is clean
 
 
+class _Seen:
+    """An inner controller that keeps the scans it was given."""
+
+    params = None
+    directions_rad = np.zeros(1)
+
+    def __init__(self) -> None:
+        self.scans: list[RangeScan] = []
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> None:
+        self.scans.append(observation.scan)
+
+    def reset(self) -> None:
+        self.scans.clear()
+
+
+def test_persistence_drops_a_one_scan_echo_in_a_sector_and_keeps_an_obstacle() -> None:
+    from nfdrive.control.scan_filter import ScanFilteringController
+
+    widths = np.full(5, math.radians(5.0))
+    inner = _Seen()
+    wrapper = ScanFilteringController(inner, RADIUS_M, ScanFilterParams(persist_tolerance_m=0.1))
+    scans = [
+        [math.inf, 2.0, math.inf, math.inf, 9.0],
+        [math.inf, 2.02, 0.6, math.inf, 9.0],  # a false echo at 0.6 m in sector 2
+        [math.inf, 2.04, math.inf, 8.95, math.inf],  # the far return moved by one sector
+    ]
+    for k, ranges in enumerate(scans):
+        observation = PlanarObservation(
+            k, Pose2D(0.0, 0.0, 0.0), k, _scan(np.array(ranges), widths)
+        )
+        wrapper.update(observation, GOAL, k, 0.05)
+    first, second, third = (s.ranges_m for s in inner.scans)
+    assert list(first) == scans[0]  # nothing to compare with yet
+    assert math.isinf(second[2])  # the one-scan echo is gone
+    assert second[1] == 2.02  # the obstacle seen twice stays
+    assert third[3] == 8.95  # confirmed by the neighbouring sector of the scan before
+
+
 # -- recovery ---------------------------------------------------------------------------------
 class _Stuck:
     """An inner controller whose peak collapses while ``collapsed`` says so (else it drives

@@ -43,6 +43,12 @@ class ScanFilterParams:
     #: 1.6 cm over 5 beams), step edges stay where they are, and a lone dropped beam on a
     #: surface is filled in. Objects narrower than this many beams are lost.
     median_beams: int = 0
+    #: Persistence (0: off): a return is kept only when the scan before had one within this
+    #: (m) in the same beam or sector or a neighbouring one. A real obstacle is there scan
+    #: after scan; a spurious echo is not. It is the one rule that works on sectors too
+    #: (their neighbours are not the same surface, so the speckle rule cannot), at the price
+    #: of one scan's delay for what comes into view.
+    persist_tolerance_m: float = 0.0
 
     def __post_init__(self) -> None:
         require(0.0 <= self.body_factor <= 2.0, "body_factor", "in [0, 2]", self.body_factor)
@@ -53,6 +59,12 @@ class ScanFilterParams:
             self.speckle_tolerance_m,
         )
         require(0 <= self.median_beams <= 10, "median_beams", "in [0, 10]", self.median_beams)
+        require(
+            0.0 <= self.persist_tolerance_m < math.inf,
+            "persist_tolerance_m",
+            "a finite number >= 0",
+            self.persist_tolerance_m,
+        )
 
 
 def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> RangeScan:
@@ -96,12 +108,42 @@ class ScanFilteringController(WrappedController):
         super().__init__(inner)
         self.radius_m = radius_m
         self.filter = params if params is not None else ScanFilterParams()
+        #: The previous scan's filtered ranges, for the persistence rule.
+        self._previous: FloatArray | None = None
+
+    def reset(self) -> None:
+        """Reset the inner controller and forget the previous scan."""
+        super().reset()
+        self._previous = None
 
     def update(
         self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
     ) -> Any:
         """The inner controller's tick on the filtered scan."""
         scan = filter_scan(observation.scan, self.radius_m, self.filter)
+        if self.filter.persist_tolerance_m > 0.0:
+            scan = self._persistent(scan)
         if scan is not observation.scan:
             observation = dataclasses.replace(observation, scan=scan)
         return self.inner.update(observation, goal, now_ns, period_s)
+
+    def _persistent(self, scan: RangeScan) -> RangeScan:
+        """``scan`` without the returns the scan before did not confirm (every return of the
+        first scan, or of one whose beams changed, is kept)."""
+        previous, self._previous = self._previous, np.asarray(scan.ranges_m)
+        if previous is None or previous.shape != scan.ranges_m.shape:
+            return scan
+        tol = self.filter.persist_tolerance_m
+        order = np.argsort(scan.angles_rad, kind="stable")
+        now, before = scan.ranges_m[order], previous[order]
+        confirmed = np.zeros(now.size, dtype=bool)
+        with np.errstate(invalid="ignore"):  # inf - inf
+            for shift in (-1, 0, 1):
+                confirmed |= np.abs(now - np.roll(before, shift)) <= tol
+        lonely = np.isfinite(now) & ~confirmed
+        if not np.any(lonely):
+            return scan
+        ranges = np.array(scan.ranges_m, dtype=np.float64)
+        ranges[order[lonely]] = math.inf
+        ranges.setflags(write=False)
+        return dataclasses.replace(scan, ranges_m=ranges)
