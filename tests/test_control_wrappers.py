@@ -50,6 +50,66 @@ def test_sectors_keep_their_neighbours_and_lose_only_the_body() -> None:
     assert list(out[[0, 2, 3, 4]]) == [5.0, 1.0, 5.0, 9.0]
 
 
+def test_the_median_shrinks_range_noise_keeps_an_edge_and_fills_a_dropped_beam() -> None:
+    rng = np.random.default_rng(3)
+    true = np.where(np.arange(720) < 360, 1.0, 2.0)  # a step from 1 m to 2 m
+    noisy = true + rng.normal(0.0, 0.03, 720)
+    noisy[100] = math.inf  # a dropped beam on the near surface
+    params = ScanFilterParams(speckle_tolerance_m=0.0, median_beams=2)
+    out = filter_scan(_scan(noisy), RADIUS_M, params).ranges_m
+    interior = np.r_[5:355, 365:715]
+    raw_error = np.std((noisy - true)[interior][np.isfinite(noisy[interior])])
+    assert np.std((out - true)[interior]) < 0.65 * raw_error  # median of 5: about 0.54
+    assert out[100] == pytest.approx(1.0, abs=0.1)
+    # The edge stays between the same two beams.
+    assert np.all(out[350:358] < 1.5)
+    assert np.all(out[362:370] > 1.5)
+    # Off by default: the scan passes unchanged.
+    clean = _scan(true)
+    assert filter_scan(clean, RADIUS_M, ScanFilterParams()) is clean
+
+
+class _Seen:
+    """An inner controller that keeps the scans it was given."""
+
+    params = None
+    directions_rad = np.zeros(1)
+
+    def __init__(self) -> None:
+        self.scans: list[RangeScan] = []
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> None:
+        self.scans.append(observation.scan)
+
+    def reset(self) -> None:
+        self.scans.clear()
+
+
+def test_persistence_drops_a_one_scan_echo_in_a_sector_and_keeps_an_obstacle() -> None:
+    from nfdrive.control.scan_filter import ScanFilteringController
+
+    widths = np.full(5, math.radians(5.0))
+    inner = _Seen()
+    wrapper = ScanFilteringController(inner, RADIUS_M, ScanFilterParams(persist_tolerance_m=0.1))
+    scans = [
+        [math.inf, 2.0, math.inf, math.inf, 9.0],
+        [math.inf, 2.02, 0.6, math.inf, 9.0],  # a false echo at 0.6 m in sector 2
+        [math.inf, 2.04, math.inf, 8.95, math.inf],  # the far return moved by one sector
+    ]
+    for k, ranges in enumerate(scans):
+        observation = PlanarObservation(
+            k, Pose2D(0.0, 0.0, 0.0), k, _scan(np.array(ranges), widths)
+        )
+        wrapper.update(observation, GOAL, k, 0.05)
+    first, second, third = (s.ranges_m for s in inner.scans)
+    assert list(first) == scans[0]  # nothing to compare with yet
+    assert math.isinf(second[2])  # the one-scan echo is gone
+    assert second[1] == 2.02  # the obstacle seen twice stays
+    assert third[3] == 8.95  # confirmed by the neighbouring sector of the scan before
+
+
 # -- recovery ---------------------------------------------------------------------------------
 class _Stuck:
     """An inner controller whose peak collapses while ``collapsed`` says so (else it drives

@@ -38,6 +38,17 @@ class ScanFilterParams:
     #: A return is kept when a neighbouring beam reads within this of it (m); 0 turns the
     #: speckle rule off.
     speckle_tolerance_m: float = 0.1
+    #: Each range becomes the median over itself and this many neighbouring beams on either
+    #: side (0: off), as a lidar chain's median filter: range noise shrinks (3 cm to about
+    #: 1.6 cm over 5 beams), step edges stay where they are, and a lone dropped beam on a
+    #: surface is filled in. Objects narrower than this many beams are lost.
+    median_beams: int = 0
+    #: Persistence (0: off): a return is kept only when the scan before had one within this
+    #: (m) in the same beam or sector or a neighbouring one. A real obstacle is there scan
+    #: after scan; a spurious echo is not. It is the one rule that works on sectors too
+    #: (their neighbours are not the same surface, so the speckle rule cannot), at the price
+    #: of one scan's delay for what comes into view.
+    persist_tolerance_m: float = 0.0
 
     def __post_init__(self) -> None:
         require(0.0 <= self.body_factor <= 2.0, "body_factor", "in [0, 2]", self.body_factor)
@@ -46,6 +57,13 @@ class ScanFilterParams:
             "speckle_tolerance_m",
             "a finite number >= 0",
             self.speckle_tolerance_m,
+        )
+        require(0 <= self.median_beams <= 10, "median_beams", "in [0, 10]", self.median_beams)
+        require(
+            0.0 <= self.persist_tolerance_m < math.inf,
+            "persist_tolerance_m",
+            "a finite number >= 0",
+            self.persist_tolerance_m,
         )
 
 
@@ -63,11 +81,24 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
             right = np.abs(r - np.roll(r, -1)) <= tol
         lonely = np.isfinite(r) & ~(left | right)
         drop[order[lonely]] = True
-    if not np.any(drop):
+    if rays and params.median_beams > 0 and ranges.size > 2 * params.median_beams:
+        ranges = _median(ranges, scan.angles_rad, params.median_beams)
+    elif not np.any(drop):
         return scan
     ranges[drop] = math.inf
     ranges.setflags(write=False)
     return dataclasses.replace(scan, ranges_m=ranges)
+
+
+def _median(ranges: FloatArray, angles_rad: FloatArray, half: int) -> FloatArray:
+    """The median over ``2 half + 1`` beams neighbouring in angle (the ends padded with their
+    own values); ``inf`` counts as the farthest range."""
+    order = np.argsort(angles_rad, kind="stable")
+    padded = np.pad(ranges[order], half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    out = np.empty_like(ranges)
+    out[order] = np.median(windows, axis=1)
+    return out
 
 
 class ScanFilteringController(WrappedController):
@@ -77,12 +108,42 @@ class ScanFilteringController(WrappedController):
         super().__init__(inner)
         self.radius_m = radius_m
         self.filter = params if params is not None else ScanFilterParams()
+        #: The previous scan's filtered ranges, for the persistence rule.
+        self._previous: FloatArray | None = None
+
+    def reset(self) -> None:
+        """Reset the inner controller and forget the previous scan."""
+        super().reset()
+        self._previous = None
 
     def update(
         self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
     ) -> Any:
         """The inner controller's tick on the filtered scan."""
         scan = filter_scan(observation.scan, self.radius_m, self.filter)
+        if self.filter.persist_tolerance_m > 0.0:
+            scan = self._persistent(scan)
         if scan is not observation.scan:
             observation = dataclasses.replace(observation, scan=scan)
         return self.inner.update(observation, goal, now_ns, period_s)
+
+    def _persistent(self, scan: RangeScan) -> RangeScan:
+        """``scan`` without the returns the scan before did not confirm (every return of the
+        first scan, or of one whose beams changed, is kept)."""
+        previous, self._previous = self._previous, np.asarray(scan.ranges_m)
+        if previous is None or previous.shape != scan.ranges_m.shape:
+            return scan
+        tol = self.filter.persist_tolerance_m
+        order = np.argsort(scan.angles_rad, kind="stable")
+        now, before = scan.ranges_m[order], previous[order]
+        confirmed = np.zeros(now.size, dtype=bool)
+        with np.errstate(invalid="ignore"):  # inf - inf
+            for shift in (-1, 0, 1):
+                confirmed |= np.abs(now - np.roll(before, shift)) <= tol
+        lonely = np.isfinite(now) & ~confirmed
+        if not np.any(lonely):
+            return scan
+        ranges = np.array(scan.ranges_m, dtype=np.float64)
+        ranges[order[lonely]] = math.inf
+        ranges.setflags(write=False)
+        return dataclasses.replace(scan, ranges_m=ranges)

@@ -39,11 +39,13 @@ from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
 from nfdrive.control import PlanarController
+from nfdrive.control.planar import PlanarMode, PlanarOutput
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
-from nfdrive.control.recovery import RecoveringController
-from nfdrive.control.scan_filter import ScanFilteringController
+from nfdrive.control.recovery import RecoveringController, RecoveryParams
+from nfdrive.control.scan_filter import ScanFilteringController, ScanFilterParams
+from nfdrive.control.wrapped import WrappedController
 from nfdrive.errors import ConfigError
-from nfdrive.interfaces import PlanarObservation, RobotSpec
+from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
 from nfdrive.navbench.distributed import Cluster
@@ -70,6 +72,12 @@ T = TypeVar("T")
 CONFIG_REALISM = "config"
 #: "Close to an obstacle": true clearance below this (m); the time spent so is reported.
 NEAR_M = 0.05
+#: With a dead-reckoned pose the controller aims at this share of the judge's goal tolerance
+#: (0.3 m of BARN's 1 m): a controller that stops at the edge of the circle by its estimate
+#: stops outside it by the truth as soon as the estimate is off along the path (it was 0.41 m
+#: off after BARN's 9 m under part 1's ``robot`` odometry). With a perfect pose it aims at the
+#: judge's own circle, as before.
+AIM_SHARE = 0.3
 
 
 def default_robot_path() -> Path:
@@ -147,40 +155,53 @@ def load_ref(ref: ArenaRef) -> Arena:
 
 
 # -- planners ---------------------------------------------------------------------------------
-def _plus_params(overrides: str) -> PlusParams:
-    changes: dict[str, float] = {}
-    fields = {f.name for f in dataclasses.fields(PlusParams)}
+P = TypeVar("P")
+
+
+def _params(kind: type[P], label: str, overrides: str) -> P:
+    """``kind`` (a parameter dataclass) with the overrides ``KEY=VALUE:KEY=VALUE`` of a
+    planner name's part ``label``; ConfigError naming the part and the key otherwise."""
+    fields = {f.name: f.type for f in dataclasses.fields(kind)}  # type: ignore[arg-type]
+    changes: dict[str, float | int] = {}
     for item in filter(None, overrides.split(":")):
         key, sep, value = item.partition("=")
         if not sep or key not in fields:
-            raise ConfigError(f"planner plus: {item!r}: expected KEY=VALUE, KEY one of {fields}")
+            raise ConfigError(
+                f"planner {label}: {item!r}: expected KEY=VALUE, KEY one of {set(fields)}"
+            )
         try:
-            changes[key] = float(value)
+            changes[key] = int(value) if fields[key] in ("int", int) else float(value)
         except ValueError:
-            raise ConfigError(f"planner plus: {key}: expected a number, got {value!r}") from None
+            raise ConfigError(f"planner {label}: {key}: expected a number, got {value!r}") from None
     try:
-        return PlusParams(**changes)
+        return kind(**changes)
     except ValueError as exc:
-        raise ConfigError(f"planner plus: {exc}") from None
+        raise ConfigError(f"planner {label}: {exc}") from None
 
 
 def make_controller(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     """A fresh controller for planner ``name`` (one of :data:`PLANNERS`; ``plus`` takes
     overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``), wrapped by the
-    :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``)."""
+    :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``; a suffix takes overrides
+    of its parameters the same way, ``+recover:max_attempts=8``)."""
     name, *wrappers = name.split("+")
     controller = _make_planner(name, config, speed_mps)
     for wrapper in wrappers:
-        if wrapper not in WRAPPERS:
-            raise ConfigError(f"planner suffix +{wrapper}: expected one of {', '.join(WRAPPERS)}")
-        controller = WRAPPERS[wrapper](controller, config.robot)
+        suffix, _, overrides = wrapper.partition(":")
+        if suffix not in WRAPPERS:
+            raise ConfigError(f"planner suffix +{suffix}: expected one of {', '.join(WRAPPERS)}")
+        controller = WRAPPERS[suffix](controller, config.robot, overrides)
     return controller
 
 
 #: What a planner's ``+SUFFIX`` wraps it in: a scan filter in front, recovery around it.
-WRAPPERS: dict[str, Callable[[Any, RobotSpec], Any]] = {
-    "filter": lambda inner, robot: ScanFilteringController(inner, robot.radius_m),
-    "recover": lambda inner, robot: RecoveringController(inner),
+WRAPPERS: dict[str, Callable[[Any, RobotSpec, str], Any]] = {
+    "filter": lambda inner, robot, overrides: ScanFilteringController(
+        inner, robot.radius_m, _params(ScanFilterParams, "+filter", overrides)
+    ),
+    "recover": lambda inner, robot, overrides: RecoveringController(
+        inner, _params(RecoveryParams, "+recover", overrides)
+    ),
 }
 
 
@@ -198,7 +219,7 @@ def _make_planner(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     robot = config.robot
     base, _, overrides = name.partition(":")
     if base == "plus":
-        return PlanarPlusController(params, robot, _plus_params(overrides))
+        return PlanarPlusController(params, robot, _params(PlusParams, "plus", overrides))
     if overrides:
         raise ConfigError(f"planner {name!r}: only plus takes overrides")
     factories: dict[str, Callable[[], Any]] = {
@@ -235,6 +256,42 @@ class TracingDriver(SimPlanarDriver):
             self.near_time_s += (now_ns - self._last_read_ns) * 1e-9
         self._last_read_ns, self._last_near = now_ns, clearance < NEAR_M
         return observation
+
+
+class GoalJudge(WrappedController):
+    """The benchmark's judge around the controller, as BARN's ``run.py`` judges a run: the
+    run is over when the *true* pose is within the goal's tolerance, whatever the controller
+    believes (it then reports REACHED, and the service ends the run).
+
+    With a dead-reckoned pose (odometry errors on) the controller is handed the goal with its
+    tolerance scaled by :data:`AIM_SHARE`, so that it drives on into the circle instead of
+    stopping at its edge by a drifted estimate; with a perfect pose the estimate is the truth
+    and the controller's own verdict is the judge's, tick for tick.
+    """
+
+    def __init__(self, inner: Any, driver: SimPlanarDriver) -> None:
+        super().__init__(inner)
+        self.driver = driver
+        self.dead_reckoned = driver.config.realism.odometry.active
+        #: Whether the judge ended the run: the true pose within the goal's tolerance.
+        self.true_reached = False
+
+    def update(
+        self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
+    ) -> PlanarOutput:
+        """The inner controller's tick; REACHED (zero command) once the truth is at the goal."""
+        if not self.dead_reckoned:
+            out: PlanarOutput = self.inner.update(observation, goal, now_ns, period_s)
+            return out
+        aim_m = AIM_SHARE * goal.tolerance_m
+        out = self.inner.update(
+            observation, dataclasses.replace(goal, tolerance_m=aim_m), now_ns, period_s
+        )
+        truth = self.driver.pose
+        if truth.distance_to(goal.x_m, goal.y_m) <= goal.tolerance_m:
+            self.true_reached = True
+            return dataclasses.replace(out, mode=PlanarMode.REACHED, command=VelocityCommand.zero())
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -288,19 +345,20 @@ def run_job(job: Job) -> dict[str, Any]:
         log_path = job.log_dir / (
             f"{arena.name}-{label}-fov{case.fov_deg:g}-v{case.speed_mps:g}{realism}-r{job.run}.mcap"
         )
-    controller = make_controller(case.planner, config, case.speed_mps)
+    judge = GoalJudge(make_controller(case.planner, config, case.speed_mps), driver)
+    controller: Any = judge  # a wrapper: its params are the inner controller's (read-only)
     service = Service(
         config, VirtualClock(), log_path=log_path, driver=driver, controller=controller
     )
     result = service.run()
     recovering = _wrapped(service.controller, RecoveringController)
-    # Reached by the controller's (estimated) pose and by the true one: with odometry drift
-    # the robot may stop where it only believes the goal is.
+    # Reached by the judge (the true pose at the goal, which ends the run) or by the
+    # controller's own estimate: with odometry drift the robot may stop where it only believes
+    # the goal is, and that is no success.
     goal = arena.goal
     true_goal_m = driver.pose.distance_to(goal.x_m, goal.y_m)
-    success = (
-        result.reached and result.outcome.value == "reached" and true_goal_m <= goal.tolerance_m
-    )
+    at_goal = judge.true_reached or true_goal_m <= goal.tolerance_m
+    success = result.reached and result.outcome.value == "reached" and at_goal
     time_s = result.reach_time_s if result.reach_time_s is not None else result.time_s
     out: dict[str, Any] = {
         "arena": arena.name,
