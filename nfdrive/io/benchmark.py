@@ -42,7 +42,6 @@ __all__ = [
     "SDK_RECORDER",
     "RecorderBenchmark",
     "benchmark_recorder",
-    "benchmark_reference",
     "compare_recorders",
 ]
 
@@ -196,21 +195,18 @@ class RecorderBenchmark:
     bytes_per_tick: float
 
 
-def benchmark_reference(
+def _write_reference(
     path: str | os.PathLike[str],
-    *,
-    ticks: int = 5000,
-    neurons: int = 360,
-    beams: int = 360,
-    compression: CompressionType = CompressionType.ZSTD,
-) -> RecorderBenchmark:
-    """The writer's work per tick as it was: JSON (:class:`JsonReferenceLayout`) through mcap's
-    Python writer (on this thread: the writer thread's time is the same work)."""
-    header = synthetic_header(neurons=neurons)
-    records = list(synthetic_ticks(header, ticks, beams=beams))
-    layout = JsonReferenceLayout(header)
+    layout: JsonReferenceLayout,
+    records: list[TickRecord],
+    compression: CompressionType,
+    chunk_size: int,
+) -> tuple[int, int]:
+    """Write the log as it was: JSON (:class:`JsonReferenceLayout`) through mcap's Python writer
+    (on this thread: the writer thread's time is the same work). Returns the wall and the CPU
+    time the ticks took, ns."""
     with open(path, "wb") as stream:
-        writer = Writer(stream, compression=compression, chunk_size=_MB)
+        writer = Writer(stream, compression=compression, chunk_size=chunk_size)
         writer.start(profile="", library="nfdrive reference")
         ids: dict[str, int] = {}
         for spec in layout.channels:
@@ -229,16 +225,7 @@ def benchmark_reference(
         for record in records:
             layout.write_tick(add, record)
         writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves it unannotated
-        finished, cpu_ns = time.perf_counter_ns(), time.thread_time_ns() - started_cpu
-    busy_us = (finished - started) / 1000.0
-    return RecorderBenchmark(
-        ticks=ticks,
-        writer_us_per_tick=busy_us / ticks,
-        writer_cpu_us_per_tick=cpu_ns / 1000.0 / ticks,
-        caller_us_per_record=0.0,
-        ticks_per_s=ticks / (busy_us / 1e6),
-        bytes_per_tick=os.path.getsize(path) / ticks,
-    )
+        return time.perf_counter_ns() - started, time.thread_time_ns() - started_cpu
 
 
 def benchmark_recorder(
@@ -248,28 +235,40 @@ def benchmark_recorder(
     neurons: int = 360,
     beams: int = 360,
     compression: CompressionType = CompressionType.ZSTD,
-    layout_type: type[PlanarLayout] = PlanarLayout,
+    layout_type: type[PlanarLayout] | None = PlanarLayout,
     chunk_size: int = McapRecorder.DEFAULT_CHUNK_SIZE,
 ) -> RecorderBenchmark:
-    """Record ``ticks`` synthetic ticks (made beforehand) as fast as the writer takes them."""
+    """Record ``ticks`` synthetic ticks (made beforehand) as fast as the writer takes them;
+    ``layout_type`` None: the log as it was (JSON through mcap's Python writer, no queue, so
+    no caller time)."""
     header = synthetic_header(neurons=neurons)
     records = list(synthetic_ticks(header, ticks, beams=beams))
-    layout = layout_type(header)
-    started = time.perf_counter_ns()
-    with McapRecorder(
-        path, layout, block_when_full=True, compression=compression, chunk_size=chunk_size
-    ) as recorder:
-        for record in records:
-            recorder.record(record)
-        queued = time.perf_counter_ns()
-    finished = time.perf_counter_ns()
-    stats = recorder.stats
+    if layout_type is None:
+        layout = JsonReferenceLayout(header)
+        busy_ns, cpu_ns = _write_reference(path, layout, records, compression, chunk_size)
+        writer_us, writer_cpu_us = busy_ns / 1000.0 / ticks, cpu_ns / 1000.0 / ticks
+        caller_ns, total_ns = 0, busy_ns
+    else:
+        started = time.perf_counter_ns()
+        with McapRecorder(
+            path,
+            layout_type(header),
+            block_when_full=True,
+            compression=compression,
+            chunk_size=chunk_size,
+        ) as recorder:
+            for record in records:
+                recorder.record(record)
+            caller_ns = time.perf_counter_ns() - started
+        total_ns = time.perf_counter_ns() - started
+        writer_us = recorder.stats.writer_us_per_tick
+        writer_cpu_us = recorder.stats.writer_cpu_us_per_tick
     return RecorderBenchmark(
         ticks=ticks,
-        writer_us_per_tick=stats.writer_us_per_tick,
-        writer_cpu_us_per_tick=stats.writer_cpu_us_per_tick,
-        caller_us_per_record=(queued - started) / 1000.0 / ticks,
-        ticks_per_s=ticks / ((finished - started) / 1e9),
+        writer_us_per_tick=writer_us,
+        writer_cpu_us_per_tick=writer_cpu_us,
+        caller_us_per_record=caller_ns / 1000.0 / ticks,
+        ticks_per_s=ticks / (total_ns / 1e9),
         bytes_per_tick=os.path.getsize(path) / ticks,
     )
 
@@ -301,16 +300,13 @@ def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, Record
             for label in labels[shift:] + labels[:shift]:
                 layout, compression, chunk_size = CASES[label]
                 path = Path(tmp) / "bench.mcap"
-                if layout is None:
-                    result = benchmark_reference(path, ticks=ticks, compression=compression)
-                else:
-                    result = benchmark_recorder(
-                        path,
-                        ticks=ticks,
-                        compression=compression,
-                        layout_type=layout,
-                        chunk_size=chunk_size,
-                    )
+                result = benchmark_recorder(
+                    path,
+                    ticks=ticks,
+                    compression=compression,
+                    layout_type=layout,
+                    chunk_size=chunk_size,
+                )
                 runs[label].append(result)
     out: dict[str, RecorderBenchmark] = {}
     for label, results in runs.items():

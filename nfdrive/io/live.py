@@ -25,11 +25,11 @@ import ipaddress
 import queue
 import threading
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, Final
 
 import foxglove
 
+from nfdrive.closing import Closing
 from nfdrive.errors import LogError
 from nfdrive.io.layouts import LogLayout, write_encoded
 from nfdrive.io.messages import EventRecord
@@ -77,7 +77,7 @@ class _Encoded:
     messages: list[tuple[str, bytes]]
 
 
-class LiveView:
+class LiveView(Closing):
     """Serves the channels of ``layout_type`` (a kind's layout class) on ``listen``; ``start``
     with the run's header, then ``offer`` ticks and ``event`` events; ``close`` (idempotent)
     stops the server.
@@ -182,17 +182,6 @@ class LiveView:
                 self._server.stop()
             if self._error is not None:
                 raise LogError(f"live view failed: {self._error}") from self._error
-
-    def __enter__(self) -> LiveView:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _put(self, item: Any) -> None:
         if self._closed or self._error is not None:

@@ -33,7 +33,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import IO, Any, Final
 
 import foxglove
@@ -41,6 +40,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.writer import CompressionType
 
 from nfdrive import __version__
+from nfdrive.closing import Closing
 from nfdrive.errors import LogError
 from nfdrive.io.layouts import LogLayout, write_encoded
 from nfdrive.io.messages import EventRecord
@@ -141,7 +141,7 @@ class RecorderStats:
         return self.writer_cpu_ns / 1000.0 / max(self.ticks_written, 1)
 
 
-class McapRecorder:
+class McapRecorder(Closing):
     """Writes a run header, its scene, ticks and events into an MCAP file, as ``layout`` (the
     kind's, built on the run's header) lays them out.
 
@@ -342,17 +342,6 @@ class McapRecorder:
             self._put_blocking(_STOP)
             self._thread.join()
         self._raise_if_failed()
-
-    def __enter__(self) -> McapRecorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _put(self, item: Any) -> None:
         # Once the writer has failed, every further record raises: the log is dead.

@@ -56,6 +56,7 @@ __all__ = [
     "decode_event",
     "encode",
     "event_message",
+    "field_arrays_message",
     "log_message",
     "table_or_none",
 ]
@@ -178,6 +179,20 @@ def as_floats(values: Any, null: float = math.nan) -> FloatArray:
     if not math.isnan(null):
         array[np.isnan(array)] = null
     return array
+
+
+def field_arrays_message(
+    tick: int, stamp_ns: int, activation: FloatArray, stimulus: FloatArray
+) -> Message:
+    """What every kind's field message (``nfdrive.Field``, ``nfdrive.ArmField``) starts with:
+    the tick, its stamp and the neural field's activation and stimulus per neuron (arrays
+    C-contiguous, as orjson serialises them)."""
+    return {
+        "tick": tick,
+        "stamp_ns": stamp_ns,
+        "activation": np.ascontiguousarray(activation),
+        "stimulus": np.ascontiguousarray(stimulus),
+    }
 
 
 # --- events ---------------------------------------------------------------------------------

@@ -51,6 +51,7 @@ from typing import Any
 import orjson
 import zenoh
 
+from nfdrive.closing import Closing
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import require
 from nfdrive.io.messages import EventRecord, Message, encode, event_message
@@ -212,7 +213,7 @@ class _Rate:
         return True
 
 
-class ZenohLink:
+class ZenohLink(Closing):
     """The daemon's Zenoh session; a context manager, ``close()`` idempotent and time-bounded."""
 
     def __init__(
@@ -443,12 +444,6 @@ class ZenohLink:
             self._session.close()  # type: ignore[no-untyped-call]
         except zenoh.ZError:
             pass  # closing anyway; nothing left to save
-
-    def __enter__(self) -> ZenohLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 class _Reply:

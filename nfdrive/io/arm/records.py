@@ -60,6 +60,7 @@ from nfdrive.io.messages import (
     Message,
     as_float,
     as_floats,
+    field_arrays_message,
     table_or_none,
 )
 from nfdrive.kinematics.arm import ArmModel
@@ -358,10 +359,7 @@ def status_message(tick: ArmTickRecord) -> Message:
 def arm_field_message(tick: ArmTickRecord) -> Message:
     """``nfdrive.ArmField``."""
     return {
-        "tick": tick.tick,
-        "stamp_ns": tick.stamp_ns,
-        "activation": contiguous(tick.activation),
-        "stimulus": contiguous(tick.stimulus),
+        **field_arrays_message(tick.tick, tick.stamp_ns, tick.activation, tick.stimulus),
         "arm_angle_activation": contiguous(tick.arm_angle_activation),
         "arm_angle_stimulus": contiguous(tick.arm_angle_stimulus),
     }

@@ -51,6 +51,7 @@ from nfdrive.io.messages import (
     Message,
     as_float,
     as_floats,
+    field_arrays_message,
     table_or_none,
 )
 from nfdrive.io.planar.schemas import Mode
@@ -276,12 +277,7 @@ def status_message(tick: TickRecord) -> Message:
 
 def field_message(tick: TickRecord) -> Message:
     """``nfdrive.Field``: activation and stimulus per direction."""
-    return {
-        "tick": tick.tick,
-        "stamp_ns": tick.stamp_ns,
-        "activation": contiguous(tick.activation),
-        "stimulus": contiguous(tick.stimulus),
-    }
+    return field_arrays_message(tick.tick, tick.stamp_ns, tick.activation, tick.stimulus)
 
 
 def run_header_message(header: RunHeader) -> Message:
