@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from nfdrive.geometry import integrate_unicycle, wrap_angle
+from nfdrive.geometry import integrate_unicycle, wrap_angle, wrap_angles
 from nfdrive.interfaces import FloatArray, Pose2D
 from nfdrive.sim.world import World
 
@@ -196,3 +196,23 @@ def test_yaw_wraps_to_half_open_interval() -> None:
     assert pose.yaw_rad == pytest.approx(4.0 - 2.0 * math.pi)
     assert wrap_angle(-math.pi) == math.pi
     assert wrap_angle(3.0 * math.pi) == pytest.approx(math.pi)
+
+
+def test_wrap_angles_is_wrap_angle_of_every_element_to_the_bit() -> None:
+    """The array wrap (replay's heading differences) gives what ``wrap_angle`` gives, bit for
+    bit, on the interval's edges, multiples of a turn, large angles and random ones; nan stays
+    nan. The shift-and-floor-mod formula replay used, ``(a + pi) % 2pi - pi``, fails this: it
+    sends -pi to -pi and rounds small angles (0.1 came back as 0.10000000000000009)."""
+    rng = np.random.default_rng(7)
+    edges = np.arange(-12, 13) * (math.pi / 2)
+    near = np.concatenate([np.nextafter(edges, math.inf), np.nextafter(edges, -math.inf)])
+    angles = np.concatenate(
+        [edges, near, [0.0, -0.0, 0.1, -0.1, 1e9, -1e300], rng.uniform(-40.0, 40.0, 5000)]
+    )
+    wrapped = wrap_angles(angles)
+    expected = np.array([wrap_angle(float(a)) for a in angles])
+    assert np.array_equal(wrapped, expected)
+    assert ((wrapped > -math.pi) & (wrapped <= math.pi)).all()
+    assert wrap_angles(np.array([-math.pi]))[0] == math.pi
+    assert wrap_angles(np.array([0.1]))[0] == 0.1
+    assert np.isnan(wrap_angles(np.array([math.nan]))).all()

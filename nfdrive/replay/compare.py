@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nfdrive import __version__
+from nfdrive.geometry import wrap_angles
 from nfdrive.interfaces import FloatArray
 from nfdrive.io.layouts import RunLog
 from nfdrive.io.planar.log import LogData
@@ -68,11 +69,6 @@ class Compared:
     activation: FloatArray
 
 
-def _wrap(angle: FloatArray) -> FloatArray:
-    wrapped: FloatArray = (angle + math.pi) % (2.0 * math.pi) - math.pi
-    return wrapped
-
-
 def differences(logged: PlanarTrace, replayed: PlanarTrace) -> Compared:
     """Replayed minus logged, per tick (heading: the selected direction, nan where either
     field had collapsed; activation: largest absolute difference over the field)."""
@@ -83,7 +79,7 @@ def differences(logged: PlanarTrace, replayed: PlanarTrace) -> Compared:
     return Compared(
         linear_mps=replayed.linear_mps - logged.linear_mps,
         angular_radps=replayed.angular_radps - logged.angular_radps,
-        heading_rad=_wrap(replayed.selected_rad - logged.selected_rad),
+        heading_rad=wrap_angles(replayed.selected_rad - logged.selected_rad),
         activation=act_max,
     )
 

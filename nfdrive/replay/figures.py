@@ -3,13 +3,13 @@ it, the activation of both fields over time, and a ribbon plot of the difference
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from nfdrive.analysis.common import new_figure, output_folder, save
 from nfdrive.analysis.planar.figures import draw_arena, field_image
+from nfdrive.geometry import wrap_angles
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
 from nfdrive.replay.planar import PlanarTrace
@@ -110,8 +110,7 @@ def plot_ribbon(data: LogData, logged: PlanarTrace, replayed: PlanarTrace, path:
         axes.plot(time_s, b, color=_REPLAYED, linewidth=1.0, linestyle="--", label="replayed")
         axes.set_ylabel(unit)
         axes.legend(loc="best", fontsize="x-small")
-    delta = (replayed.selected_rad - logged.selected_rad + math.pi) % (2 * math.pi) - math.pi
-    degrees = np.degrees(delta)
+    degrees = np.degrees(wrap_angles(replayed.selected_rad - logged.selected_rad))
     heading.fill_between(
         time_s,
         0.0,
