@@ -349,7 +349,7 @@ HIDDEN = "<hidden: nfdrive config show --show-secrets>"
 
 def _cmd_config_show(args: argparse.Namespace) -> int:
     from nfdrive.runtime.config import config_table
-    from nfdrive.runtime.schema import dump_toml
+    from nfdrive.schema import dump_toml
 
     config = load_any_config(args.config)
     table = config_table(config)

@@ -34,7 +34,7 @@ BARN JSON (``{"source": ..., "units": ..., "arenas": [...]}``, see
 has ``world``, ``cylinder_radius``, ``cylinders`` ([x, y] centres), ``start`` ([x, y, yaw]),
 ``goal`` ([x, y]), ``goal_tolerance``, ``timeout_s`` and ``optimal_time_s``.
 
-Both are read by the typed loader every config goes through (:mod:`nfdrive.runtime.schema`):
+Both are read by the typed loader every config goes through (:mod:`nfdrive.schema`):
 the dataclasses below are the files' schemas (:class:`ArenaFile`, :class:`BarnFile`), and
 every problem raises one :class:`~nfdrive.errors.ConfigError` naming the file, the dotted key
 and what was expected, e.g. ``arena.toml: circle[2].radius_m: expected a positive finite
@@ -52,7 +52,7 @@ import numpy as np
 
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import FloatArray, Goal2D, Pose2D, require
-from nfdrive.runtime.schema import Where, parse_dataclass, read_text, read_toml
+from nfdrive.schema import Where, parse_dataclass, read_text, read_toml
 from nfdrive.sim.world import World
 
 _POSITIVE = "a positive finite number"

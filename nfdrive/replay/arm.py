@@ -49,7 +49,7 @@ from nfdrive.replay.config import (
     recorded_table,
 )
 from nfdrive.runtime.config import ServiceConfig
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.schema import Where, parse_dataclass
 
 __all__ = ["ArmSettings", "ArmTrace", "arm_settings", "replay_arm", "replay_arm_log"]
 

@@ -60,7 +60,7 @@ from nfdrive.replay.config import (
 )
 from nfdrive.runtime.config import ServiceConfig
 from nfdrive.runtime.safety import SafetyFilter
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.schema import Where, parse_dataclass
 
 __all__ = ["PlanarSettings", "PlanarTrace", "planar_settings", "replay_planar"]
 

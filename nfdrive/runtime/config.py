@@ -43,7 +43,7 @@ from nfdrive.interfaces import RobotSpec, require
 from nfdrive.io.live import loopback_address
 from nfdrive.io.zenoh_link import ZenohMode, ZenohSettings
 from nfdrive.resources import config_file
-from nfdrive.runtime.schema import (
+from nfdrive.schema import (
     Where,
     json_schema,
     parse_dataclass,

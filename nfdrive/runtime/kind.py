@@ -33,7 +33,7 @@ from nfdrive.drivers.base import Driver
 from nfdrive.io.layouts import LogLayout
 from nfdrive.io.messages import ClockKind, Message
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.schema import Where, parse_dataclass
+from nfdrive.schema import Where, parse_dataclass
 
 __all__ = [
     "AnyKind",
