@@ -132,28 +132,23 @@ def mode_changes(modes: Sequence[StrEnum], ticks: Any) -> list[list[Any]]:
 
 def _segments(mask: Any, data: LogData, index: Any) -> list[dict[str, Any]]:
     """Runs of consecutive True in ``mask``: first and last tick, time and place of the first."""
+    # A run starts where the mask rises and ends where it falls (padded with False both ends).
+    edges = np.diff(
+        np.concatenate(([False], np.asarray(mask, dtype=bool), [False])).astype(np.int8)
+    )
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
     out: list[dict[str, Any]] = []
-    k = 0
-    count = len(mask)
-    time_s = data.time_s
-    while k < count:
-        if not mask[k]:
-            k += 1
-            continue
-        end = k
-        while end + 1 < count and mask[end + 1]:
-            end += 1
-        i = int(index[k])
+    for first, last in zip(starts.tolist(), stops.tolist(), strict=True):
+        i = int(index[first])
         out.append(
             {
                 "from_tick": int(data.tick[i]),
-                "to_tick": int(data.tick[int(index[end])]),
-                "time_s": float(time_s[i]),
+                "to_tick": int(data.tick[int(index[last])]),
+                "time_s": float(data.time_s[i]),
                 "x_m": float(data.x_m[i]),
                 "y_m": float(data.y_m[i]),
             }
         )
-        k = end + 1
     return out
 
 
