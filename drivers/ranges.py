@@ -161,12 +161,9 @@ class RangeComposedDriver(PlanarDriver):
         return self.base.take_warnings() + super().take_warnings()
 
     def suggested_goal(self) -> Goal2D | None:
-        """The base's, or else the simulated sensor's arena goal."""
-        goal = self.base.suggested_goal()
-        if goal is None:
-            world = self.source.world_geometry()
-            goal = None if world is None else world.goal
-        return goal
+        """The base's only: a range sensor brings no goal (a simulated lidar's arena names one,
+        but the vehicle under it starts idle, as ``nfdrive check`` says: ``options_goal``)."""
+        return self.base.suggested_goal()
 
     @property
     def seed(self) -> int | None:

@@ -9,6 +9,7 @@ a minute; the arena is the paper's, unchanged. The emulator follows ArduPilot's 
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
 import os
@@ -26,7 +27,9 @@ from nfdrive.drivers.mavlink import AutopilotKind, MavlinkDriver, RangeMessages
 from nfdrive.drivers.mavlink.protocol import MavAutopilot
 from nfdrive.errors import DriverInitializationError, DriverTimeoutError
 from nfdrive.interfaces import VelocityCommand
+from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.config import load_config
+from nfdrive.runtime.service import Service, create_driver
 
 from .mavlink_helpers import (
     PROXIMITY_CONFIG,
@@ -268,6 +271,87 @@ def test_heartbeat_watchdog_faults_the_driver_and_stops_setpoints() -> None:
     stop = MavlinkDriver.STOP_SETPOINTS
     assert stop <= status["setpoints_while_silent"] <= stop + 1
     assert stats.heartbeat_losses == 1
+
+
+def test_the_shipped_rover_config_starts_idle_holds_the_rover_then_drives_to_nfdrive_goal(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """configs/mavlink_rover.toml as shipped (no ``[goal]``) against the emulated ArduPilot:
+    the daemon starts idle and holds the rover with zero set-points, fed often enough that
+    GUIDED's own timeout never fires; ``state`` and ``status`` name no goal; ``nfdrive resume``
+    is refused; ``nfdrive goal X Y`` drives it there.
+
+    What an idle daemon sends ArduPilot: SET_POSITION_TARGET_LOCAL_NED in BODY_NED, velocity
+    and yaw rate only, all zero. Rover/GCS_Mavlink.cpp handles it as
+    ``set_desired_turn_rate_and_speed(0, 0)``; Rover/mode_guided.cpp ``ModeGuided::update``
+    (SubMode::TurnRateAndSpeed) then steers at zero rate to zero speed, and after 3 s without
+    a set-point calls ``stop_vehicle()``: either way the rover holds, nothing else.
+    """
+    from nfdrive.cli import main
+    from nfdrive.operate import EXIT_OK, EXIT_REFUSED
+
+    from .daemon_helpers import free_port, service_thread, wait_for
+
+    port = free_udp_port()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    shipped = rover_config(port)
+    config = dataclasses.replace(
+        shipped,
+        goal=load_config(ROVER_CONFIG).goal,  # the shipped file's: none
+        zenoh=dataclasses.replace(shipped.zenoh, enabled=True, listen=(endpoint,)),
+    )
+    assert config.goal is None
+    idle_setpoints = 100  # two seconds of ticks at 50 Hz
+    with autopilot(port) as ap:
+        start = ap.status()
+        service = Service(config, MonotonicClock(), driver=create_driver(config), zenoh=True)
+        at = ["--robot", "rover1", "--connect", endpoint, "--timeout", "20"]
+        with service_thread(service, endpoint) as (robot, results):
+            ap.wait_for(
+                "idle set-points",
+                lambda s: s["setpoints"] >= start["setpoints"] + idle_setpoints,
+                30.0,
+            )
+            status = robot.status()
+            assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
+            assert (status["goal"], status["distance_to_goal_m"]) == (None, None), status
+            state = robot.state()
+            assert (state["mode"], state["goal"], state["distance_to_goal_m"]) == (
+                "idle",
+                None,
+                None,
+            ), state
+            held = ap.status()
+            # Every set-point was zero, in the frame ArduPilot obeys, and the last is fresh:
+            # GUIDED's 3 s timeout never starts (it would only stop the rover anyway).
+            assert held["nonzero_setpoints"] == 0, held
+            assert set(held["frames"]) == {"8"}, held  # MAV_FRAME_BODY_NED
+            assert held["last_setpoint_age_s"] < 3.0, held
+            assert held["mode"] == "GUIDED" and held["armed"], held
+            # The autopilot's own pose: had any tick commanded motion, the rover would have
+            # covered at least half a tick's acceleration over one tick, a * dt^2 / 2.
+            period_s = config.service.period_ns / 1e9
+            least_m = 0.5 * config.robot.max_linear_accel_mps2 * period_s**2
+            moved_m = math.hypot(held["x_m"] - start["x_m"], held["y_m"] - start["y_m"])
+            assert moved_m < least_m, (start, held)
+            assert held["speed_mps"] == 0.0, held
+            capsys.readouterr()
+            assert main(["resume", *at]) == EXIT_REFUSED
+            assert "idle: no goal to resume: send cmd/goal" in capsys.readouterr().err
+            # 40 m straight ahead (the arena's first obstacle is beyond 80 m).
+            assert main(["goal", "40", "0", "--tolerance", "3", *at]) == EXIT_OK
+            assert "goal (40, 0) m within 3 m: accepted" in capsys.readouterr().out
+            # About 3 s at 15 m/s: a no-hang bound for a loaded machine.
+            wait_for(lambda: robot.status()["mode"] in ("reached", "fault"), 40.0, "the goal")
+            status = robot.status()
+            assert status["mode"] == "reached", status
+            assert status["goal"] == {"x_m": 40.0, "y_m": 0.0, "tolerance_m": 3.0}, status
+            state = robot.state()
+            assert state["goal"] == status["goal"], state
+        there = ap.wait_for("the rover to stop", lambda s: s["speed_mps"] == 0.0, 10.0)
+    assert results[0].reached, results[0]
+    assert not there["collided"]
+    assert math.hypot(there["x_m"] - 40.0, there["y_m"]) < 3.0 + 1.0, there
 
 
 def test_the_shipped_rover_configs_check(capsys: pytest.CaptureFixture[str]) -> None:

@@ -37,10 +37,10 @@ from nfdrive.io.zenoh_access import robot_prefix
 from nfdrive.io.zenoh_link import QueryHandler, ZenohLink
 from nfdrive.runtime.clock import Clock
 from nfdrive.runtime.config import Config
-from nfdrive.runtime.kind import AnyKind
+from nfdrive.runtime.kind import AnyKind, ServiceMode
 from nfdrive.runtime.timing import Deadlines, PeriodStats
 
-__all__ = ["ServiceView", "Status", "Telemetry"]
+__all__ = ["ServiceView", "Status", "Telemetry", "no_goal_while_idle"]
 
 
 class ServiceView(Protocol):
@@ -88,6 +88,23 @@ class Status:
     period_p99_ms: float
     dropped: int
     fault: str | None
+
+
+def no_goal_while_idle(build: Callable[[Any], Message]) -> Callable[[Any], Message]:
+    """The ``state`` message of ``build`` with goal and distance null in mode ``idle``.
+
+    While idle the tick record's goal is only the place the robot holds (the controller needs a
+    goal, and the log keeps it so that a replay reads the same ticks): a client must not read a
+    goal that nobody gave, as ``status`` says none either (:meth:`RobotKind.status`).
+    """
+
+    def state(record: Any) -> Message:
+        message = build(record)
+        if message["mode"] == ServiceMode.IDLE.value:
+            message.update(goal=None, distance_to_goal_m=None)
+        return message
+
+    return state
 
 
 class Telemetry:
@@ -239,7 +256,10 @@ class Telemetry:
     def open_link(
         self, handler: QueryHandler, messages: dict[str, Callable[[Any], Message]]
     ) -> None:
-        """The daemon's Zenoh session: ``messages`` are the kind's telemetry, by key."""
+        """The daemon's Zenoh session: ``messages`` are the kind's telemetry, by key; ``state``
+        carries no goal while idle (:func:`no_goal_while_idle`)."""
+        if "state" in messages:
+            messages = {**messages, "state": no_goal_while_idle(messages["state"])}
         self.link = ZenohLink(self.config.zenoh, self.config.service.robot_id, handler, messages)
 
     def share(self, now_ns: int, view: ServiceView) -> Message | None:

@@ -113,7 +113,10 @@ ARM_STATE_SCHEMA: JsonSchema = js.titled(
             "speed_factor": js.number("Speed scaling 0..1 from the readout"),
             "mode": js.enum_of(ArmLogMode),
             "reason": js.string("Why the arm stops or holds, empty while moving"),
-            "distance_to_goal_m": js.number("Distance from the flange to the goal"),
+            "distance_to_goal_m": {
+                "type": ["number", "null"],
+                "description": "Distance from the flange to the goal, null without one",
+            },
             "min_clearance_m": {
                 "type": ["number", "null"],
                 "description": "Smallest link-obstacle clearance, null without obstacles",
@@ -124,7 +127,8 @@ ARM_STATE_SCHEMA: JsonSchema = js.titled(
             "goal": {
                 "type": ["object", "null"],
                 "description": "The goal the tick aimed at (base frame; cmd/goal may change "
-                "it), null: the run header's",
+                "it), null in the log: the run header's; null on Zenoh's state in mode idle: "
+                "no goal yet",
                 "properties": {
                     "x_m": {"type": "number"},
                     "y_m": {"type": "number"},

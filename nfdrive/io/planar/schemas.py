@@ -90,7 +90,9 @@ STATE_SCHEMA: JsonSchema = js.titled(
             "tick": js.integer("Tick counter from 0", 0),
             "stamp_ns": js.STAMP_NS,
             "pose": _xy_yaw("Robot pose in the world frame"),
-            "goal": _goal(),
+            # Null only on Zenoh's state in mode idle (no goal yet): the log keeps the place
+            # the robot holds, which the controller aimed at (a replay needs it).
+            "goal": {**_goal(), "type": ["object", "null"]},
             "command": _command("Command sent to the drive (after the safety filter)"),
             "controller_command": _command("Command of the controller (before the safety filter)"),
             "selected_index": js.integer(
@@ -103,7 +105,10 @@ STATE_SCHEMA: JsonSchema = js.titled(
             "peak_activation": js.number("Activation at the selected peak (or the field maximum)"),
             "speed_factor": js.number("Speed scaling 0..1 from the readout"),
             "mode": js.enum_of(Mode),
-            "distance_to_goal_m": js.number("Euclidean distance from the robot to the goal"),
+            "distance_to_goal_m": {
+                "type": ["number", "null"],
+                "description": "Euclidean distance from the robot to the goal, null without one",
+            },
             "min_range_m": {
                 "type": ["number", "null"],
                 "description": "Smallest finite range of the scan, null when nothing was hit",
