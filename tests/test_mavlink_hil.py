@@ -327,7 +327,8 @@ def test_the_shipped_rover_config_starts_idle_holds_the_rover_then_drives_to_nfd
             assert held["nonzero_setpoints"] == 0, held
             assert set(held["frames"]) == {"8"}, held  # MAV_FRAME_BODY_NED
             assert held["last_setpoint_age_s"] < 3.0, held
-            assert held["mode"] == "GUIDED" and held["armed"], held
+            assert held["mode"] == "GUIDED", held
+            assert held["armed"], held
             # The autopilot's own pose: had any tick commanded motion, the rover would have
             # covered at least half a tick's acceleration over one tick, a * dt^2 / 2.
             period_s = config.service.period_ns / 1e9
