@@ -137,9 +137,18 @@ def open_client_session(args: argparse.Namespace, *, password: str | None = None
 
 def register(sub: Any) -> None:
     """Add the operator's commands to the ``nfdrive`` subparsers."""
-    goal = sub.add_parser("goal", help="send the robot a goal (world frame)")
+    goal = sub.add_parser(
+        "goal", help="send the robot a goal (a base's in the world frame, an arm's with --z)"
+    )
     goal.add_argument("x_m", type=finite_float, metavar="X", help="metres")
     goal.add_argument("y_m", type=finite_float, metavar="Y", help="metres")
+    goal.add_argument(
+        "--z",
+        dest="z_m",
+        type=finite_float,
+        metavar="Z",
+        help="an arm's goal height, metres, base frame (required for an arm, refused for a base)",
+    )
     goal.add_argument(
         "--tolerance", type=positive_float, metavar="M", help="reached within M metres"
     )
@@ -198,7 +207,20 @@ def _check_params_args(args: argparse.Namespace) -> None:
 
 
 def _goal(robot: Robot, args: argparse.Namespace) -> dict[str, Any]:
-    return robot.set_goal(args.x_m, args.y_m, args.tolerance)
+    """The goal, once the daemon's kind says which coordinates it takes: an arm's goal is a
+    point in space and a missing ``--z`` is refused (no height is guessed: the flange's own
+    would be as much a surprise as zero); a base's is on the ground and ``--z`` is refused."""
+    kind = robot.status().get("kind")
+    if kind == "arm" and args.z_m is None:
+        raise CommandRefusedError(
+            f"{args.robot} is an arm: its goal is a point in space: give --z Z (metres, base frame)"
+        )
+    if kind != "arm" and args.z_m is not None:
+        raise CommandRefusedError(
+            f"{args.robot} is a mobile base ({kind}): its goal is X Y on the ground, world "
+            "frame: --z is for an arm"
+        )
+    return robot.set_goal(args.x_m, args.y_m, args.tolerance, z_m=args.z_m)
 
 
 def _params(robot: Robot, args: argparse.Namespace) -> dict[str, Any]:
@@ -234,8 +256,10 @@ def _describe(args: argparse.Namespace, reply: dict[str, Any]) -> str:
     robot, name = args.robot, args.operator_command
     if name == "goal":
         g = reply["goal"]
+        z = f", {g['z_m']:g}" if "z_m" in g else ""
         return (
-            f"{robot}: goal ({g['x_m']:g}, {g['y_m']:g}) m within {g['tolerance_m']:g} m: accepted"
+            f"{robot}: goal ({g['x_m']:g}, {g['y_m']:g}{z}) m within {g['tolerance_m']:g} m: "
+            "accepted"
         )
     if name in _DONE:
         return f"{robot}: {_DONE[name]}"
@@ -273,13 +297,21 @@ def format_status(robot: str, status: dict[str, Any]) -> str:
             f"  pose     ({pose['x_m']:.2f}, {pose['y_m']:.2f}) m, "
             f"heading {math.degrees(pose['yaw_rad']):.1f} deg"
         )
+    flange = status.get("flange")
+    if flange:
+        lines.append(
+            f"  flange   ({flange['x_m']:.3f}, {flange['y_m']:.3f}, {flange['z_m']:.3f}) m"
+        )
     goal = status.get("goal")
     if goal:
         away = status.get("distance_to_goal_m")
+        z = f", {goal['z_m']:g}" if "z_m" in goal else ""
         lines.append(
-            f"  goal     ({goal['x_m']:g}, {goal['y_m']:g}) m within {goal['tolerance_m']:g} m"
+            f"  goal     ({goal['x_m']:g}, {goal['y_m']:g}{z}) m within {goal['tolerance_m']:g} m"
             + ("" if away is None else f", {away:.2f} m away")
         )
+    elif status.get("mode") == "idle":
+        lines.append("  goal     none: idle, holding until nfdrive goal")
     command = status.get("command")
     if command:
         lines.append(

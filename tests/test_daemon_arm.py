@@ -129,3 +129,38 @@ def test_the_monitor_shows_an_arm(arm_daemon, tmp_path: Path) -> None:  # type: 
     assert float(words[4]) == pytest.approx(start[0], abs=0.01)
     assert float(words[5]) == pytest.approx(start[1], abs=0.01)
     assert process.proc.poll() is None
+
+
+def test_nfdrive_goal_takes_an_arms_height_from_z_and_refuses_a_goal_without_one(
+    arm_daemon,  # type: ignore[no-untyped-def]
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``nfdrive goal X Y --z Z`` aims an arm; without ``--z`` it is refused naming the option
+    (no height is guessed), and the arm keeps its goal."""
+    from nfdrive.cli import main
+    from nfdrive.operate import EXIT_OK, EXIT_REFUSED
+
+    _, robot, start, endpoint = arm_daemon
+    at = ["--robot", "arm1", "--connect", endpoint, "--timeout", "20"]
+    capsys.readouterr()
+    assert main(["goal", "0.6", "0.15", *at]) == EXIT_REFUSED
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert "arm1 is an arm: its goal is a point in space: give --z Z (metres, base frame)" in err
+    assert robot.status()["goal"]["x_m"] == pytest.approx(start[0])
+    goal = FIGURE8.goal_m
+    x, y, z = (f"{float(v)!r}" for v in goal)
+    assert main(["goal", x, y, "--z", z, "--tolerance", "0.01", *at]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert (
+        out == f"arm1: goal ({float(x):g}, {float(y):g}, {float(z):g}) m within 0.01 m: accepted\n"
+    )
+    echo = {"x_m": float(x), "y_m": float(y), "z_m": float(z), "tolerance_m": 0.01}
+    wait_for(lambda: robot.status()["goal"] == echo, 10.0, "the new goal in the status")
+    assert main(["status", *at]) == EXIT_OK
+    text = capsys.readouterr().out
+    assert f"  goal     ({float(x):g}, {float(y):g}, {float(z):g}) m within 0.01 m" in text
+    assert "  flange   (" in text
+    # The fig. 8 run takes 4.4 s at full rate: a no-hang bound for a loaded machine.
+    wait_for(lambda: robot.state()["mode"] == "reached", 60.0, "the arm at the fig. 8 target")
+    assert math.dist(flange(robot.state()), tuple(float(v) for v in goal)) < 0.02

@@ -72,6 +72,13 @@ def test_each_command_drives_the_daemon_and_says_what_it_did(
     assert out.startswith("r1: active, moving")
     assert "goal     (280, 0) m within 3 m" in out  # the arena's goal, as a person reads it
 
+    # A base's goal is on the ground: a height is refused, and the goal stays the arena's.
+    code, out, err = nfdrive(capsys, "goal", "30", "-10", "--z", "1", *at)
+    assert (code, out) == (EXIT_REFUSED, "")
+    assert "r1 is a mobile base (planar): its goal is X Y on the ground" in err
+    assert "--z is for an arm" in err
+    assert status(capsys, endpoint)["goal"] == {"x_m": 280.0, "y_m": 0.0, "tolerance_m": 3.0}
+
     code, out, _ = nfdrive(capsys, "goal", "30", "-10", "--tolerance", "2", *at)
     assert (code, out) == (EXIT_OK, "r1: goal (30, -10) m within 2 m: accepted\n")
     # Accepted on the daemon's Zenoh thread, applied by the loop before its next tick.
