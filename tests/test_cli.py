@@ -14,9 +14,10 @@ from pathlib import Path
 import pytest
 
 from nfdrive.cli import main
+from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
-from nfdrive.runtime.config import load_config
+from nfdrive.runtime.config import load_any_config, load_config
 
 from .daemon_helpers import free_port
 
@@ -261,6 +262,35 @@ def test_check_says_a_hardware_config_starts_idle_and_names_its_guards(
     assert out.startswith(f"{CONFIGS / name}: ok: "), out
     for phrase in HARDWARE_PLANS[name]:
         assert phrase in out, (phrase, out)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.toml")))
+def test_what_check_and_the_banner_say_of_the_goal_is_what_the_run_starts_with(name: str) -> None:
+    """``nfdrive check`` and the start banner read the goal from the options
+    (:func:`planned_goal`); the run takes ``[goal]`` or the driver's own: the two must agree
+    for every shipped config, or a config said to start idle drives off (the MAVLink rover's
+    simulated lidar once brought its arena's target)."""
+    from nfdrive.console import banner
+    from nfdrive.kinds import create_driver, planned_goal
+
+    config = load_any_config(CONFIGS / name)
+    planned = planned_goal(config)
+    driver = create_driver(config)
+    # The simulated worlds loaded; a device's driver stays unconfigured (nothing is touched).
+    if config.driver in ("sim", "sim_arm"):
+        driver.configure()
+    if isinstance(driver, RangeComposedDriver):
+        driver.source.open()  # a simulated lidar loads its arena, a real one is not opened
+    try:
+        assert planned == (getattr(config, "goal", None) or driver.suggested_goal()), name
+    finally:
+        driver.close()
+    line = banner(config, log_path=None, zenoh=True, goal=planned)
+    if planned is None:
+        robot_id = config.service.robot_id
+        assert f"; goal none: starts idle and waits for a goal on nfdrive/{robot_id}/cmd/goal;" in (
+            line
+        ), line
 
 
 def test_check_says_the_goal_the_log_zenoh_and_the_live_view(
