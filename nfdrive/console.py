@@ -13,6 +13,7 @@ journal adds one).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -270,9 +271,11 @@ class Console:
         self._last_key = key
         fault = f" fault: {status.fault}" if status.fault else ""
         prefix = f"<{SD_INFO}>" if self._journal_out else ""
+        # No distance without a goal (idle, or no tick yet): "none", not "nan".
+        away = status.distance_to_goal_m
+        goal = f"{'none':>9}" if math.isnan(away) else f"{away:7.2f} m"
         print(
-            f"{prefix}t={status.time_s:7.1f}s {status.where} goal "
-            f"{status.distance_to_goal_m:7.2f} m {status.motion} "
+            f"{prefix}t={status.time_s:7.1f}s {status.where} goal {goal} {status.motion} "
             f"peak={status.peak_activation:+5.2f} {status.mode:<9} | "
             f"{status.state.value}, overruns {status.overruns}, p99 {status.period_p99_ms:.1f} "
             f"ms, dropped {status.dropped}{fault}",

@@ -4,6 +4,7 @@ reprs, status lines only while something moves or changes, journald priorities u
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import subprocess
@@ -71,6 +72,18 @@ def test_status_lines_only_while_the_robot_moves_or_something_changes() -> None:
     assert len(lines) == 6
     assert lines[-1].endswith("fault: stale pose")
     assert lines[0].startswith("t=    0.0s pose=(    1.00,     2.00,    0.0 deg)")
+
+
+def test_an_idle_status_line_says_no_goal_not_nan() -> None:
+    out = io.StringIO()
+    console = Console(out, io.StringIO())
+    console.status(STANDING)
+    console.status(replace(STANDING, distance_to_goal_m=math.nan, mode=Mode.IDLE))
+    moving, idle = out.getvalue().splitlines()
+    assert " goal    5.00 m v=" in moving
+    assert " goal      none v=" in idle  # the same columns
+    assert moving.index(" v=") == idle.index(" v=")
+    assert "nan" not in idle
 
 
 def test_one_line_per_event_as_a_person_reads_it() -> None:
