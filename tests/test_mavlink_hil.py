@@ -288,6 +288,7 @@ def test_the_shipped_rover_config_starts_idle_holds_the_rover_then_drives_to_nfd
     a set-point calls ``stop_vehicle()``: either way the rover holds, nothing else.
     """
     from nfdrive.cli import main
+    from nfdrive.client import RobotView, format_fleet
     from nfdrive.operate import EXIT_OK, EXIT_REFUSED
 
     from .daemon_helpers import free_port, service_thread, wait_for
@@ -321,6 +322,10 @@ def test_the_shipped_rover_config_starts_idle_holds_the_rover_then_drives_to_nfd
                 None,
                 None,
             ), state
+            # The monitor's row: no distance to a goal nobody gave.
+            row = format_fleet([RobotView("rover1", state=state)]).splitlines()[1].split()
+            assert row[:4] == ["rover1", "yes", "active", "idle"], row
+            assert row[6] == "-", row  # the goal column
             held = ap.status()
             # Every set-point was zero, in the frame ArduPilot obeys, and the last is fresh:
             # GUIDED's 3 s timeout never starts (it would only stop the rover anyway).
