@@ -705,6 +705,13 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
             wait_until("idle ticks", lambda: len(r.driver.sent) >= idle_ticks, 30.0)
             status = robot.status()
             assert (status["mode"], status["goal"]) == ("idle", None), status
+            # The state topic names no goal either (its tick record holds the flange's place).
+            state = robot.state()
+            assert (state["mode"], state["goal"], state["distance_to_goal_m"]) == (
+                "idle",
+                None,
+                None,
+            ), state
             # Every write while idle held the same targets: where the joints stood at the start.
             sent = list(r.driver.sent)
             assert all(targets == sent[0] for targets in sent), sent
