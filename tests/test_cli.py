@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from nfdrive.cli import main
+from nfdrive.drivers.base import ArmDriver, PlanarDriver
 from nfdrive.drivers.ranges import RangeComposedDriver
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
@@ -276,6 +277,7 @@ def test_what_check_and_the_banner_say_of_the_goal_is_what_the_run_starts_with(n
     config = load_any_config(CONFIGS / name)
     planned = planned_goal(config)
     driver = create_driver(config)
+    assert isinstance(driver, PlanarDriver | ArmDriver)
     # The simulated worlds loaded; a device's driver stays unconfigured (nothing is touched).
     if config.driver in ("sim", "sim_arm"):
         driver.configure()

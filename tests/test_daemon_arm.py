@@ -132,7 +132,7 @@ def test_the_monitor_shows_an_arm(arm_daemon, tmp_path: Path) -> None:  # type: 
 
 
 def test_nfdrive_goal_takes_an_arms_height_from_z_and_refuses_a_goal_without_one(
-    arm_daemon,  # type: ignore[no-untyped-def]
+    arm_daemon: tuple[Process, Robot, tuple[float, float, float], str],
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     """``nfdrive goal X Y --z Z`` aims an arm; without ``--z`` it is refused naming the option
