@@ -14,6 +14,8 @@ from typing import Any
 import pytest
 
 from nfdrive.control import PlanarParams
+from nfdrive.control.recovery import RecoveryParams
+from nfdrive.control.scan_filter import ScanFilterParams
 from nfdrive.field import FieldParams, KernelParams
 from nfdrive.interfaces import RobotSpec
 from nfdrive.io.zenoh_link import ZenohSettings
@@ -99,5 +101,31 @@ def test_each_table_of_the_default_config_names_every_field_with_its_default(nam
         if field.default is dataclasses.MISSING or "not default" in comment:
             continue
         assert values[key] == _toml_value(field.default), f"{name}.{key}"
+    unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
+    assert not unknown, f"{name}: keys the dataclass does not have: {unknown}"
+
+
+#: Tables that are off unless present (a present table turns its wrapper on): the file shows
+#: them commented out, header and keys, each key with its default.
+OFF_TABLES: dict[str, type[Any]] = {
+    "scan_filter": ScanFilterParams,
+    "recovery": RecoveryParams,
+}
+
+
+@pytest.mark.parametrize("name", list(OFF_TABLES))
+def test_each_table_that_is_off_by_default_is_shown_commented_with_every_default(
+    name: str,
+) -> None:
+    text = DEFAULT.read_text()
+    assert name not in tomllib.loads(text), f"[{name}] must stay off by default"
+    lines = {m.group(2): m for m in _lines_by_table(text).get(name, [])}
+    assert lines, f"{DEFAULT.name}: [{name}]: not in the file"
+    # The commented key lines read as TOML once the "# " is taken off.
+    values = tomllib.loads("\n".join(m.group(0).lstrip("# ") for m in lines.values()))
+    cls = OFF_TABLES[name]
+    for field in dataclasses.fields(cls):
+        assert field.name in values, f"{DEFAULT.name}: {name}.{field.name}: not in the file"
+        assert values[field.name] == field.default, f"{name}.{field.name}"
     unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
     assert not unknown, f"{name}: keys the dataclass does not have: {unknown}"

@@ -84,6 +84,9 @@ class RecoveringController(WrappedController):
         self.gave_up: str | None = None
         #: Every attempt started: (time ns, manoeuvre).
         self.log: list[tuple[int, Manoeuvre]] = []
+        #: What happened since :meth:`take_events` was last called, for the service's events:
+        #: "recovering: rotate (attempt 1 of 4)", "stopped: peak collapsed after ...".
+        self._events: list[str] = []
         self._crumbs: list[tuple[float, float]] = []
         self._collapsed_since_ns: int | None = None
         self._active: Manoeuvre | None = None
@@ -98,6 +101,7 @@ class RecoveringController(WrappedController):
         self.inner.reset()
         self.attempts, self.gave_up = 0, None
         self.log.clear()
+        self._events.clear()
         self._crumbs.clear()
         self._collapsed_since_ns, self._active = None, None
         self._last_yaw = None
@@ -124,6 +128,7 @@ class RecoveringController(WrappedController):
                         f"peak collapsed after {self.attempts} recovery attempts "
                         f"({', '.join(m.value for _, m in self.log) or 'none allowed'})"
                     )
+                    self._events.append(f"stopped: {self.gave_up}")
                 return out
             self._start(now_ns, pose.x_m, pose.y_m)
         command = self._steer(observation, out, now_ns)
@@ -161,6 +166,15 @@ class RecoveringController(WrappedController):
             self._active = Manoeuvre.ROTATE
             self._turned_rad, self._last_yaw = 0.0, None
         self.log.append((now_ns, self._active))
+        self._events.append(
+            f"recovering: {self._active.value} "
+            f"(attempt {self.attempts} of {self.recovery.max_attempts})"
+        )
+
+    def take_events(self) -> list[str]:
+        """The attempts started and the giving up since the last call, oldest first."""
+        events, self._events = self._events, []
+        return events
 
     def _steer(
         self, observation: PlanarObservation, out: PlanarOutput, now_ns: int

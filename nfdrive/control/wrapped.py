@@ -3,7 +3,9 @@ around it): the inner controller's parameters and directions are the wrapper's."
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 class WrappedController:
@@ -26,3 +28,12 @@ class WrappedController:
     def reset(self) -> None:
         """Reset the inner controller."""
         self.inner.reset()
+
+
+def find_wrapped(controller: Any, kind: type[T]) -> T | None:
+    """The controller of type ``kind`` in a chain of wrappers (``.inner``), if any."""
+    while controller is not None:
+        if isinstance(controller, kind):
+            return controller
+        controller = getattr(controller, "inner", None)
+    return None

@@ -20,6 +20,9 @@ import numpy as np
 
 from nfdrive.control import PlanarController, PlanarMode, PlanarOutput, PlanarParams
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
+from nfdrive.control.recovery import RecoveringController, RecoveryParams
+from nfdrive.control.scan_filter import ScanFilteringController, ScanFilterParams
+from nfdrive.control.wrapped import find_wrapped
 from nfdrive.drivers.base import PlanarDriver
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import (
@@ -55,6 +58,7 @@ __all__ = [
     "PlanarKind",
     "Workspace",
     "planar_controller",
+    "wrapped_controller",
 ]
 
 
@@ -93,6 +97,11 @@ class PlanarConfig(Config):
     #: ``[plus]``: run the opt-in ``plus`` mode of the planar controller with these extensions
     #: (None: the paper's controller exactly as written, the default).
     plus: PlusParams | None = None
+    #: ``[scan_filter]``: filter the scan in front of the controller (None: off, the default).
+    scan_filter: ScanFilterParams | None = None
+    #: ``[recovery]``: recovery manoeuvres around the controller on a lasting collapse (None:
+    #: off, the default: a collapse stops the robot for good).
+    recovery: RecoveryParams | None = None
     #: ``[driver] ranges``: the range source whose scan joins the driver's (None: the driver's
     #: own scan only), and its options from ``[driver.<ranges>]``.
     ranges: str | None = None
@@ -187,6 +196,25 @@ def planar_controller(
     return PlanarPlusController(params, robot, plus)
 
 
+def wrapped_controller(
+    inner: Any,
+    radius_m: float,
+    scan_filter: ScanFilterParams | None,
+    recovery: RecoveryParams | None,
+) -> Any:
+    """The one place the robust wrappers are put around a planar controller (the service's
+    ``[scan_filter]`` and ``[recovery]``, the benchmark's ``+filter`` and ``+recover``): the
+    filter in front of ``inner``, recovery around both (the filtered scan is what the inner
+    controller's memories learn from; the recovery steers by the pose and the field's mode,
+    which the filter leaves alone). None leaves a wrapper out."""
+    controller = inner
+    if scan_filter is not None:
+        controller = ScanFilteringController(controller, radius_m, scan_filter)
+    if recovery is not None:
+        controller = RecoveringController(controller, recovery)
+    return controller
+
+
 #: The service's mode for each of the planar controller's.
 CONTROLLER_MODE = {
     PlanarMode.MOVING: Mode.MOVING,
@@ -205,7 +233,7 @@ class PlanarKind(
     name = "planar"
     driver_base = PlanarDriver
     config_type = PlanarConfig
-    tables = ("robot", "plus", "workspace")
+    tables = ("robot", "plus", "scan_filter", "recovery", "workspace")
     layout_type = PlanarLayout
     telemetry: ClassVar[Mapping[str, Callable[[Any], Message]]] = {
         "state": state_message,
@@ -225,7 +253,8 @@ class PlanarKind(
 
     @classmethod
     def parse_config(cls, tables: ConfigTables) -> PlanarConfig:
-        """``[robot]`` (required), ``[controller]``, ``[goal]``, ``[workspace]``, ``[plus]``."""
+        """``[robot]`` (required), ``[controller]``, ``[goal]``, ``[workspace]``, ``[plus]``,
+        ``[scan_filter]``, ``[recovery]``."""
         robot = tables.optional(RobotSpec, "robot")
         if robot is None:
             raise ConfigError(
@@ -239,14 +268,23 @@ class PlanarKind(
             goal=tables.optional(Goal2D, "goal"),
             workspace=tables.optional(Workspace, "workspace"),
             plus=tables.optional(PlusParams, "plus"),
+            scan_filter=tables.optional(ScanFilterParams, "scan_filter"),
+            recovery=tables.optional(RecoveryParams, "recovery"),
             ranges=None if ranges is None else ranges[0],
             ranges_options=None if ranges is None else ranges[1],
         )
 
     def make_controller(self) -> Controller:
-        """The paper's controller, or the ``plus`` mode's with ``[plus]``."""
+        """The paper's controller, or the ``plus`` mode's with ``[plus]``; with
+        ``[scan_filter]`` and ``[recovery]`` wrapped in them."""
         config = self.config
-        return planar_controller(config.controller, config.robot, config.plus)
+        controller: Controller = wrapped_controller(
+            planar_controller(config.controller, config.robot, config.plus),
+            config.robot.radius_m,
+            config.scan_filter,
+            config.recovery,
+        )
+        return controller
 
     # -- goals and commands ------------------------------------------------------------------
     def initial_goal(self) -> Goal2D | None:
@@ -341,6 +379,8 @@ class PlanarKind(
         ranges = observation.scan.ranges_m
         nearest = float(np.min(ranges)) if ranges.size else math.inf
         standing = abs(command.linear_mps) < 1e-6 and abs(command.angular_radps) < 1e-6
+        recovering = find_wrapped(self.planner, RecoveringController)
+        events = () if recovering is None else tuple(recovering.take_events())
         return Judgement(
             step_m=step_m,
             x_m=xy[0],
@@ -353,6 +393,7 @@ class PlanarKind(
             holding="no free direction: peak collapsed"
             if mode == Mode.COLLAPSED and standing
             else None,
+            events=tuple(("recovery", event) for event in events),
         )
 
     def record(

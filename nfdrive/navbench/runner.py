@@ -42,11 +42,11 @@ from nfdrive.control import PlanarController
 from nfdrive.control.planar import PlanarMode, PlanarOutput
 from nfdrive.control.planar_plus import PlanarPlusController, PlusParams
 from nfdrive.control.recovery import RecoveringController, RecoveryParams
-from nfdrive.control.scan_filter import ScanFilteringController, ScanFilterParams
-from nfdrive.control.wrapped import WrappedController
+from nfdrive.control.scan_filter import ScanFilterParams
+from nfdrive.control.wrapped import WrappedController, find_wrapped
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Goal2D, PlanarObservation, RobotSpec, VelocityCommand
-from nfdrive.kinds.planar import PlanarConfig
+from nfdrive.kinds.planar import PlanarConfig, wrapped_controller
 from nfdrive.navbench.baselines import DwaController, PotentialFieldController, VfhPlusController
 from nfdrive.navbench.distributed import Cluster
 from nfdrive.navbench.metrics import aggregate, barn_score
@@ -183,35 +183,30 @@ def make_controller(name: str, config: PlanarConfig, speed_mps: float) -> Any:
     """A fresh controller for planner ``name`` (one of :data:`PLANNERS`; ``plus`` takes
     overrides of :class:`PlusParams` as ``plus:KEY=VALUE:KEY=VALUE``), wrapped by the
     :data:`WRAPPERS` its ``+SUFFIX`` names (``plus+filter+recover``; a suffix takes overrides
-    of its parameters the same way, ``+recover:max_attempts=8``)."""
+    of its parameters the same way, ``+recover:max_attempts=8``). The wrappers are the
+    service's ``[scan_filter]`` and ``[recovery]``, put around it by the same function
+    (:func:`~nfdrive.kinds.planar.wrapped_controller`: the filter inside, whatever the
+    suffixes' order)."""
     name, *wrappers = name.split("+")
-    controller = _make_planner(name, config, speed_mps)
+    chosen: dict[str, Any] = {}
     for wrapper in wrappers:
         suffix, _, overrides = wrapper.partition(":")
         if suffix not in WRAPPERS:
             raise ConfigError(f"planner suffix +{suffix}: expected one of {', '.join(WRAPPERS)}")
-        controller = WRAPPERS[suffix](controller, config.robot, overrides)
-    return controller
+        if suffix in chosen:
+            raise ConfigError(f"planner suffix +{suffix}: given twice")
+        chosen[suffix] = _params(WRAPPERS[suffix], f"+{suffix}", overrides)
+    return wrapped_controller(
+        _make_planner(name, config, speed_mps),
+        config.robot.radius_m,
+        chosen.get("filter"),
+        chosen.get("recover"),
+    )
 
 
-#: What a planner's ``+SUFFIX`` wraps it in: a scan filter in front, recovery around it.
-WRAPPERS: dict[str, Callable[[Any, RobotSpec, str], Any]] = {
-    "filter": lambda inner, robot, overrides: ScanFilteringController(
-        inner, robot.radius_m, _params(ScanFilterParams, "+filter", overrides)
-    ),
-    "recover": lambda inner, robot, overrides: RecoveringController(
-        inner, _params(RecoveryParams, "+recover", overrides)
-    ),
-}
-
-
-def _wrapped(controller: Any, kind: type[T]) -> T | None:
-    """The controller of type ``kind`` in a chain of wrappers (``.inner``), if any."""
-    while controller is not None:
-        if isinstance(controller, kind):
-            return controller
-        controller = getattr(controller, "inner", None)
-    return None
+#: What a planner's ``+SUFFIX`` wraps it in (its parameters): a scan filter in front, recovery
+#: around it.
+WRAPPERS: dict[str, type[Any]] = {"filter": ScanFilterParams, "recover": RecoveryParams}
 
 
 def _make_planner(name: str, config: PlanarConfig, speed_mps: float) -> Any:
@@ -351,7 +346,7 @@ def run_job(job: Job) -> dict[str, Any]:
         config, VirtualClock(), log_path=log_path, driver=driver, controller=controller
     )
     result = service.run()
-    recovering = _wrapped(service.controller, RecoveringController)
+    recovering = find_wrapped(service.controller, RecoveringController)
     # Reached by the judge (the true pose at the goal, which ends the run) or by the
     # controller's own estimate: with odometry drift the robot may stop where it only believes
     # the goal is, and that is no success.

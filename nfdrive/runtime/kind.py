@@ -169,6 +169,8 @@ class Judgement:
     #: the reason the run's result gives (None: none but the detail).
     holding: str | None = None
     hold_reason: str | None = None
+    #: Events of the kind's own this tick, (kind, detail): a controller's recovery attempts.
+    events: tuple[tuple[str, str], ...] = ()
 
 
 class RobotKind(abc.ABC, Generic[C, O, K, G, R, D]):

@@ -92,6 +92,8 @@ class RunTally:
         self.xy = (judged.x_m, judged.y_m)
         if math.isfinite(judged.clearance_m):
             self.min_clearance_m = min(self.min_clearance_m, judged.clearance_m)
+        for kind, detail in judged.events:
+            self._event(now_ns, kind, detail)
         if mode != self.mode:
             if judged.mode_event is not None:
                 self._event(now_ns, str(mode), judged.mode_event)
