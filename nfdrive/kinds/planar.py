@@ -57,6 +57,7 @@ __all__ = [
     "PlanarGoals",
     "PlanarKind",
     "Workspace",
+    "config_controller",
     "planar_controller",
     "wrapped_controller",
 ]
@@ -215,6 +216,19 @@ def wrapped_controller(
     return controller
 
 
+def config_controller(config: PlanarConfig) -> Controller:
+    """The controller a mobile base's config describes: the paper's or ``plus`` mode's
+    (:func:`planar_controller`), wrapped in ``[scan_filter]`` and ``[recovery]`` if present
+    (:func:`wrapped_controller`)."""
+    controller: Controller = wrapped_controller(
+        planar_controller(config.controller, config.robot, config.plus),
+        config.robot.radius_m,
+        config.scan_filter,
+        config.recovery,
+    )
+    return controller
+
+
 #: The service's mode for each of the planar controller's.
 CONTROLLER_MODE = {
     PlanarMode.MOVING: Mode.MOVING,
@@ -276,15 +290,8 @@ class PlanarKind(
 
     def make_controller(self) -> Controller:
         """The paper's controller, or the ``plus`` mode's with ``[plus]``; with
-        ``[scan_filter]`` and ``[recovery]`` wrapped in them."""
-        config = self.config
-        controller: Controller = wrapped_controller(
-            planar_controller(config.controller, config.robot, config.plus),
-            config.robot.radius_m,
-            config.scan_filter,
-            config.recovery,
-        )
-        return controller
+        ``[scan_filter]`` and ``[recovery]`` wrapped in them (:func:`config_controller`)."""
+        return config_controller(self.config)
 
     # -- goals and commands ------------------------------------------------------------------
     def initial_goal(self) -> Goal2D | None:
@@ -381,6 +388,7 @@ class PlanarKind(
         standing = abs(command.linear_mps) < 1e-6 and abs(command.angular_radps) < 1e-6
         recovering = find_wrapped(self.planner, RecoveringController)
         events = () if recovering is None else tuple(recovering.take_events())
+        why = "peak collapsed" if recovering is None else recovering.gave_up or "peak collapsed"
         return Judgement(
             step_m=step_m,
             x_m=xy[0],
@@ -390,9 +398,7 @@ class PlanarKind(
             if mode in _ANNOUNCED
             else None,
             reached=f"goal reached at tick {tick}" if mode == Mode.REACHED else None,
-            holding="no free direction: peak collapsed"
-            if mode == Mode.COLLAPSED and standing
-            else None,
+            holding=f"no free direction: {why}" if mode == Mode.COLLAPSED and standing else None,
             events=tuple(("recovery", event) for event in events),
         )
 
