@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,3 +67,45 @@ def test_plus_escapes_a_u_trap_only_with_the_visit_memory() -> None:
     assert with_memory["outcome"] == "reached"
     without = Case("plus:visit_gain=0", 270.0, 1.0)
     assert run_job(Job(ref, without, 0, default_robot_path()))["outcome"] != "reached"
+
+
+#: BARN's world 224 (copied unchanged): at 2 m/s the tuned variant of issue 18 met a cylinder
+#: with its side on a curve, 1 s after a re-scan turn, while the free travel along its heading
+#: was long (docs/benchmark.md, "Under real sensing, part 2").
+WORLD_224 = Path(__file__).resolve().parent / "data" / "barn_world_224.json"
+
+
+def test_braking_looks_along_the_arc_so_a_curve_at_2_mps_misses_the_cylinder() -> None:
+    ref = ArenaRef(str(WORLD_224), 0)
+    tuned = "plus:narrow_margin_m=0.03+filter:median_beams=2+recover"
+    run = run_job(Job(ref, Case(tuned, 270.0, 2.0, "ideal"), 0, default_robot_path()))
+    assert run["outcome"] == "reached"
+    assert run["success"]
+    assert run["min_clearance_m"] > 0.0
+
+
+def test_the_arc_check_slows_a_turn_towards_a_post_the_heading_does_not_see() -> None:
+    # A post 1.2 m ahead and 0.55 m to the left: straight ahead the disk passes it 0.45 m
+    # off its edge, free for the whole horizon; a left turn at 1 rad/s, braking from the
+    # horizon's speed at 1 m/s^2, passes (1.10, 0.40) 1.2 m on: 0.18 m from its centre.
+    robot = RobotSpec(0.25, 2.0, 4.0, 2.0, 8.0)
+    params = PlanarParams(cruise_speed_mps=2.0, inflation_m=0.05)
+    controller = PlanarPlusController(params, robot, PlusParams(brake_decel_mps2=1.0))
+    angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 1081)
+    post_x, post_y, post_r = 1.2, 0.55, 0.1
+    # Range to a circle along each beam (inf where the beam misses it).
+    along = post_x * np.cos(angles) + post_y * np.sin(angles)
+    miss2 = post_x**2 + post_y**2 - along**2
+    ranges = np.where(
+        (miss2 < post_r**2) & (along > 0), along - np.sqrt(np.maximum(post_r**2 - miss2, 0)), np.inf
+    )
+    controller.update(
+        _observation(Pose2D(0.0, 0.0, 0.0), ranges, angles), Goal2D(9, 0, 0.5), 0, 0.02
+    )
+    straight = controller._limit_speed(0.0, 2.0, 0.0)
+    turning = controller._limit_speed(0.0, 2.0, 1.0)
+    assert straight == pytest.approx(math.sqrt(2.0 * 1.0 * (2.0 - 0.05)))  # the horizon's
+    assert turning < 1.0
+    # The path it brakes along at that speed ends clear of the post.
+    assert controller._arc_is_free(0.0, turning, 1.0)
+    assert not controller._arc_is_free(0.0, straight, 1.0)

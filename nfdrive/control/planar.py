@@ -297,9 +297,10 @@ class PlanarController:
             return math.inf
         return self.robot.max_angular_radps * distance_m / (2.0 * across)
 
-    def _limit_speed(self, yaw_rad: float, speed_mps: float) -> float:
-        """A further cap on the eq. 10 speed (none in the paper; extensions may override)."""
-        del yaw_rad
+    def _limit_speed(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> float:
+        """A further cap on the eq. 10 speed, given the turn rate asked for with it (none in
+        the paper; extensions may override)."""
+        del yaw_rad, angular_radps
         return speed_mps
 
     def update(
@@ -335,9 +336,10 @@ class PlanarController:
             error = wrap_angle(float(self.directions_rad[selection.index]) - pose.yaw_rad)
             speed = min(p.cruise_speed_mps, self.robot.max_linear_mps) * factor
             speed = min(speed, self._reachable_speed(distance, pose.yaw_rad))
-            speed = self._limit_speed(pose.yaw_rad, speed)
+            angular = p.heading_gain_per_s * error
+            speed = self._limit_speed(pose.yaw_rad, speed, angular)
             linear = 0.0 if abs(error) > p.turn_in_place_rad else speed * max(0.0, math.cos(error))
-            wanted = VelocityCommand(linear, p.heading_gain_per_s * error)
+            wanted = VelocityCommand(linear, angular)
         command = self._limiter.apply(wanted, period_s)
         return PlanarOutput(
             command=command,

@@ -513,12 +513,64 @@ class PlanarPlusController(PlanarController):
             grade **= q.grade_power
         return grade
 
-    def _limit_speed(self, yaw_rad: float, speed_mps: float) -> float:
-        """Never faster than what stops within the free travel straight ahead."""
+    def _limit_speed(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> float:
+        """Never faster than what stops within the free travel straight ahead, nor than what
+        stops on a free path while turning at ``angular_radps`` (:meth:`_arc_is_free`)."""
         q = self.plus
         if q.brake_decel_mps2 <= 0.0:
             return speed_mps
         n = self.params.neurons
         ahead = round(yaw_rad / (2.0 * math.pi) * n) % n
         room = max(0.0, float(self._brake_free[ahead]) - q.stop_distance_m)
-        return min(speed_mps, math.sqrt(2.0 * q.brake_decel_mps2 * room))
+        speed = min(speed_mps, math.sqrt(2.0 * q.brake_decel_mps2 * room))
+        angular = max(
+            -self.robot.max_angular_radps, min(self.robot.max_angular_radps, angular_radps)
+        )
+        if speed <= 0.0 or angular == 0.0 or self._arc_is_free(yaw_rad, speed, angular):
+            return speed
+        # Slower is shorter and turns less before it stands: halve the step to the fastest
+        # speed whose braking path is free (a standing robot's is).
+        low, high = 0.0, speed
+        for _ in range(ARC_BISECTIONS):
+            mid = 0.5 * (low + high)
+            if self._arc_is_free(yaw_rad, mid, angular):
+                low = mid
+            else:
+                high = mid
+        return low
+
+    def _arc_is_free(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> bool:
+        """Whether the robot, braking from ``speed_mps`` at ``brake_decel_mps2`` while it keeps
+        turning at ``angular_radps``, stops with its disk on free ground all the way.
+
+        The straight check looks along the heading only; on a curve the disk leaves that line
+        and its side can meet what lies off it. Each point of the braking path (every
+        :data:`ARC_STEP_M`) at distance ``r`` in direction ``phi`` is free when ``r`` is within
+        the free travel in that direction (the disk slides along that ray unobstructed up to
+        it), less ``stop_distance_m`` as the straight check keeps."""
+        q = self.plus
+        n = self.params.neurons
+        decel = q.brake_decel_mps2
+        stop_s = speed_mps / decel
+        steps = max(1, math.ceil(0.5 * speed_mps * stop_s / ARC_STEP_M))
+        dt = stop_s / steps
+        x = y = 0.0
+        heading, speed = yaw_rad, speed_mps
+        for _ in range(steps):
+            # Midpoint rule on each step of the brake: exact enough at 5 cm.
+            step = (speed - 0.5 * decel * dt) * dt
+            mid = heading + 0.5 * angular_radps * dt
+            x += step * math.cos(mid)
+            y += step * math.sin(mid)
+            heading += angular_radps * dt
+            speed -= decel * dt
+            index = round(math.atan2(y, x) / (2.0 * math.pi) * n) % n
+            if math.hypot(x, y) > float(self._brake_free[index]) - q.stop_distance_m:
+                return False
+        return True
+
+
+#: The braking path is checked every this much travel, m.
+ARC_STEP_M = 0.05
+#: Halvings of the speed on a blocked braking path (the speed to 1/256 of its first value).
+ARC_BISECTIONS = 8
