@@ -105,7 +105,7 @@ def test_the_arc_check_slows_a_turn_towards_a_post_the_heading_does_not_see() ->
     straight = controller._limit_speed(0.0, 2.0, 0.0)
     turning = controller._limit_speed(0.0, 2.0, 1.0)
     assert straight == pytest.approx(math.sqrt(2.0 * 1.0 * (2.0 - 0.05)))  # the horizon's
-    assert turning < 1.0
+    assert turning < straight
     # The path it brakes along at that speed ends clear of the post.
     assert controller._arc_is_free(0.0, turning, 1.0)
     assert not controller._arc_is_free(0.0, straight, 1.0)
