@@ -173,6 +173,10 @@ def test_planner_suffixes_take_their_parameters() -> None:
     assert isinstance(controller.inner, ScanFilteringController)
     assert controller.inner.filter.speckle_tolerance_m == 0.2
     assert controller.inner.inner.plus.memory_s == 10.0
+    # The filter sits inside the recovery whatever the suffixes' order (the service's order).
+    swapped = make_controller("plus+recover+filter", config, 0.5)
+    assert isinstance(swapped, RecoveringController)
+    assert isinstance(swapped.inner, ScanFilteringController)
 
 
 @pytest.mark.parametrize(
@@ -182,6 +186,7 @@ def test_planner_suffixes_take_their_parameters() -> None:
         ("plus+recover:max_attempts=x", "planner +recover: max_attempts: expected a number"),
         ("plus+filter:body_factor=5", "planner +filter: body_factor"),
         ("plus+wiggle", "planner suffix +wiggle: expected one of filter, recover"),
+        ("plus+recover+recover:max_attempts=0", "planner suffix +recover: given twice"),
     ],
 )
 def test_bad_suffix_parameters_are_refused_by_name(
