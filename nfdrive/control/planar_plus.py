@@ -315,6 +315,8 @@ class PlanarPlusController(PlanarController):
         self._visits: dict[tuple[int, int], float] = {}
         self.free_m = np.full(params.neurons, self.plus.horizon_m)
         self._brake_free = self.free_m
+        #: This tick's obstacle points relative to the robot, for the braking path's check.
+        self._relative = np.zeros((0, 2))
         # Where each direction's visit lookup lands, relative to the robot (the same numbers
         # every tick), and the room for the free travel's dot products.
         self._ahead = self.codebook * self.plus.visit_lookahead_m
@@ -458,6 +460,7 @@ class PlanarPlusController(PlanarController):
                 np.maximum(self._target - penalty, 0.0, out=self._target)
         points = self._remember(observation, now_ns)
         relative = points - np.array([pose.x_m, pose.y_m])
+        self._relative = relative
         radius = self.robot.radius_m + p.inflation_m
         narrow = q.narrow_weight > 0.0
         radii = (radius, self.robot.radius_m + q.narrow_margin_m) if narrow else (radius,)
@@ -541,33 +544,32 @@ class PlanarPlusController(PlanarController):
 
     def _arc_is_free(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> bool:
         """Whether the robot, braking from ``speed_mps`` at ``brake_decel_mps2`` while it keeps
-        turning at ``angular_radps``, stops with its disk on free ground all the way.
+        turning at ``angular_radps``, stops without its disk touching an obstacle point.
 
         The straight check looks along the heading only; on a curve the disk leaves that line
-        and its side can meet what lies off it. Each point of the braking path (every
-        :data:`ARC_STEP_M`) at distance ``r`` in direction ``phi`` is free when ``r`` is within
-        the free travel in that direction (the disk slides along that ray unobstructed up to
-        it), less ``stop_distance_m`` as the straight check keeps."""
-        q = self.plus
-        n = self.params.neurons
-        decel = q.brake_decel_mps2
+        and its side can meet what lies off it. The path is sampled every :data:`ARC_STEP_M`
+        (the straight check covers each short chord's sweep), and each sample's disk, of the
+        robot's own radius (contact, not the controller's margins: a robot passing a gap with
+        less than its margins may go on), must hold no obstacle point."""
+        decel = self.plus.brake_decel_mps2
         stop_s = speed_mps / decel
-        steps = max(1, math.ceil(0.5 * speed_mps * stop_s / ARC_STEP_M))
-        dt = stop_s / steps
-        x = y = 0.0
-        heading, speed = yaw_rad, speed_mps
-        for _ in range(steps):
-            # Midpoint rule on each step of the brake: exact enough at 5 cm.
-            step = (speed - 0.5 * decel * dt) * dt
-            mid = heading + 0.5 * angular_radps * dt
-            x += step * math.cos(mid)
-            y += step * math.sin(mid)
-            heading += angular_radps * dt
-            speed -= decel * dt
-            index = round(math.atan2(y, x) / (2.0 * math.pi) * n) % n
-            if math.hypot(x, y) > float(self._brake_free[index]) - q.stop_distance_m:
-                return False
-        return True
+        length_m = 0.5 * speed_mps * stop_s
+        radius = self.robot.radius_m
+        points = self._relative
+        near = np.einsum("ij,ij->i", points, points) <= (length_m + radius) ** 2
+        if not np.any(near):
+            return True
+        points = points[near]
+        steps = max(1, math.ceil(length_m / ARC_STEP_M))
+        t = np.linspace(0.0, stop_s, steps + 1)
+        # Midpoint rule on each step of the brake: the distance of each step exactly, its
+        # direction the heading halfway through it.
+        travelled = speed_mps * t - 0.5 * decel * t * t
+        step = np.diff(travelled)
+        heading = yaw_rad + angular_radps * 0.5 * (t[1:] + t[:-1])
+        path = np.stack((np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))), 1)
+        gaps = path[:, None, :] - points[None, :, :]
+        return bool(np.min(np.einsum("ijk,ijk->ij", gaps, gaps)) >= radius * radius)
 
 
 #: The braking path is checked every this much travel, m.
