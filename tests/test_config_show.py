@@ -104,6 +104,8 @@ def test_the_shipped_jackal_config_runs_plus_and_reaches_its_goal(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     from nfdrive.control.planar_plus import PlanarPlusController
+    from nfdrive.control.recovery import RecoveringController
+    from nfdrive.control.scan_filter import ScanFilteringController
     from nfdrive.runtime.clock import VirtualClock
     from nfdrive.runtime.service import Service
 
@@ -111,7 +113,11 @@ def test_the_shipped_jackal_config_runs_plus_and_reaches_its_goal(
     config = load_any_config(path)
     assert isinstance(config, PlanarConfig)
     assert config.plus is not None
-    assert isinstance(Service(config, VirtualClock()).controller, PlanarPlusController)
+    # The tuned variant: plus behind the scan filter, inside the recovery.
+    controller = Service(config, VirtualClock()).controller
+    assert isinstance(controller, RecoveringController)
+    assert isinstance(controller.inner, ScanFilteringController)
+    assert isinstance(controller.inner.inner, PlanarPlusController)
     # A Jackal: 0.508 x 0.430 m inside the disk, 2 m/s at most.
     assert config.robot.radius_m >= math.hypot(0.508 / 2, 0.430 / 2)
     assert config.robot.max_linear_mps == 2.0
