@@ -24,7 +24,8 @@ kernel, readout and differential-drive mapping) and changes what the stimulus sa
   robot (plus ``narrow_margin_m``) does keeps a share of its stimulus instead of being a wall,
   so the field takes it when nothing better is left;
 * **braking by free travel**: the forward speed never exceeds what stops the robot within the
-  free travel along its heading at ``brake_decel_mps2``.
+  free travel along its heading at ``brake_decel_mps2``, nor what stops it, turning as
+  commanded, before its disk touches an obstacle point on the way.
 
 Every addition is a parameter of :class:`PlusParams`; the defaults are the ones the benchmark
 supports (``docs/benchmark.md``).
@@ -547,16 +548,20 @@ class PlanarPlusController(PlanarController):
         turning at ``angular_radps``, stops without its disk touching an obstacle point.
 
         The straight check looks along the heading only; on a curve the disk leaves that line
-        and its side can meet what lies off it. The path is sampled every :data:`ARC_STEP_M`
-        (the straight check covers each short chord's sweep), and each sample's disk, of the
-        robot's own radius (contact, not the controller's margins: a robot passing a gap with
-        less than its margins may go on), must hold no obstacle point."""
+        and its side can meet what lies off it. The path is sampled every :data:`ARC_STEP_M`,
+        and each sample's disk, of the robot's own radius (contact, not the controller's
+        margins: a robot passing a gap with less than its margins may go on), must hold no
+        obstacle point; between two samples 5 cm apart the swept disk reaches at most
+        ``r - sqrt(r^2 - 0.025^2)`` (1.3 mm at r = 0.25 m) beyond theirs. Points already within
+        the radius (a collision, or an echo inside the body) are the straight check's: it stops
+        every direction that approaches them."""
         decel = self.plus.brake_decel_mps2
         stop_s = speed_mps / decel
         length_m = 0.5 * speed_mps * stop_s
         radius = self.robot.radius_m
         points = self._relative
-        near = np.einsum("ij,ij->i", points, points) <= (length_m + radius) ** 2
+        d2 = np.einsum("ij,ij->i", points, points)
+        near = (d2 <= (length_m + radius) ** 2) & (d2 >= radius * radius)
         if not np.any(near):
             return True
         points = points[near]
