@@ -24,7 +24,8 @@ kernel, readout and differential-drive mapping) and changes what the stimulus sa
   robot (plus ``narrow_margin_m``) does keeps a share of its stimulus instead of being a wall,
   so the field takes it when nothing better is left;
 * **braking by free travel**: the forward speed never exceeds what stops the robot within the
-  free travel along its heading at ``brake_decel_mps2``.
+  free travel along its heading at ``brake_decel_mps2``, nor what stops it, turning as
+  commanded, before its disk touches an obstacle point on the way.
 
 Every addition is a parameter of :class:`PlusParams`; the defaults are the ones the benchmark
 supports (``docs/benchmark.md``).
@@ -315,6 +316,8 @@ class PlanarPlusController(PlanarController):
         self._visits: dict[tuple[int, int], float] = {}
         self.free_m = np.full(params.neurons, self.plus.horizon_m)
         self._brake_free = self.free_m
+        #: This tick's obstacle points relative to the robot, for the braking path's check.
+        self._relative = np.zeros((0, 2))
         # Where each direction's visit lookup lands, relative to the robot (the same numbers
         # every tick), and the room for the free travel's dot products.
         self._ahead = self.codebook * self.plus.visit_lookahead_m
@@ -458,6 +461,7 @@ class PlanarPlusController(PlanarController):
                 np.maximum(self._target - penalty, 0.0, out=self._target)
         points = self._remember(observation, now_ns)
         relative = points - np.array([pose.x_m, pose.y_m])
+        self._relative = relative
         radius = self.robot.radius_m + p.inflation_m
         narrow = q.narrow_weight > 0.0
         radii = (radius, self.robot.radius_m + q.narrow_margin_m) if narrow else (radius,)
@@ -513,12 +517,67 @@ class PlanarPlusController(PlanarController):
             grade **= q.grade_power
         return grade
 
-    def _limit_speed(self, yaw_rad: float, speed_mps: float) -> float:
-        """Never faster than what stops within the free travel straight ahead."""
+    def _limit_speed(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> float:
+        """Never faster than what stops within the free travel straight ahead, nor than what
+        stops on a free path while turning at ``angular_radps`` (:meth:`_arc_is_free`)."""
         q = self.plus
         if q.brake_decel_mps2 <= 0.0:
             return speed_mps
         n = self.params.neurons
         ahead = round(yaw_rad / (2.0 * math.pi) * n) % n
         room = max(0.0, float(self._brake_free[ahead]) - q.stop_distance_m)
-        return min(speed_mps, math.sqrt(2.0 * q.brake_decel_mps2 * room))
+        speed = min(speed_mps, math.sqrt(2.0 * q.brake_decel_mps2 * room))
+        angular = max(
+            -self.robot.max_angular_radps, min(self.robot.max_angular_radps, angular_radps)
+        )
+        if speed <= 0.0 or angular == 0.0 or self._arc_is_free(yaw_rad, speed, angular):
+            return speed
+        # Slower is shorter and turns less before it stands: halve the step to the fastest
+        # speed whose braking path is free (a standing robot's is).
+        low, high = 0.0, speed
+        for _ in range(ARC_BISECTIONS):
+            mid = 0.5 * (low + high)
+            if self._arc_is_free(yaw_rad, mid, angular):
+                low = mid
+            else:
+                high = mid
+        return low
+
+    def _arc_is_free(self, yaw_rad: float, speed_mps: float, angular_radps: float) -> bool:
+        """Whether the robot, braking from ``speed_mps`` at ``brake_decel_mps2`` while it keeps
+        turning at ``angular_radps``, stops without its disk touching an obstacle point.
+
+        The straight check looks along the heading only; on a curve the disk leaves that line
+        and its side can meet what lies off it. The path is sampled every :data:`ARC_STEP_M`,
+        and each sample's disk, of the robot's own radius (contact, not the controller's
+        margins: a robot passing a gap with less than its margins may go on), must hold no
+        obstacle point; between two samples 5 cm apart the swept disk reaches at most
+        ``r - sqrt(r^2 - 0.025^2)`` (1.3 mm at r = 0.25 m) beyond theirs. Points already within
+        the radius (a collision, or an echo inside the body) are the straight check's: it stops
+        every direction that approaches them."""
+        decel = self.plus.brake_decel_mps2
+        stop_s = speed_mps / decel
+        length_m = 0.5 * speed_mps * stop_s
+        radius = self.robot.radius_m
+        points = self._relative
+        d2 = np.einsum("ij,ij->i", points, points)
+        near = (d2 <= (length_m + radius) ** 2) & (d2 >= radius * radius)
+        if not np.any(near):
+            return True
+        points = points[near]
+        steps = max(1, math.ceil(length_m / ARC_STEP_M))
+        t = np.linspace(0.0, stop_s, steps + 1)
+        # Midpoint rule on each step of the brake: the distance of each step exactly, its
+        # direction the heading halfway through it.
+        travelled = speed_mps * t - 0.5 * decel * t * t
+        step = np.diff(travelled)
+        heading = yaw_rad + angular_radps * 0.5 * (t[1:] + t[:-1])
+        path = np.stack((np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading))), 1)
+        gaps = path[:, None, :] - points[None, :, :]
+        return bool(np.min(np.einsum("ijk,ijk->ij", gaps, gaps)) >= radius * radius)
+
+
+#: The braking path is checked every this much travel, m.
+ARC_STEP_M = 0.05
+#: Halvings of the speed on a blocked braking path (the speed to 1/256 of its first value).
+ARC_BISECTIONS = 8
