@@ -133,3 +133,29 @@ def test_after_its_last_attempt_the_daemon_stops_and_says_why(tmp_path: Path) ->
     assert ("recovery", "recovering: rotate (attempt 1 of 1)") in events
     assert ("recovery", f"stopped: {why}") in events
     assert ("outcome_stopped", f"no free direction: {why}") in events
+
+
+def test_a_log_of_the_recovering_daemon_replays_bit_exact(tmp_path: Path) -> None:
+    """Replay builds the controller the log's config describes, wrappers included: a run that
+    filtered its scans and recovered from the dead end replays tick for tick (a replay of the
+    bare ``plus`` controller diverges where the first recovery turned the robot)."""
+    from nfdrive.replay.run import replay
+
+    log = tmp_path / "pocket.mcap"
+    assert Service(_pocket_config(tmp_path), VirtualClock(), log_path=log).run().reached
+    summary = replay([log], tmp_path / "out")
+    assert summary["first_divergence"] is None, summary["first_divergence"]
+    assert summary["exact"] is True
+    assert summary["modes"]["ticks_differing"] == 0
+
+
+def test_cmd_params_reaches_the_controller_inside_the_wrappers() -> None:
+    """``cmd/params`` sets ``controller.params`` on whatever the kind built: through the
+    recovery and the filter, the planner itself takes the new values."""
+    controller: Any = config_controller(load_config(JACKAL))
+    changed = dataclasses.replace(controller.params, cruise_speed_mps=0.25)
+    controller.params = changed
+    inner = controller
+    while not isinstance(inner, PlanarPlusController):
+        inner = inner.inner
+    assert inner.params is changed

@@ -17,8 +17,12 @@ class WrappedController:
 
     @property
     def params(self) -> Any:
-        """The inner controller's parameters."""
+        """The inner controller's parameters (set through the wrapper too: ``cmd/params``)."""
         return self.inner.params
+
+    @params.setter
+    def params(self, params: Any) -> None:
+        self.inner.params = params
 
     @property
     def directions_rad(self) -> Any:

@@ -216,10 +216,26 @@ def wrapped_controller(
     return controller
 
 
-def config_controller(config: PlanarConfig) -> Controller:
-    """The controller a mobile base's config describes: the paper's or ``plus`` mode's
-    (:func:`planar_controller`), wrapped in ``[scan_filter]`` and ``[recovery]`` if present
-    (:func:`wrapped_controller`)."""
+class ControllerSettings(Protocol):
+    """What a planar controller is built from: a :class:`PlanarConfig`, or the settings a
+    replay reads from a log (``nfdrive.replay.planar.PlanarSettings``)."""
+
+    @property
+    def controller(self) -> PlanarParams: ...
+    @property
+    def robot(self) -> RobotSpec: ...
+    @property
+    def plus(self) -> PlusParams | None: ...
+    @property
+    def scan_filter(self) -> ScanFilterParams | None: ...
+    @property
+    def recovery(self) -> RecoveryParams | None: ...
+
+
+def config_controller(config: ControllerSettings) -> Controller:
+    """The controller a mobile base's config (or a replay's settings) describes: the paper's
+    or ``plus`` mode's (:func:`planar_controller`), wrapped in ``[scan_filter]`` and
+    ``[recovery]`` if present (:func:`wrapped_controller`)."""
     controller: Controller = wrapped_controller(
         planar_controller(config.controller, config.robot, config.plus),
         config.robot.radius_m,

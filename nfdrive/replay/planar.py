@@ -1,6 +1,7 @@
 """Replay of a mobile base's log: the logged observations fed, tick by tick, to the controller
 and the safety filter the service runs (built by :func:`nfdrive.kinds.planar.
-planar_controller`, never a copy), with the settings the log records or edited ones.
+config_controller`, never a copy: ``[scan_filter]`` and ``[recovery]`` included), with the
+settings the log records or edited ones.
 
 What a tick of the service takes in, and where the log holds it:
 
@@ -32,8 +33,9 @@ import numpy as np
 import numpy.typing as npt
 
 from nfdrive.control import PlanarParams
-from nfdrive.control.planar import PlanarController
 from nfdrive.control.planar_plus import PlusParams
+from nfdrive.control.recovery import RecoveryParams
+from nfdrive.control.scan_filter import ScanFilterParams
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import (
     FloatArray,
@@ -48,7 +50,7 @@ from nfdrive.io.layouts import IntArray
 from nfdrive.io.messages import EventRecord, Lifecycle
 from nfdrive.io.planar.log import LogData
 from nfdrive.io.planar.schemas import Mode
-from nfdrive.kinds.planar import CONTROLLER_MODE, planar_controller
+from nfdrive.kinds.planar import CONTROLLER_MODE, config_controller
 from nfdrive.replay.config import (
     NO_EDITS,
     Edits,
@@ -67,7 +69,7 @@ __all__ = ["PlanarSettings", "PlanarTrace", "planar_settings", "replay_planar"]
 #: Modes the service imposes whatever the controller says (taken from the log).
 HELD = (Mode.COLLIDED, Mode.ESTOP, Mode.FAULT)
 #: The sections of the config a planar replay uses (and ``--set`` may change).
-SECTIONS = ("controller", "plus", "robot", "service")
+SECTIONS = ("controller", "plus", "robot", "service", "scan_filter", "recovery")
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +80,9 @@ class PlanarSettings:
     robot: RobotSpec
     controller: PlanarParams
     plus: PlusParams | None
+    #: The robust wrappers (``[scan_filter]``, ``[recovery]``), None where the config has none.
+    scan_filter: ScanFilterParams | None
+    recovery: RecoveryParams | None
     #: Where the settings came from (the log's recorded config, or its text).
     origin: str
 
@@ -106,6 +111,12 @@ def planar_settings(data: LogData, edits: Edits = NO_EDITS) -> PlanarSettings:
         plus=None
         if "plus" not in table
         else parse_dataclass(PlusParams, table["plus"], where.child("plus")),
+        scan_filter=None
+        if "scan_filter" not in table
+        else parse_dataclass(ScanFilterParams, table["scan_filter"], where.child("scan_filter")),
+        recovery=None
+        if "recovery" not in table
+        else parse_dataclass(RecoveryParams, table["recovery"], where.child("recovery")),
         origin=origin,
     )
 
@@ -130,7 +141,7 @@ class PlanarTrace:
     faults: Mapping[int, str]
 
 
-def _apply(event: EventRecord, controller: PlanarController, safety: SafetyFilter) -> None:
+def _apply(event: EventRecord, controller: Any, safety: SafetyFilter) -> None:
     """What the service does to controller and filter for an input event (see ``Service.
     _apply``, ``_reset`` and ``_apply_commands``)."""
     if event.kind == "goal":
@@ -176,7 +187,7 @@ def goal_at(data: LogData, i: int) -> Goal2D:
 def replay_planar(data: LogData, settings: PlanarSettings) -> PlanarTrace:
     """Feed every tick of ``data`` to a controller and a safety filter built from
     ``settings``; returns what they commanded."""
-    controller = planar_controller(settings.controller, settings.robot, settings.plus)
+    controller: Any = config_controller(settings)
     safety = SafetyFilter(settings.robot, round(settings.service.max_observation_age_s * 1e9))
     inputs = inputs_by_stamp(data.events)
     keep = [i for i in range(data.ticks) if data.lifecycle[i] is not Lifecycle.STOPPED]

@@ -5,7 +5,7 @@ The run is simulated from its start with the log's effective config (arena, seed
 on the virtual clock that reproduces the log tick for tick (checked, and said in the summary).
 Two controllers see every observation: the log's, which commands before ``TICK``, and the
 edited one, which commands from ``TICK`` on; so the edited controller takes over with the field
-it would have had there. Both are built by :func:`nfdrive.kinds.planar.planar_controller` and
+it would have had there. Both are built by :func:`nfdrive.kinds.planar.config_controller` and
 injected into the service (``Service(controller=...)``), whose safety filter, modes and
 outcome rules apply as in any run.
 The re-simulated run is written as a log of its own (``resim.mcap``; ``nfdrive analyze`` reads
@@ -27,12 +27,11 @@ from nfdrive.analysis.common import new_figure, save
 from nfdrive.analysis.planar import summarize
 from nfdrive.analysis.planar.figures import draw_arena
 from nfdrive.control import PlanarOutput
-from nfdrive.control.planar import PlanarController
 from nfdrive.errors import ConfigError
 from nfdrive.interfaces import Goal2D, PlanarObservation
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.planar.log import LogData
-from nfdrive.kinds.planar import PlanarConfig, planar_controller
+from nfdrive.kinds.planar import PlanarConfig, config_controller
 from nfdrive.replay.compare import log_section
 from nfdrive.replay.config import Edits, base_dir
 from nfdrive.replay.planar import planar_settings
@@ -53,7 +52,7 @@ class HandOver:
     reaches ``from_ns``, ``after``'s from then on. Anything else (``params``, the directions)
     is ``before``'s."""
 
-    def __init__(self, before: PlanarController, after: PlanarController, from_ns: int) -> None:
+    def __init__(self, before: Any, after: Any, from_ns: int) -> None:
         self.before = before
         self.after = after
         self.from_ns = from_ns
@@ -76,8 +75,8 @@ class HandOver:
         self, observation: PlanarObservation, goal: Goal2D, now_ns: int, period_s: float
     ) -> PlanarOutput:
         """Both controllers' tick; the one in charge answers."""
-        first = self.before.update(observation, goal, now_ns, period_s)
-        second = self.after.update(observation, goal, now_ns, period_s)
+        first: PlanarOutput = self.before.update(observation, goal, now_ns, period_s)
+        second: PlanarOutput = self.after.update(observation, goal, now_ns, period_s)
         return first if now_ns < self.from_ns else second
 
     def reset(self) -> None:
@@ -131,8 +130,8 @@ def resimulate(
     config = _sim_config(data)
     settings = planar_settings(data, edits)
     log_path = out_dir / RESIM_LOG
-    logged = planar_controller(config.controller, config.robot, config.plus)
-    edited = planar_controller(settings.controller, settings.robot, settings.plus)
+    logged = config_controller(config)
+    edited = config_controller(settings)
     handover = HandOver(logged, edited, from_ns)
     result = Service(config, VirtualClock(), log_path=log_path, controller=handover).run()
     resim = read_log(log_path, LogData)
