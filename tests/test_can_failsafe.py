@@ -214,6 +214,79 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
             assert (drive.param(0x605A), drive.param(0x605B), drive.param(0x605C)) == (2, 1, 1)
 
 
+def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str) -> None:
+    # Standstill that does not come in time, as on a real drive: its max acceleration 0x60C5
+    # (CiA 402; the emulator's CSV follows the target velocity at it, EmulatedDrive.advance)
+    # lowered on the drive itself while the robot runs (its commissioning tool, set for a heavy
+    # load): the driver never writes 0x60C5, so its ramp to zero is followed at a tenth of the
+    # braking limit. The quick stop brakes on its own ramp, 0x6085 quick stop deceleration,
+    # with quick stop option 2 (CiA 402 0x605A; Nanotec's PD4-C manual, "Cyclic Synchronous
+    # Velocity": 6085h is the braking deceleration when a quick stop is triggered), then enters
+    # SWITCH ON DISABLED; a shutdown in QUICK STOP ACTIVE is no transition of CiA 402.
+    with rig(fast(base_config()), interface) as r:
+        service = Service(r.config, MonotonicClock(), driver=r.driver)
+        drives = r.base.drives
+        units = r.options.right.units()
+        wheel_m = abs(units.rad_per_count) * r.options.wheel_radius_m
+        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m
+        moving: list[float] = []
+
+        def stop_at_speed() -> None:
+            wait_until(
+                "cruise speed", lambda: abs(drives[1].velocity_counts) * wheel_m > 10.0, 20.0
+            )
+            for drive in drives:
+                drive.set_param(0x60C5, 0, round(slow_counts))
+            moving.append(max(abs(d.velocity_counts) for d in drives) * wheel_m)
+            moving.append(time.monotonic())
+            service.request_stop()  # what SIGINT / SIGTERM do
+
+        stopper = threading.Thread(target=stop_at_speed)
+        stopper.start()
+        result = service.run(duration_s=30.0 * time_scale(interface))
+        stopper.join()
+        assert result.fault is None
+        speed_mps, asked = moving
+        # At that deceleration standstill is further away than the wait for it (else this
+        # test would not test the quick stop).
+        ramp_s = speed_mps / r.driver.stop_decel_mps2
+        assert speed_mps / (wheel_m * slow_counts) > ramp_s + r.options.standstill_timeout_s
+        quick_stop_s = speed_mps / wheel_m / min(float(d.param(0x6085) or 1.0) for d in drives)
+        wait_until(
+            "both drives at rest and disabled",
+            lambda: all(
+                d.state == "SWITCH ON DISABLED" and d.velocity_counts == 0.0 for d in drives
+            ),
+            1.0,
+        )
+        at_rest_s = time.monotonic() - asked
+        # The warning, logged and in the driver's warnings. (Not in the run's events: the CAN
+        # master's warnings never reach the driver's take_warnings, and the service writes its
+        # last driver notes before the driver's close runs the stop; left to the service's area.)
+        assert any(
+            "not at standstill" in text and "quick stop" in text for text in r.driver.warnings
+        )
+        # Each drive was quick-stopped to standstill, then disabled (SWITCH ON DISABLED, the
+        # end of quick stop option 2): the power stage went off only once it stood, never in a
+        # shutdown while the wheels turned.
+        for drive in drives:
+            assert drive.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
+            assert all(state == "SWITCH ON DISABLED" for state, _ in drive.power_off)
+        truth = r.base.truth()
+        assert not truth.collided
+        # The robot at rest: no wheel turns, the pose does not change.
+        pose = truth.pose
+        threading.Event().wait(0.1)
+        assert r.base.truth().pose == pose
+        # The stop waited for standstill, then took at most the ramp, the wait, the quick
+        # stop's braking, the last wait_until poll and one stalled thread (doubled: the loaded
+        # machine may stall the loop's thread and the emulator's at once).
+        scale = time_scale(interface)
+        assert at_rest_s >= r.options.standstill_timeout_s
+        bound_s = ramp_s + r.options.standstill_timeout_s + quick_stop_s
+        assert at_rest_s <= bound_s + 2.0 * (STALL_S + EmulatedBase.PHYSICS_PERIOD_S) * scale
+
+
 def test_a_disable_that_comes_without_the_ramp_still_brakes(interface: str) -> None:
     with rig(base_config(), interface) as r:
         driver = r.driver
