@@ -26,6 +26,7 @@ import can
 import pytest
 
 from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
+from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import VelocityCommand
 from nfdrive.runtime.clock import MonotonicClock
@@ -269,7 +270,11 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
         # Each drive was quick-stopped to standstill, then disabled (SWITCH ON DISABLED, the
         # end of quick stop option 2): the power stage went off only once it stood, never in a
         # shutdown while the wheels turned.
+        # The master's quick stop reached each drive (its last RPDO, applied at a SYNC): the
+        # drive did not stand by the shutdown's slow down ramp or, once the master's heartbeat
+        # ended, by its heartbeat consumer.
         for drive in drives:
+            assert drive.applied[-1][0] == CW_QUICK_STOP
             assert drive.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
             assert all(state == "SWITCH ON DISABLED" for state, _ in drive.power_off)
         truth = r.base.truth()
