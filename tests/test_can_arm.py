@@ -27,6 +27,7 @@ import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.drivers.can import CanArmConfig, CanArmDriver
+from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import FloatArray, JointCommand
 from nfdrive.io.messages import EventRecord
@@ -729,3 +730,70 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
     assert not truth.collided
     flange = forward_kinematics(r.driver.model, truth.positions_rad).position_m
     assert float(np.linalg.norm(flange - np.asarray(goal_m))) < 2 * 0.01
+
+
+@pytest.mark.parametrize("interface", BUSES)
+def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
+    interface: str,
+) -> None:
+    # Standstill that does not come in time, as on a real drive: every joint's max profile
+    # velocity 0x607F lowered on the drive itself (its commissioning tool) while the arm moves,
+    # to 1.5 times the standstill speed. A CSP drive approaches a target beyond its limit at
+    # the limit, bit 11 set (CiA 402; the SOMANET manual's limit, EmulatedDrive._interpolate),
+    # so the joints fall behind their commands and still creep towards the held targets when
+    # the wait for standstill ends. The quick stop then brakes on 0x6085 quick stop
+    # deceleration (the driver's quick_stop_decel_radps2) by option 2 (CiA 402 0x605A) and
+    # enters SWITCH ON DISABLED; a shutdown in QUICK STOP ACTIVE is no transition of CiA 402.
+    with arm_rig(arm_config(), interface) as r:
+        creep_counts = [1.5 * still for still in standstill_counts(r)]
+        asked: list[float] = []
+        stopping: list[Service] = []
+
+        def slow_then_stop() -> None:
+            for joint, creep in zip(r.arm.joints, creep_counts, strict=True):
+                joint.set_param(0x607F, 0, math.ceil(creep))
+            # The commands run ahead for a fifth of a second (the limit's fault comes only
+            # after limit_fault_s of it), then the stop, as SIGINT / SIGTERM.
+            threading.Event().wait(0.2)
+            asked.append(time.monotonic())
+            stopping[0].request_stop()
+
+        scale = time_scale(interface)
+        with after_loop_start(1.0, slow_then_stop) as on_event:
+            service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
+            stopping.append(service)
+            result = service.run(duration_s=20.0 * scale)
+        took_s = time.monotonic() - asked[0]
+        assert result.outcome is Outcome.INTERRUPTED, result
+        joints = r.arm.joints
+        # The stop waited for the quick stop: the joints stand and are disabled when it ends
+        # (the wait here only for the emulator's thread, which may lag the SDO answer).
+        wait_until(
+            "every joint at rest and disabled",
+            lambda: at_rest(r.arm) and all(j.state == "SWITCH ON DISABLED" for j in joints),
+            1.0,
+        )
+        # The warning, logged and in the driver's warnings (not in the run's events: see the
+        # CAN base's test in test_can_failsafe).
+        assert any("not at standstill" in text for text in r.driver.warnings)
+        # The master's quick stop reached every joint (its last RPDO), which stood before its
+        # power stage went off; none was disabled by a shutdown.
+        for joint in joints:
+            assert joint.applied[-1][0] == CW_QUICK_STOP
+            assert joint.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
+            assert all(state == "SWITCH ON DISABLED" for state, _ in joint.power_off)
+        # The arm at rest where the quick stop left it: some joint short of its held target.
+        held = r.driver.sent[-1]
+        assert any(j.position_counts != t for j, t in zip(joints, held, strict=True))
+        positions = r.arm.truth().positions_rad.copy()
+        threading.Event().wait(0.1)
+        assert np.array_equal(r.arm.truth().positions_rad, positions)
+        # No ramp (the stop holds at once): the wait, the quick stop's braking from the creep
+        # speed, a loop tick for the request (and one of the wait for the quick stop's end),
+        # and a stalled thread (doubled: the loop's and the emulator's may stall at once).
+        decel = min(float(j.param(0x6085) or 1.0) for j in joints)
+        braking_s = max(creep_counts) / decel
+        tick_s = 1.0 / r.config.service.rate_hz
+        assert took_s >= r.options.standstill_timeout_s
+        bound_s = r.options.standstill_timeout_s + braking_s + 2.0 * tick_s
+        assert took_s <= bound_s + 2.0 * (0.25 + EmulatedArm.PHYSICS_PERIOD_S) * scale

@@ -215,15 +215,21 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
             assert (drive.param(0x605A), drive.param(0x605B), drive.param(0x605C)) == (2, 1, 1)
 
 
-def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str) -> None:
+@pytest.mark.parametrize("quick_stop_option", [2, 6])
+def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
+    interface: str, quick_stop_option: int
+) -> None:
     # Standstill that does not come in time, as on a real drive: its max acceleration 0x60C5
     # (CiA 402; the emulator's CSV follows the target velocity at it, EmulatedDrive.advance)
     # lowered on the drive itself while the robot runs (its commissioning tool, set for a heavy
     # load): the driver never writes 0x60C5, so its ramp to zero is followed at a tenth of the
-    # braking limit. The quick stop brakes on its own ramp, 0x6085 quick stop deceleration,
-    # with quick stop option 2 (CiA 402 0x605A; Nanotec's PD4-C manual, "Cyclic Synchronous
-    # Velocity": 6085h is the braking deceleration when a quick stop is triggered), then enters
-    # SWITCH ON DISABLED; a shutdown in QUICK STOP ACTIVE is no transition of CiA 402.
+    # braking limit. The quick stop brakes on its own ramp, 0x6085 quick stop deceleration
+    # (Nanotec's PD4-C manual, "Cyclic Synchronous Velocity": 6085h is the braking deceleration
+    # when a quick stop is triggered), by 0x605A (CiA 402; the values as Beckhoff's AX8000
+    # 605A): option 2, what start-up writes, then enters SWITCH ON DISABLED by itself (where a
+    # shutdown would switch it back on: transition 2); option 6, set on the drive too, stays in
+    # QUICK STOP ACTIVE, holding, until a disable voltage (transition 12). While it brakes, a
+    # shutdown is no transition of QUICK STOP ACTIVE.
     with rig(fast(base_config()), interface) as r:
         service = Service(r.config, MonotonicClock(), driver=r.driver)
         drives = r.base.drives
@@ -238,6 +244,7 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
             )
             for drive in drives:
                 drive.set_param(0x60C5, 0, round(slow_counts))
+                drive.set_param(0x605A, 0, quick_stop_option)
             moving.append(max(abs(d.velocity_counts) for d in drives) * wheel_m)
             moving.append(time.monotonic())
             service.request_stop()  # what SIGINT / SIGTERM do
@@ -245,6 +252,7 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
         stopper = threading.Thread(target=stop_at_speed)
         stopper.start()
         result = service.run(duration_s=30.0 * time_scale(interface))
+        ended = time.monotonic()
         stopper.join()
         assert result.fault is None
         speed_mps, asked = moving
@@ -253,6 +261,8 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
         ramp_s = speed_mps / r.driver.stop_decel_mps2
         assert speed_mps / (wheel_m * slow_counts) > ramp_s + r.options.standstill_timeout_s
         quick_stop_s = speed_mps / wheel_m / min(float(d.param(0x6085) or 1.0) for d in drives)
+        # The stop waited for the quick stop: the drives stand and are disabled when it ends
+        # (the wait here only for the emulator's thread, which may lag the SDO answer).
         wait_until(
             "both drives at rest and disabled",
             lambda: all(
@@ -260,7 +270,7 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
             ),
             1.0,
         )
-        at_rest_s = time.monotonic() - asked
+        took_s = ended - asked
         # The warning, logged and in the driver's warnings. (Not in the run's events: the CAN
         # master's warnings never reach the driver's take_warnings, and the service writes its
         # last driver notes before the driver's close runs the stop; left to the service's area.)
@@ -284,12 +294,13 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(interface: str
         threading.Event().wait(0.1)
         assert r.base.truth().pose == pose
         # The stop waited for standstill, then took at most the ramp, the wait, the quick
-        # stop's braking, the last wait_until poll and one stalled thread (doubled: the loaded
-        # machine may stall the loop's thread and the emulator's at once).
+        # stop's braking, a loop tick for the request and one of the wait for the quick stop's
+        # end, and a stalled thread (doubled: the loop's and the emulator's may stall at once).
         scale = time_scale(interface)
-        assert at_rest_s >= r.options.standstill_timeout_s
-        bound_s = ramp_s + r.options.standstill_timeout_s + quick_stop_s
-        assert at_rest_s <= bound_s + 2.0 * (STALL_S + EmulatedBase.PHYSICS_PERIOD_S) * scale
+        assert took_s >= r.options.standstill_timeout_s
+        tick_s = 1.0 / r.config.service.rate_hz
+        bound_s = ramp_s + r.options.standstill_timeout_s + quick_stop_s + 2.0 * tick_s
+        assert took_s <= bound_s + 2.0 * (STALL_S + EmulatedBase.PHYSICS_PERIOD_S) * scale
 
 
 def test_a_disable_that_comes_without_the_ramp_still_brakes(interface: str) -> None:

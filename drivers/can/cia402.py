@@ -596,6 +596,13 @@ class Cia402Drive:
         self._cw_var.raw = CW_SHUTDOWN
         self._target_var.raw = self.hold_target()
 
+    def state_and_speed(self) -> tuple[str, int]:
+        """The CiA 402 state (0x6041 statusword) and the velocity actual (0x606C,
+        increments/s), read over SDO (loop thread only: after a halt no TPDO comes)."""
+        state = self._state_of(self._read(0x6041))
+        speed: int = self._read(0x606C)
+        return state, speed
+
     def disable_voltage(self) -> None:
         """Any state -> SWITCH ON DISABLED (disable voltage) over SDO: for a drive that is not
         moving (after a failed start-up or enable)."""

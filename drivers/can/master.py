@@ -312,9 +312,10 @@ class Cia402Master:
         loop period), then hold the last targets (zero speed, or the last commanded position)
         until every drive reports standstill (velocity actual below its standstill speed) or
         ``standstill_timeout_s`` passes (then a quick stop, a warning); only then disable each
-        drive over SDO (shutdown, which brakes on its own ramp too). After a halt the drives
-        stop by their quick stop: only the disable is left. Whatever fails is a warning: a drive
-        this cannot reach stops by its heartbeat consumer once the master's heartbeat ends
+        drive over SDO (shutdown, which brakes on its own ramp too). After a halt (that quick
+        stop, or one of a fault) the drives stop by their quick stop: the disable waits for it
+        (:meth:`_disable_after_quick_stop`). Whatever fails is a warning: a drive this cannot
+        reach stops by its heartbeat consumer once the master's heartbeat ends
         (:meth:`close`)."""
         if not self.enabled:
             return
@@ -334,14 +335,48 @@ class Cia402Master:
                 )
                 self.halt()
         self.enabled = False
-        for drive in self.drives:
+        deadline = time.monotonic() + self.settings.standstill_timeout_s
+        for drive, spec in zip(self.drives, self._specs, strict=True):
             try:
-                drive.disable()
+                if self.halted:
+                    self._disable_after_quick_stop(drive, spec, deadline)
+                else:
+                    drive.disable()
             except (DriverError, can.CanError) as exc:
                 self.warn(
                     f"{drive.name}: not disabled ({exc}); it stops by its heartbeat consumer "
                     f"once the master's heartbeat ends"
                 )
+
+    def _disable_after_quick_stop(
+        self, drive: Cia402Drive, spec: DriveSpec, deadline: float
+    ) -> None:
+        """Disable a quick-stopped drive once its quick stop is done (CiA 402, read over SDO
+        until ``deadline``): a quick stop by 0x605A option 1 to 4 ends in SWITCH ON DISABLED by
+        itself (transition 12), where a shutdown would switch it back on to READY TO SWITCH ON
+        (transition 2); by option 5 to 8 it stays in QUICK STOP ACTIVE, holding, and is
+        disabled by disable voltage (transition 12) once it stands. While it still brakes a
+        shutdown is no transition of QUICK STOP ACTIVE: it is left to its quick stop (a
+        warning). One the quick stop did not reach (still OPERATION ENABLED) is shut down,
+        braking on its slow down ramp (0x605B = 1)."""
+        while True:
+            state, speed = drive.state_and_speed()
+            braking = state == "FAULT REACTION ACTIVE" or (
+                state == "QUICK STOP ACTIVE" and abs(speed) > spec.standstill_counts
+            )
+            if not braking or time.monotonic() > deadline:
+                break
+            threading.Event().wait(self.period_s)
+        if state == "QUICK STOP ACTIVE" and not braking:
+            drive.disable_voltage()
+        elif state == "OPERATION ENABLED":
+            drive.disable()
+        elif braking:
+            self.warn(
+                f"{drive.name}: still braking by its quick stop ({state}, velocity actual "
+                f"{speed} increments/s) {self.settings.standstill_timeout_s} s after it: "
+                f"left to it"
+            )
 
     def _hold_until_standstill(self) -> bool:
         """Cycle the current targets until every drive's velocity actual of a SYNC after the
