@@ -759,7 +759,8 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
             stopping[0].request_stop()
 
         scale = time_scale(interface)
-        with after_loop_start(1.0, slow_then_stop) as on_event:
+        events: list[EventRecord] = []
+        with after_loop_start(1.0, slow_then_stop, events.append) as on_event:
             service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
             stopping.append(service)
             result = service.run(duration_s=20.0 * scale)
@@ -773,9 +774,9 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
             lambda: at_rest(r.arm) and all(j.state == "SWITCH ON DISABLED" for j in joints),
             1.0,
         )
-        # The warning, logged and in the driver's warnings (not in the run's events: see the
-        # CAN base's test in test_can_failsafe).
-        assert any("not at standstill" in text for text in r.driver.warnings)
+        # The warning, in the run's events.
+        warned = [e.detail for e in events if e.kind == "driver_warning"]
+        assert any("not at standstill" in text for text in warned)
         # The master's quick stop reached every joint (its last RPDO), which stood before its
         # power stage went off; none was disabled by a shutdown.
         for joint in joints:

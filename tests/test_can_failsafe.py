@@ -29,6 +29,7 @@ from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
 from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import VelocityCommand
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Service
 from nfdrive.sim.emulators.can_devices import EmulatedBase, EmulatedDrive
@@ -231,7 +232,8 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
     # QUICK STOP ACTIVE, holding, until a disable voltage (transition 12). While it brakes, a
     # shutdown is no transition of QUICK STOP ACTIVE.
     with rig(fast(base_config()), interface) as r:
-        service = Service(r.config, MonotonicClock(), driver=r.driver)
+        events: list[EventRecord] = []
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=events.append)
         drives = r.base.drives
         units = r.options.right.units()
         wheel_m = abs(units.rad_per_count) * r.options.wheel_radius_m
@@ -271,15 +273,9 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
             1.0,
         )
         took_s = ended - asked
-        # The warning, logged and in the driver's warnings. (Not in the run's events: the CAN
-        # master's warnings never reach the driver's take_warnings, and the service writes its
-        # last driver notes before the driver's close runs the stop; left to the service's area.)
-        assert any(
-            "not at standstill" in text and "quick stop" in text for text in r.driver.warnings
-        )
-        # Each drive was quick-stopped to standstill, then disabled (SWITCH ON DISABLED, the
-        # end of quick stop option 2): the power stage went off only once it stood, never in a
-        # shutdown while the wheels turned.
+        # The warning, in the run's events.
+        warned = [e.detail for e in events if e.kind == "driver_warning"]
+        assert any("not at standstill" in text and "quick stop" in text for text in warned)
         # The master's quick stop reached each drive (its last RPDO, applied at a SYNC): the
         # drive did not stand by the shutdown's slow down ramp or, once the master's heartbeat
         # ended, by its heartbeat consumer.

@@ -42,7 +42,7 @@ class CanopenDriver(Driver[Any, Any]):
 
     def _start_master(self, options: CanLinkOptions, bus: can.BusABC | None) -> None:
         """The master on ``bus`` (tests), or on the configured one."""
-        self._master = Cia402Master(options, self._report_fault, bus=bus)
+        self._master = Cia402Master(options, self._report_fault, bus=bus, on_warning=self._warn)
 
     @classmethod
     def check_config(cls, options: Any, context: DriverContext) -> None:

@@ -94,7 +94,8 @@ class Cia402Master:
     """A set of CiA 402 drives in one mode on one bus (see the module docstring).
 
     ``bus``: an open python-can bus to use instead of opening the configured one (tests); the
-    master never shuts down a bus it did not open.
+    master never shuts down a bus it did not open. ``on_warning``: where each warning goes
+    (the driver's ``_warn``, which logs it and hands it to the service's events); else logged.
     """
 
     #: Poll interval while waiting for heartbeats at start-up.
@@ -113,9 +114,11 @@ class Cia402Master:
         on_fault: Callable[[BaseException], None],
         *,
         bus: can.BusABC | None = None,
+        on_warning: Callable[[str], None] | None = None,
     ) -> None:
         self.settings = settings
         self._on_fault = on_fault
+        self._on_warning = on_warning
         self._given_bus = bus
         self._bus: can.BusABC | None = None
         self._network: GatedNetwork | None = None
@@ -168,9 +171,12 @@ class Cia402Master:
             self._gate.measure_cpu = on
 
     def warn(self, text: str) -> None:
-        """Record and log a warning."""
+        """Record a warning and pass it on to ``on_warning`` (else log it)."""
         self.warnings.append(text)
-        log.warning("%s", text)
+        if self._on_warning is not None:
+            self._on_warning(text)
+        else:
+            log.warning("%s", text)
 
     # -- configure -------------------------------------------------------------------------------
     def open(self, drives: Sequence[DriveSpec], mode: DriveMode) -> FrameGate:

@@ -384,6 +384,9 @@ class Service:
                     stop = self.kind.stop_record(self.last, self.last.tick + 1, stamp)
                     if stop is not None:
                         self.telemetry.log(dataclasses.replace(stop, lifecycle=Lifecycle.STOPPED))
+                # The device's stop (a CAN stop waits for standstill) before the last notes:
+                # what it warns about is in the run's events.
+                self.driver.deactivate()
             self.telemetry.driver_notes(self.clock.now_ns(), self.driver, final=True)
             self._event(self.clock.now_ns(), "shutdown", "")
         finally:
