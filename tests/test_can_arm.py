@@ -752,9 +752,10 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
         def slow_then_stop() -> None:
             for joint, creep in zip(r.arm.joints, creep_counts, strict=True):
                 joint.set_param(0x607F, 0, math.ceil(creep))
-            # The commands run ahead for a fifth of a second (the limit's fault comes only
-            # after limit_fault_s of it), then the stop, as SIGINT / SIGTERM.
-            threading.Event().wait(0.2)
+            # The commands run ahead for a fifth of a second, dilated as the wait for
+            # standstill is (the arm moves at its real speed; the limit's fault comes only
+            # after limit_fault_s of it, dilated too), then the stop, as SIGINT / SIGTERM.
+            threading.Event().wait(0.2 * time_scale(interface))
             asked.append(time.monotonic())
             stopping[0].request_stop()
 

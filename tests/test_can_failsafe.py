@@ -237,7 +237,9 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
         drives = r.base.drives
         units = r.options.right.units()
         wheel_m = abs(units.rad_per_count) * r.options.wheel_radius_m
-        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m
+        # a tenth of the braking limit, less by the time scale (the wait for standstill is
+        # dilated on SocketCAN, the braking is not)
+        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m / time_scale(interface)
         moving: list[float] = []
 
         def stop_at_speed() -> None:
