@@ -744,7 +744,10 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
     # the wait for standstill ends. The quick stop then brakes on 0x6085 quick stop
     # deceleration (the driver's quick_stop_decel_radps2) by option 2 (CiA 402 0x605A) and
     # enters SWITCH ON DISABLED; a shutdown in QUICK STOP ACTIVE is no transition of CiA 402.
-    with arm_rig(arm_config(), interface) as r:
+    # The wait for standstill not dilated on SocketCAN (1 s, the shipped one), as the arm's
+    # creep is not: the joints must not catch up with their targets within it.
+    config = arm_config(standstill_timeout_s=1.0 / time_scale(interface))
+    with arm_rig(config, interface) as r:
         creep_counts = [1.5 * still for still in standstill_counts(r)]
         asked: list[float] = []
         stopping: list[Service] = []

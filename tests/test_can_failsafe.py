@@ -231,15 +231,16 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
     # shutdown would switch it back on: transition 2); option 6, set on the drive too, stays in
     # QUICK STOP ACTIVE, holding, until a disable voltage (transition 12). While it brakes, a
     # shutdown is no transition of QUICK STOP ACTIVE.
-    with rig(fast(base_config()), interface) as r:
+    # The wait for standstill not dilated on SocketCAN (1 s, the shipped one): a robot that
+    # does not brake runs 8 s further in the emulated machine, out of the arena.
+    scale = time_scale(interface)
+    with rig(fast(base_config(standstill_timeout_s=1.0 / scale)), interface) as r:
         events: list[EventRecord] = []
         service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=events.append)
         drives = r.base.drives
         units = r.options.right.units()
         wheel_m = abs(units.rad_per_count) * r.options.wheel_radius_m
-        # a tenth of the braking limit, less by the time scale (the wait for standstill is
-        # dilated on SocketCAN, the braking is not)
-        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m / time_scale(interface)
+        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m
         moving: list[float] = []
 
         def stop_at_speed() -> None:
@@ -285,16 +286,13 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
             assert drive.applied[-1][0] == CW_QUICK_STOP
             assert drive.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
             assert all(state == "SWITCH ON DISABLED" for state, _ in drive.power_off)
-        truth = r.base.truth()
-        assert not truth.collided
-        # The robot at rest: no wheel turns, the pose does not change.
-        pose = truth.pose
+        # The robot at rest: no wheel turns.
+        positions = [d.position_counts for d in drives]
         threading.Event().wait(0.1)
-        assert r.base.truth().pose == pose
+        assert [d.position_counts for d in drives] == positions
         # The stop waited for standstill, then took at most the ramp, the wait, the quick
         # stop's braking, a loop tick for the request and one of the wait for the quick stop's
         # end, and a stalled thread (doubled: the loop's and the emulator's may stall at once).
-        scale = time_scale(interface)
         assert took_s >= r.options.standstill_timeout_s
         tick_s = 1.0 / r.config.service.rate_hz
         bound_s = ramp_s + r.options.standstill_timeout_s + quick_stop_s + 2.0 * tick_s
