@@ -26,8 +26,10 @@ import can
 import pytest
 
 from nfdrive.drivers.can import CanBaseConfig, CanBaseDriver
+from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
 from nfdrive.errors import DriverInitializationError
 from nfdrive.interfaces import VelocityCommand
+from nfdrive.io.messages import EventRecord
 from nfdrive.runtime.clock import MonotonicClock
 from nfdrive.runtime.service import Service
 from nfdrive.sim.emulators.can_devices import EmulatedBase, EmulatedDrive
@@ -212,6 +214,89 @@ def test_a_stop_ramps_within_the_deceleration_limit_then_disables(interface: str
         # The options start-up wrote: a disable without the driver's ramp brakes on 0x6084.
         for drive in drives:
             assert (drive.param(0x605A), drive.param(0x605B), drive.param(0x605C)) == (2, 1, 1)
+
+
+@pytest.mark.parametrize("quick_stop_option", [2, 6])
+def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
+    interface: str, quick_stop_option: int
+) -> None:
+    # Standstill that does not come in time, as on a real drive: its max acceleration 0x60C5
+    # (CiA 402; the emulator's CSV follows the target velocity at it, EmulatedDrive.advance)
+    # lowered on the drive itself while the robot runs (its commissioning tool, set for a heavy
+    # load): the driver never writes 0x60C5, so its ramp to zero is followed at a tenth of the
+    # braking limit. The quick stop brakes on its own ramp, 0x6085 quick stop deceleration
+    # (Nanotec's PD4-C manual, "Cyclic Synchronous Velocity": 6085h is the braking deceleration
+    # when a quick stop is triggered), by 0x605A (CiA 402; the values as Beckhoff's AX8000
+    # 605A): option 2, what start-up writes, then enters SWITCH ON DISABLED by itself (where a
+    # shutdown would switch it back on: transition 2); option 6, set on the drive too, stays in
+    # QUICK STOP ACTIVE, holding, until a disable voltage (transition 12). While it brakes, a
+    # shutdown is no transition of QUICK STOP ACTIVE.
+    # The wait for standstill not dilated on SocketCAN (1 s, the shipped one): a robot that
+    # does not brake runs 8 s further in the emulated machine, out of the arena.
+    scale = time_scale(interface)
+    with rig(fast(base_config(standstill_timeout_s=1.0 / scale)), interface) as r:
+        events: list[EventRecord] = []
+        service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=events.append)
+        drives = r.base.drives
+        units = r.options.right.units()
+        wheel_m = abs(units.rad_per_count) * r.options.wheel_radius_m
+        slow_counts = 0.1 * r.driver.stop_decel_mps2 / wheel_m
+        moving: list[float] = []
+
+        def stop_at_speed() -> None:
+            wait_until(
+                "cruise speed", lambda: abs(drives[1].velocity_counts) * wheel_m > 10.0, 20.0
+            )
+            for drive in drives:
+                drive.set_param(0x60C5, 0, round(slow_counts))
+                drive.set_param(0x605A, 0, quick_stop_option)
+            moving.append(max(abs(d.velocity_counts) for d in drives) * wheel_m)
+            moving.append(time.monotonic())
+            service.request_stop()  # what SIGINT / SIGTERM do
+
+        stopper = threading.Thread(target=stop_at_speed)
+        stopper.start()
+        result = service.run(duration_s=30.0 * time_scale(interface))
+        ended = time.monotonic()
+        stopper.join()
+        assert result.fault is None
+        speed_mps, asked = moving
+        # At that deceleration standstill is further away than the wait for it (else this
+        # test would not test the quick stop).
+        ramp_s = speed_mps / r.driver.stop_decel_mps2
+        assert speed_mps / (wheel_m * slow_counts) > ramp_s + r.options.standstill_timeout_s
+        quick_stop_s = speed_mps / wheel_m / min(float(d.param(0x6085) or 1.0) for d in drives)
+        # The stop waited for the quick stop: the drives stand and are disabled when it ends
+        # (the wait here only for the emulator's thread, which may lag the SDO answer).
+        wait_until(
+            "both drives at rest and disabled",
+            lambda: all(
+                d.state == "SWITCH ON DISABLED" and d.velocity_counts == 0.0 for d in drives
+            ),
+            1.0,
+        )
+        took_s = ended - asked
+        # The warning, in the run's events.
+        warned = [e.detail for e in events if e.kind == "driver_warning"]
+        assert any("not at standstill" in text and "quick stop" in text for text in warned)
+        # The master's quick stop reached each drive (its last RPDO, applied at a SYNC): the
+        # drive did not stand by the shutdown's slow down ramp or, once the master's heartbeat
+        # ended, by its heartbeat consumer.
+        for drive in drives:
+            assert drive.applied[-1][0] == CW_QUICK_STOP
+            assert drive.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
+            assert all(state == "SWITCH ON DISABLED" for state, _ in drive.power_off)
+        # The robot at rest: no wheel turns.
+        positions = [d.position_counts for d in drives]
+        threading.Event().wait(0.1)
+        assert [d.position_counts for d in drives] == positions
+        # The stop waited for standstill, then took at most the ramp, the wait, the quick
+        # stop's braking, a loop tick for the request and one of the wait for the quick stop's
+        # end, and a stalled thread (doubled: the loop's and the emulator's may stall at once).
+        assert took_s >= r.options.standstill_timeout_s
+        tick_s = 1.0 / r.config.service.rate_hz
+        bound_s = ramp_s + r.options.standstill_timeout_s + quick_stop_s + 2.0 * tick_s
+        assert took_s <= bound_s + 2.0 * (STALL_S + EmulatedBase.PHYSICS_PERIOD_S) * scale
 
 
 def test_a_disable_that_comes_without_the_ramp_still_brakes(interface: str) -> None:

@@ -94,7 +94,8 @@ class Cia402Master:
     """A set of CiA 402 drives in one mode on one bus (see the module docstring).
 
     ``bus``: an open python-can bus to use instead of opening the configured one (tests); the
-    master never shuts down a bus it did not open.
+    master never shuts down a bus it did not open. ``on_warning``: where each warning goes
+    (the driver's ``_warn``, which logs it and hands it to the service's events); else logged.
     """
 
     #: Poll interval while waiting for heartbeats at start-up.
@@ -113,9 +114,11 @@ class Cia402Master:
         on_fault: Callable[[BaseException], None],
         *,
         bus: can.BusABC | None = None,
+        on_warning: Callable[[str], None] | None = None,
     ) -> None:
         self.settings = settings
         self._on_fault = on_fault
+        self._on_warning = on_warning
         self._given_bus = bus
         self._bus: can.BusABC | None = None
         self._network: GatedNetwork | None = None
@@ -168,9 +171,12 @@ class Cia402Master:
             self._gate.measure_cpu = on
 
     def warn(self, text: str) -> None:
-        """Record and log a warning."""
+        """Record a warning and pass it on to ``on_warning`` (else log it)."""
         self.warnings.append(text)
-        log.warning("%s", text)
+        if self._on_warning is not None:
+            self._on_warning(text)
+        else:
+            log.warning("%s", text)
 
     # -- configure -------------------------------------------------------------------------------
     def open(self, drives: Sequence[DriveSpec], mode: DriveMode) -> FrameGate:
@@ -312,9 +318,10 @@ class Cia402Master:
         loop period), then hold the last targets (zero speed, or the last commanded position)
         until every drive reports standstill (velocity actual below its standstill speed) or
         ``standstill_timeout_s`` passes (then a quick stop, a warning); only then disable each
-        drive over SDO (shutdown, which brakes on its own ramp too). After a halt the drives
-        stop by their quick stop: only the disable is left. Whatever fails is a warning: a drive
-        this cannot reach stops by its heartbeat consumer once the master's heartbeat ends
+        drive over SDO (shutdown, which brakes on its own ramp too). After a halt (that quick
+        stop, or one of a fault) the drives stop by their quick stop: the disable waits for it
+        (:meth:`_disable_after_quick_stop`). Whatever fails is a warning: a drive this cannot
+        reach stops by its heartbeat consumer once the master's heartbeat ends
         (:meth:`close`)."""
         if not self.enabled:
             return
@@ -334,14 +341,48 @@ class Cia402Master:
                 )
                 self.halt()
         self.enabled = False
-        for drive in self.drives:
+        deadline = time.monotonic() + self.settings.standstill_timeout_s
+        for drive, spec in zip(self.drives, self._specs, strict=True):
             try:
-                drive.disable()
+                if self.halted:
+                    self._disable_after_quick_stop(drive, spec, deadline)
+                else:
+                    drive.disable()
             except (DriverError, can.CanError) as exc:
                 self.warn(
                     f"{drive.name}: not disabled ({exc}); it stops by its heartbeat consumer "
                     f"once the master's heartbeat ends"
                 )
+
+    def _disable_after_quick_stop(
+        self, drive: Cia402Drive, spec: DriveSpec, deadline: float
+    ) -> None:
+        """Disable a quick-stopped drive once its quick stop is done (CiA 402, read over SDO
+        until ``deadline``): a quick stop by 0x605A option 1 to 4 ends in SWITCH ON DISABLED by
+        itself (transition 12), where a shutdown would switch it back on to READY TO SWITCH ON
+        (transition 2); by option 5 to 8 it stays in QUICK STOP ACTIVE, holding, and is
+        disabled by disable voltage (transition 12) once it stands. While it still brakes a
+        shutdown is no transition of QUICK STOP ACTIVE: it is left to its quick stop (a
+        warning). One the quick stop did not reach (still OPERATION ENABLED) is shut down,
+        braking on its slow down ramp (0x605B = 1)."""
+        while True:
+            state, speed = drive.state_and_speed()
+            braking = state == "FAULT REACTION ACTIVE" or (
+                state == "QUICK STOP ACTIVE" and abs(speed) > spec.standstill_counts
+            )
+            if not braking or time.monotonic() > deadline:
+                break
+            threading.Event().wait(self.period_s)
+        if state == "QUICK STOP ACTIVE" and not braking:
+            drive.disable_voltage()
+        elif state == "OPERATION ENABLED":
+            drive.disable()
+        elif braking:
+            self.warn(
+                f"{drive.name}: still braking by its quick stop ({state}, velocity actual "
+                f"{speed} increments/s) {self.settings.standstill_timeout_s} s after it: "
+                f"left to it"
+            )
 
     def _hold_until_standstill(self) -> bool:
         """Cycle the current targets until every drive's velocity actual of a SYNC after the
