@@ -287,9 +287,13 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _summary_line(result: RunResult) -> str:
-    reach = "-" if result.reach_time_s is None else f"{result.reach_time_s:.2f} s"
+    reach = (
+        "goal not reached"
+        if result.reach_time_s is None
+        else f"reached in {result.reach_time_s:.2f} s"
+    )
     return (
-        f"{result.outcome.value}: reached in {reach}, path {result.path_length_m:.2f} m, "
+        f"{result.outcome.value}: {reach}, path {result.path_length_m:.2f} m, "
         f"min clearance {result.min_clearance_m:.2f} m, {result.ticks} ticks, "
         f"overruns {result.overruns}, {result.ticks_per_s:.0f} ticks/s"
         + (f", fault: {result.fault}" if result.fault else "")

@@ -121,7 +121,8 @@ def test_the_daemon_opens_with_a_banner_and_keeps_stdout_for_status_lines(
     assert "nfdrive: start: driver sim, goal (280, 0) m within 3 m" in proc.stderr
     out = proc.stdout.splitlines()
     assert all(line.startswith("t=") for line in out[:-1]), out
-    assert out[-1].startswith("interrupted:")
+    # The 3 s run ends far from its goal: the summary says so in words, not "reached in -".
+    assert out[-1].startswith("interrupted: goal not reached, path "), out[-1]
     assert not REPR.search(proc.stdout + proc.stderr)
 
 
