@@ -789,10 +789,14 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
         warned = [e.detail for e in events if e.kind == "driver_warning"]
         assert any("not at standstill" in text for text in warned)
         # The master's quick stop reached every joint (its last RPDO), which stood before its
-        # power stage went off; none was disabled by a shutdown.
-        for joint in joints:
+        # power stage went off (at zero, or below the standstill speed the driver disables at:
+        # on a loaded machine its SDO read may come during the last ramp step); none was
+        # disabled by a shutdown.
+        for joint, still in zip(joints, standstill_counts(r), strict=True):
             assert joint.applied[-1][0] == CW_QUICK_STOP
-            assert joint.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
+            state, speed_counts = joint.power_off[-1]
+            assert state == "SWITCH ON DISABLED"
+            assert speed_counts <= still, (speed_counts, still)
             assert all(state == "SWITCH ON DISABLED" for state, _ in joint.power_off)
         # The arm at rest where the quick stop left it: some joint short of its held target.
         held = r.driver.sent[-1]

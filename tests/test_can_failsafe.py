@@ -282,9 +282,15 @@ def test_a_stop_without_standstill_quick_stops_then_ends_disabled(
         # The master's quick stop reached each drive (its last RPDO, applied at a SYNC): the
         # drive did not stand by the shutdown's slow down ramp or, once the master's heartbeat
         # ended, by its heartbeat consumer.
+        # Its power stage went off only at standstill: at zero (option 2 ends by itself) or below
+        # the standstill speed the driver disables at (a loaded machine's SDO read came while
+        # the last ramp step was still under way: 0.016 m/s against 0.02).
+        standstill_counts = r.options.standstill_mps / wheel_m
         for drive in drives:
             assert drive.applied[-1][0] == CW_QUICK_STOP
-            assert drive.power_off[-1] == ("SWITCH ON DISABLED", 0.0)
+            state, speed_counts = drive.power_off[-1]
+            assert state == "SWITCH ON DISABLED"
+            assert speed_counts <= standstill_counts, (speed_counts, standstill_counts)
             assert all(state == "SWITCH ON DISABLED" for state, _ in drive.power_off)
         # The robot at rest: no wheel turns.
         positions = [d.position_counts for d in drives]
