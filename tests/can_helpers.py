@@ -239,13 +239,19 @@ def after_loop_start(
             timer.join()
 
 
-def wait_until(what: str, ready: Callable[[], bool], timeout_s: float = 5.0) -> None:
-    """Poll ``ready`` until it holds, or fail naming ``what``. ``timeout_s`` is multiplied by
-    TIME_SCALE: in an emulated machine everything is slower, the virtual bus's tests too."""
+def wait_until(
+    what: str,
+    ready: Callable[[], bool],
+    timeout_s: float = 5.0,
+    seen: Callable[[], object] | None = None,
+) -> None:
+    """Poll ``ready`` until it holds, or fail naming ``what`` (and what ``seen`` returns then).
+    ``timeout_s`` is multiplied by TIME_SCALE: in an emulated machine everything is slower,
+    the virtual bus's tests too."""
     deadline = time.monotonic() + timeout_s * TIME_SCALE
     while not ready():
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for {what}")
+            pytest.fail(f"timed out waiting for {what}" + ("" if seen is None else f": {seen()}"))
         threading.Event().wait(0.005)
 
 

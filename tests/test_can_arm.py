@@ -95,11 +95,16 @@ class RecordingArmDriver(CanArmDriver):
         #: The loop period the master had measured at each write, s.
         self.periods_s: list[float] = []
 
+        #: Called on the loop's thread after every write (a test's trigger), or None.
+        self.after_write: Callable[[], None] | None = None
+
     def _write(self, command: JointCommand) -> None:
         period_s = self._master.period_s
         super()._write(command)
         self.sent.append([drive.current_target() for drive in self.drives])
         self.periods_s.append(period_s)
+        if self.after_write is not None:
+            self.after_write()
 
 
 @contextmanager
@@ -753,28 +758,43 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
     # enters SWITCH ON DISABLED; a shutdown in QUICK STOP ACTIVE is no transition of CiA 402.
     # The wait for standstill not dilated on SocketCAN (1 s, the shipped one), as the arm's
     # creep is not: the joints must not catch up with their targets within it.
-    config = arm_config(standstill_timeout_s=1.0 / time_scale(interface))
+    # The stop comes from the loop's own thread, right after a write that left some joint
+    # behind its target by more than it creeps in twice the wait: the loop ends after that
+    # tick, so the stop holds those targets. (Stopping after a fixed time failed in the
+    # emulated machine: the controller had meanwhile held the arm where it stood, a block,
+    # and the joints were at standstill when the stop came.) The cruise speed is divided by
+    # the time scale as in the fig. 8 test: at full speed and a dilated period one step is
+    # more than the clearance kept, and the controller blocks.
+    scale = time_scale(interface)
+    config = arm_config(cruise_speed_mps=0.4 / scale, standstill_timeout_s=1.0 / scale)
     with arm_rig(config, interface) as r:
         creep_counts = [1.5 * still for still in standstill_counts(r)]
+        behind_counts = [2.0 * c * r.options.standstill_timeout_s for c in creep_counts]
+        slowed = threading.Event()
         asked: list[float] = []
         stopping: list[Service] = []
 
-        def slow_then_stop() -> None:
+        def slow() -> None:
             for joint, creep in zip(r.arm.joints, creep_counts, strict=True):
                 joint.set_param(0x607F, 0, math.ceil(creep))
-            # The commands run ahead for a fifth of a second, dilated as the wait for
-            # standstill is (the arm moves at its real speed; the limit's fault comes only
-            # after limit_fault_s of it, dilated too), then the stop, as SIGINT / SIGTERM.
-            threading.Event().wait(0.2 * time_scale(interface))
-            asked.append(time.monotonic())
-            stopping[0].request_stop()
+            slowed.set()
 
-        scale = time_scale(interface)
+        def stop_once_behind() -> None:
+            if asked or not slowed.is_set():
+                return
+            held = r.driver.sent[-1]
+            lags = [abs(t - j.position_counts) for t, j in zip(held, r.arm.joints, strict=True)]
+            if any(lag > b for lag, b in zip(lags, behind_counts, strict=True)):
+                asked.append(time.monotonic())
+                stopping[0].request_stop()
+
+        r.driver.after_write = stop_once_behind
         events: list[EventRecord] = []
-        with after_loop_start(1.0, slow_then_stop, events.append) as on_event:
+        with after_loop_start(1.0, slow, events.append) as on_event:
             service = Service(r.config, MonotonicClock(), driver=r.driver, on_event=on_event)
             stopping.append(service)
             result = service.run(duration_s=20.0 * scale)
+        assert asked, ("the joints never fell behind their commands", result, events)
         took_s = time.monotonic() - asked[0]
         assert result.outcome is Outcome.INTERRUPTED, result
         joints = r.arm.joints
@@ -784,6 +804,11 @@ def test_a_stop_without_standstill_quick_stops_every_joint_then_ends_disabled(
             "every joint at rest and disabled",
             lambda: at_rest(r.arm) and all(j.state == "SWITCH ON DISABLED" for j in joints),
             1.0,
+            lambda: (
+                [(j.state, j.velocity_counts, j.applied[-1], j.power_off) for j in joints],
+                [(e.kind, e.detail) for e in events],
+                took_s,
+            ),
         )
         # The warning, in the run's events.
         warned = [e.detail for e in events if e.kind == "driver_warning"]
