@@ -16,7 +16,11 @@ from google.protobuf.message import Message as PbMessage
 from google.protobuf.unknown_fields import UnknownFieldSet
 from mcap.reader import make_reader
 
+from nfdrive.io.foxglove_schemas import FIELD_VALUES
 from nfdrive.io.mcap_read import MessageDecoderFactory
+
+#: nfdrive's own protobuf messages (every other nfdrive.* channel is JSON).
+NFDRIVE_PROTOBUF = frozenset({FIELD_VALUES})
 
 
 @dataclass
@@ -51,9 +55,15 @@ def log_channels(path: Path) -> LogChannels:
 
 def official_class(name: str) -> type[PbMessage]:
     """The message class of ``foxglove.<Name>`` built straight from foxglove-sdk's descriptor."""
-    files = descriptor_pb2.FileDescriptorSet.FromString(
-        getattr(foxglove.messages, name.removeprefix("foxglove.")).get_schema().data
+    return schema_class(
+        name, getattr(foxglove.messages, name.removeprefix("foxglove.")).get_schema().data
     )
+
+
+def schema_class(name: str, schema_data: bytes) -> type[PbMessage]:
+    """The message class of ``name`` built from a ``FileDescriptorSet`` (a log's schema
+    record), by the ``protobuf`` package alone."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
     pool = descriptor_pool.DescriptorPool()
     for file in files.file:
         pool.Add(file)
@@ -74,7 +84,8 @@ def _assert_no_unknown_fields(message: PbMessage, where: str) -> None:
 def assert_every_channel_valid(log: LogChannels) -> None:
     """Foxglove's channels: protobuf, the schema record byte-for-byte the official descriptor,
     every message parsing in it with no field it does not define. nfdrive's: JSON valid against
-    the JSON Schema in the log."""
+    the JSON Schema in the log, or (``nfdrive.FieldValues``) protobuf, every message parsing in
+    the schema record of the log itself with no field it does not define."""
     for topic, (name, schema_encoding, message_encoding) in log.channels.items():
         if name.startswith("foxglove."):
             official = getattr(foxglove.messages, name.removeprefix("foxglove.")).get_schema()
@@ -82,6 +93,13 @@ def assert_every_channel_valid(log: LogChannels) -> None:
             assert log.schema_data[topic] == official.data, f"{topic}: not the official schema"
             cls = official_class(name)
             for data in log.raw.get(topic, []):
+                _assert_no_unknown_fields(cls.FromString(data), topic)
+        elif schema_encoding == "protobuf":
+            assert name in NFDRIVE_PROTOBUF, topic
+            assert message_encoding == "protobuf", topic
+            cls = schema_class(name, log.schema_data[topic])
+            assert log.raw.get(topic), f"{topic}: no message"
+            for data in log.raw[topic]:
                 _assert_no_unknown_fields(cls.FromString(data), topic)
         else:
             assert name.startswith("nfdrive."), topic

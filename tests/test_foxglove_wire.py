@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from nfdrive.io import foxglove_wire as wire
-from nfdrive.io.foxglove_schemas import decode
+from nfdrive.io.foxglove_schemas import FIELD_VALUES, decode, message_class
 
 _SPECIAL = (0.0, -0.0, np.nan, np.inf, -np.inf, 1e300, -2.5)
 _F32 = sdk.PackedElementFieldNumericType.Float32
@@ -107,3 +107,20 @@ def test_a_scan_reads_back_bit_for_bit_with_no_hit_and_nan_beams() -> None:
     data = wire.laser_scan(12, "laser", wire.pose((0, 0, 0), (0, 0, 0, 1)), -1.0, 1.0, ranges)
     back = np.array(decode("foxglove.LaserScan", data)["ranges"])
     assert back.tobytes() == ranges.tobytes()
+
+
+def test_field_values_are_the_protobuf_packages_bytes(cases: list[np.random.Generator]) -> None:
+    # nfdrive.FieldValues is ours: the reference is the protobuf package encoding a message of
+    # the class built from the schema the log stores.
+    cls = message_class(FIELD_VALUES)
+    for rng in cases[:100]:
+        neurons = int(rng.choice([0, 1, 360]))
+        activation = np.array([_value(rng) for _ in range(neurons)])
+        stimulus = np.array([_value(rng) for _ in range(neurons)])
+        ours = wire.field_values(activation, stimulus)
+        expected = cls(activation=activation.tolist(), stimulus=stimulus.tolist())
+        assert ours == expected.SerializeToString()
+        back = decode(FIELD_VALUES, ours)
+        for key, values in (("activation", activation), ("stimulus", stimulus)):
+            got = np.asarray(back[key], dtype=np.float64)
+            np.testing.assert_array_equal(got.view(np.uint64), values.view(np.uint64))

@@ -22,6 +22,7 @@ from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log, recover_log
 from nfdrive.io.planar.log import LogData, PlanarLayout
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
+from tests.foxglove_helpers import log_channels
 
 
 def _finished_log(path: Path, count: int = 300) -> None:
@@ -79,7 +80,11 @@ def test_recover_log_of_an_intact_file_copies_everything(tmp_path: Path) -> None
     _finished_log(full, count=50)
     report = recover_log(full, tmp_path / "copy.mcap")
     assert not report.damaged_end
-    assert report.messages_per_topic["/nfdrive/field/ring"] == 50
+    assert report.messages_per_topic["/nfdrive/field"] == 50
+    # Every message of every channel, the ones written at the view's rate too.
+    assert report.messages_per_topic == {
+        topic: len(messages) for topic, messages in log_channels(full).messages.items()
+    }
 
 
 _CHILD = textwrap.dedent(

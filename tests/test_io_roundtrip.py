@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from nfdrive.interfaces import RangeScan
-from nfdrive.io.foxglove import stamp_of
+from nfdrive.io.benchmark import RingReferenceLayout
+from nfdrive.io.foxglove import ring_values, stamp_of
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import ClockKind, EventRecord, Lifecycle, decode, encode
-from nfdrive.io.planar.log import LogData, PlanarLayout
+from nfdrive.io.planar.log import VIEW_RATE_HZ, LogData, PlanarLayout
 from nfdrive.io.planar.records import (
     RunHeader,
     TickRecord,
@@ -88,6 +89,58 @@ def test_log_reads_back_tick_for_tick(tmp_path: Path) -> None:
     assert data.header.config_toml == header.config_toml
 
 
+def test_what_only_foxglove_shows_goes_at_the_view_rate_the_rest_every_tick(
+    tmp_path: Path,
+) -> None:
+    # At the daemon's 500 Hz: the field's values and the scan every tick (replay and analysis
+    # read them), the ring, frames and pose at VIEW_RATE_HZ of log time, from the first tick.
+    header = synthetic_header(rate_hz=500.0)
+    ticks = list(synthetic_ticks(header, 120))
+    path = tmp_path / "run.mcap"
+    _write(path, ticks, header)
+
+    log = log_channels(path)
+    data = read_log(path, LogData)
+
+    assert_every_channel_valid(log)
+    stamps = [t.stamp_ns for t in ticks]
+    for topic in (Topic.SCAN, Topic.STATE, Topic.FIELD):
+        assert log.log_times[topic] == stamps, topic
+    period_ns = round(1e9 / VIEW_RATE_HZ)
+    view = stamps[:: round(header.rate_hz / VIEW_RATE_HZ)]
+    assert view[1] - view[0] == period_ns
+    for topic in (Topic.RING, Topic.TF, Topic.POSE):
+        assert log.log_times[topic] == view, topic
+    for ring, stamp in zip(log.messages[Topic.RING], view, strict=True):
+        tick = ticks[stamps.index(stamp)]
+        activation, stimulus = ring_values(ring)
+        np.testing.assert_array_equal(activation, tick.activation)
+        np.testing.assert_array_equal(stimulus, tick.stimulus)
+    assert data.ticks == len(ticks)
+    np.testing.assert_array_equal(data.activation, np.stack([t.activation for t in ticks]))
+    np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))
+
+
+def test_a_log_with_the_fields_values_in_its_rings_still_reads_back(tmp_path: Path) -> None:
+    # Logs written before /nfdrive/field: every tick's ring carried the values (float64).
+    header = synthetic_header()
+    ticks = list(synthetic_ticks(header, 60, collapsed=range(10, 20)))
+    path = tmp_path / "old.mcap"
+    with McapRecorder(path, RingReferenceLayout(header), block_when_full=True) as recorder:
+        for tick in ticks:
+            recorder.record(tick)
+    assert Topic.FIELD not in log_channels(path).channels
+
+    data = read_log(path, LogData)
+
+    assert data.ticks == len(ticks)
+    np.testing.assert_array_equal(data.tick, [t.tick for t in ticks])
+    np.testing.assert_array_equal(data.activation, np.stack([t.activation for t in ticks]))
+    np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))
+    assert data.scans is not None
+    np.testing.assert_array_equal(data.scans.ranges_m, np.stack([t.scan.ranges_m for t in ticks]))
+
+
 def test_every_channel_is_valid_against_its_official_schema(tmp_path: Path) -> None:
     header = synthetic_header(clock=ClockKind.REALTIME, start_stamp_ns=UNIX_2026_NS)
     ticks = list(synthetic_ticks(header, 20))
@@ -113,7 +166,9 @@ def test_every_channel_is_valid_against_its_official_schema(tmp_path: Path) -> N
     (world_base, base_laser) = log.messages[Topic.TF][-1]["transforms"]
     assert (world_base["parent_frame_id"], world_base["child_frame_id"]) == ("world", "base_link")
     assert (base_laser["parent_frame_id"], base_laser["child_frame_id"]) == ("base_link", "laser")
-    assert world_base["translation"]["x"] == pytest.approx(ticks[-1].pose.x_m)
+    # The frames go at the view's rate: the last ones are the pose of the tick at their time.
+    (framed,) = [tick for tick in ticks if tick.stamp_ns == log.log_times[Topic.TF][-1]]
+    assert world_base["translation"]["x"] == pytest.approx(framed.pose.x_m)
     scene = log.messages[Topic.SCENE][0]
     obstacles = scene["entities"][0]
     assert len(obstacles["cylinders"]) == len(header.arena.circles)

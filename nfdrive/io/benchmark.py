@@ -23,15 +23,19 @@ from typing import Any
 import foxglove.messages as _sdk
 from mcap.writer import CompressionType, Writer
 
-from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, time_of
+from nfdrive.io import foxglove_wire as wire
+from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, ring_cloud, time_of
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import BASE_FRAME, LASER_FRAME, WORLD_FRAME, ChannelSpec, Message
 from nfdrive.io.planar.log import RING_HEIGHT_M, PlanarLayout
 from nfdrive.io.planar.records import (
     TickRecord,
     field_message,
+    laser_scan,
+    pose_message,
     scan_message,
     state_message,
+    tf_message,
 )
 from nfdrive.io.planar.schemas import CHANNELS, Topic
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
@@ -39,8 +43,10 @@ from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 __all__ = [
     "CURRENT_RECORDER",
     "REFERENCE_RECORDER",
+    "RING_RECORDER",
     "SDK_RECORDER",
     "RecorderBenchmark",
+    "RingReferenceLayout",
     "benchmark_recorder",
     "compare_recorders",
 ]
@@ -77,9 +83,35 @@ class JsonReferenceLayout(PlanarLayout):
         ]
 
 
-class SdkReferenceLayout(PlanarLayout):
-    """Today's log with each tick's Foxglove messages built as foxglove-sdk objects, as the
-    recorder did before :mod:`nfdrive.io.foxglove_wire` (the same bytes, slower)."""
+class RingReferenceLayout(PlanarLayout):
+    """The log before ``/nfdrive/field`` (part 3 and 4 of docs/performance.md): frames, pose
+    and the field's ring every tick, the ring carrying the activation and stimulus as float64
+    (what reading took them from). Still readable by ``read_log``."""
+
+    channels = tuple(spec for spec in CHANNELS if spec.topic is not Topic.FIELD)
+    stamp_topics = (Topic.SCAN.value, Topic.RING.value)
+    required = (Topic.STATE.value, Topic.RING.value)
+
+    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
+        """Scan, frames, pose, state, the field's ring, every tick."""
+        stamp, pose = record.stamp_ns, record.pose
+        centre = wire.pose((pose.x_m, pose.y_m, RING_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
+        ring = ring_cloud(
+            stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
+        )
+        return [
+            (Topic.SCAN, laser_scan(record)),
+            (Topic.TF, tf_message(record)),
+            (Topic.POSE, pose_message(record)),
+            (Topic.STATE, state_message(record, beams_even=self.beams_even(record))),
+            (Topic.RING, ring),
+        ]
+
+
+class SdkReferenceLayout(RingReferenceLayout):
+    """:class:`RingReferenceLayout` with each tick's Foxglove messages built as foxglove-sdk
+    objects, as the recorder did before :mod:`nfdrive.io.foxglove_wire` (the same bytes,
+    slower)."""
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Any]]:
         """Scan, frames, pose and ring as SDK objects; the state as today."""
@@ -237,11 +269,12 @@ def benchmark_recorder(
     compression: CompressionType = CompressionType.ZSTD,
     layout_type: type[PlanarLayout] | None = PlanarLayout,
     chunk_size: int = McapRecorder.DEFAULT_CHUNK_SIZE,
+    rate_hz: float = 500.0,
 ) -> RecorderBenchmark:
-    """Record ``ticks`` synthetic ticks (made beforehand) as fast as the writer takes them;
-    ``layout_type`` None: the log as it was (JSON through mcap's Python writer, no queue, so
-    no caller time)."""
-    header = synthetic_header(neurons=neurons)
+    """Record ``ticks`` synthetic ticks (made beforehand, ``rate_hz`` apart in log time: the
+    daemon's 500 Hz by default) as fast as the writer takes them; ``layout_type`` None: the log
+    as it was (JSON through mcap's Python writer, no queue, so no caller time)."""
+    header = synthetic_header(neurons=neurons, rate_hz=rate_hz)
     records = list(synthetic_ticks(header, ticks, beams=beams))
     if layout_type is None:
         layout = JsonReferenceLayout(header)
@@ -276,12 +309,14 @@ def benchmark_recorder(
 #: The logs as they were, and as the recorder writes it now (labels of :data:`CASES`).
 REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
 SDK_RECORDER = "before: Foxglove protobuf as SDK objects, zstd, 1 MB chunks"
-CURRENT_RECORDER = "now: Foxglove protobuf, foxglove-sdk writer, zstd"
+RING_RECORDER = "before: the field's values in the ring, every message every tick, zstd"
+CURRENT_RECORDER = "now: /nfdrive/field every tick, the view at 50 Hz, zstd"
 #: The cases of :func:`compare_recorders`: label -> (layout, compression, chunk size); a layout
 #: None is the JSON reference through mcap's Python writer.
 CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType, int]] = {
     REFERENCE_RECORDER: (None, CompressionType.ZSTD, _MB),
     SDK_RECORDER: (SdkReferenceLayout, CompressionType.ZSTD, _MB),
+    RING_RECORDER: (RingReferenceLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
     CURRENT_RECORDER: (PlanarLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
     "now, 1 MB chunks": (PlanarLayout, CompressionType.ZSTD, _MB),
     "now, lz4": (PlanarLayout, CompressionType.LZ4, McapRecorder.DEFAULT_CHUNK_SIZE),

@@ -11,6 +11,11 @@ Messages are built as plain dicts (the field names of the schemas; times as ``{"
 the shape of Foxglove's JSON schemas) and encoded here; :func:`decode` gives the same dict back,
 so a reader needs no protobuf types. Encoding goes through foxglove-sdk's
 message types, decoding through the ``protobuf`` package with the same descriptors.
+
+One message of nfdrive's own is protobuf too, in a schema of ours (:data:`FIELD_VALUES`): the
+field's activation and stimulus every tick, as packed doubles. In JSON they would be about 13 KB
+of decimal text a tick for 360 neurons; packed, 5.8 KB that any protobuf reader (Foxglove's
+included: the schema record is its ``FileDescriptorSet``) decodes bit for bit.
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as PbMessage
 
 __all__ = [
+    "FIELD_VALUES",
     "FOXGLOVE_SDK_VERSION",
     "PROTOBUF",
     "decode",
     "encode",
     "message_class",
     "official_schema",
+    "schema_data",
 ]
 
 #: The foxglove-sdk release the schemas come from (pinned in pyproject.toml).
@@ -43,6 +50,35 @@ PROTOBUF: Final = "protobuf"
 _TIME_TYPES = frozenset({"google.protobuf.Timestamp", "google.protobuf.Duration"})
 _POOL = descriptor_pool.DescriptorPool()
 _ADDED: set[str] = set()
+
+
+#: nfdrive's field values: ``repeated double activation = 1; repeated double stimulus = 2;``
+#: (proto3, so packed), one value per neuron each.
+FIELD_VALUES: Final = "nfdrive.FieldValues"
+
+
+def _own_schemas() -> dict[str, bytes]:
+    """The ``FileDescriptorSet`` of each protobuf message of nfdrive's own."""
+    double = descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE
+    repeated = descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED
+    file = descriptor_pb2.FileDescriptorProto(
+        name="nfdrive/FieldValues.proto", package="nfdrive", syntax="proto3"
+    )
+    message = file.message_type.add(name="FieldValues")
+    for number, name in enumerate(("activation", "stimulus"), start=1):
+        message.field.add(name=name, number=number, type=double, label=repeated)
+    return {FIELD_VALUES: descriptor_pb2.FileDescriptorSet(file=[file]).SerializeToString()}
+
+
+_OWN_SCHEMAS: Final = _own_schemas()
+
+
+def schema_data(name: str) -> bytes:
+    """The serialized ``FileDescriptorSet`` of a protobuf message: ``foxglove.<Name>``'s official
+    one (:func:`official_schema`) or one of nfdrive's own (:data:`FIELD_VALUES`); KeyError if
+    there is no such schema."""
+    own = _OWN_SCHEMAS.get(name)
+    return official_schema(name) if own is None else own
 
 
 def official_schema(name: str) -> bytes:
@@ -58,8 +94,8 @@ def official_schema(name: str) -> bytes:
 
 @functools.cache
 def message_class(name: str) -> type[PbMessage]:
-    """The protobuf message class of ``foxglove.<Name>``, built from the official schema."""
-    files = descriptor_pb2.FileDescriptorSet.FromString(official_schema(name))
+    """The protobuf message class of ``name``, built from its schema (:func:`schema_data`)."""
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema_data(name))
     for file in files.file:
         if file.name not in _ADDED:
             _ADDED.add(file.name)
@@ -153,8 +189,8 @@ def _to_dict(message: PbMessage, descriptor: Descriptor) -> dict[str, Any]:
 
 
 def decode(name: str, data: bytes) -> dict[str, Any]:
-    """The dict of a ``foxglove.<Name>`` message (every field, defaults included); ValueError if
-    the bytes are not one."""
+    """The dict of a protobuf message of schema ``name`` (every field, defaults included);
+    ValueError if the bytes are not one."""
     cls = message_class(name)
     try:
         message = cls.FromString(data)

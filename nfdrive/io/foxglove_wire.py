@@ -1,6 +1,7 @@
 """The protobuf bytes of the Foxglove messages written every tick, straight from numbers and
 numpy arrays: ``foxglove.LaserScan``, ``PointCloud``, ``PoseInFrame`` and ``FrameTransforms``
-in the official schemas (:mod:`nfdrive.io.foxglove_schemas`).
+in the official schemas (:mod:`nfdrive.io.foxglove_schemas`), and nfdrive's own
+``nfdrive.FieldValues``.
 
 Building foxglove-sdk's message objects and having the SDK encode them (the scan's ranges
 through ``tolist()`` and a conversion of every range) cost a tick 43 us of CPU for all its
@@ -32,6 +33,7 @@ import numpy as np
 from nfdrive.interfaces import FloatArray
 
 __all__ = [
+    "field_values",
     "frame_transform",
     "frame_transforms",
     "laser_scan",
@@ -169,7 +171,6 @@ def laser_scan(
     ranges: FloatArray,
 ) -> bytes:
     """``foxglove.LaserScan`` without intensities; ``ranges`` as float64, bit for bit."""
-    values = np.ascontiguousarray(ranges, dtype="<f8").tobytes()
     return b"".join(
         (
             _time_field(stamp_ns),
@@ -177,8 +178,7 @@ def laser_scan(
             _short(_LEN_KEYS[2], pose_bytes),
             _maybe(_DOUBLE_KEYS[3], start_angle),
             _maybe(_DOUBLE_KEYS[4], end_angle),
-            _LEN_KEYS[5] + _varint(len(values)) if values else b"",
-            values,
+            _packed(_LEN_KEYS[5], ranges),
         )
     )
 
@@ -234,3 +234,15 @@ def frame_transform(
 def frame_transforms(transforms: Sequence[bytes]) -> bytes:
     """``foxglove.FrameTransforms`` of :func:`frame_transform` items."""
     return b"".join(_field(_LEN_KEYS[0], item) for item in transforms)
+
+
+def field_values(activation: FloatArray, stimulus: FloatArray) -> bytes:
+    """``nfdrive.FieldValues`` (:data:`nfdrive.io.foxglove_schemas.FIELD_VALUES`): the
+    activation and stimulus as packed float64, bit for bit (an empty array: left out)."""
+    return _packed(_LEN_KEYS[0], activation) + _packed(_LEN_KEYS[1], stimulus)
+
+
+def _packed(key: bytes, values: FloatArray) -> bytes:
+    """A packed repeated double field of ``values`` as float64, bit for bit; empty: left out."""
+    data = np.ascontiguousarray(values, dtype="<f8").tobytes()
+    return key + _varint(len(data)) + data if data else b""

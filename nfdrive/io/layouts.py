@@ -10,9 +10,9 @@ kind's :class:`RunLog`. Each kind has one (:mod:`nfdrive.io.planar.log`,
 writing lives as long as one recorder and may keep state between ticks.
 
 Reading: the messages of a tick are matched by their ``tick`` (topics in ``tick_topics``) or,
-for Foxglove's messages that carry none, by the log time and sequence of the tick's first
-``tick_topics`` message (``stamp_topics``: one message per tick on every channel, so the
-per-channel sequences agree); a tick is
+for the protobuf messages that carry none, by the log time and sequence of the tick's first
+``tick_topics`` message (``stamp_topics``: channels with one message every tick, so the
+per-channel sequences agree; a channel written less often cannot be one); a tick is
 complete when every topic of ``required`` is there (the field, written last, implies the rest in
 a cut-off log).
 """

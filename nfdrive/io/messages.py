@@ -5,7 +5,9 @@ events. Each robot kind's own records and schemas build on this (:mod:`nfdrive.i
 Two encodings, per channel (:class:`ChannelSpec`): Foxglove's well-known messages
 (``foxglove.*``) are protobuf in Foxglove's official schemas (:mod:`nfdrive.io.foxglove_schemas`,
 which carries ``inf`` and ``nan``); nfdrive's own (``nfdrive.*``) are JSON
-(``message_encoding="json"``) with JSON Schemas (``"jsonschema"``), encoded with orjson. JSON
+(``message_encoding="json"``) with JSON Schemas (``"jsonschema"``), encoded with orjson, but for
+the field's values every tick (``nfdrive.FieldValues``: packed doubles, protobuf in a schema of
+ours, where JSON's decimal text would be more than twice the bytes). JSON
 cannot carry ``inf`` or ``nan``: orjson writes them as ``null``; each kind's decoder says what a
 ``null`` reads back as.
 
@@ -102,8 +104,9 @@ class ClockKind(StrEnum):
 @dataclass(frozen=True, slots=True)
 class ChannelSpec:
     """One channel: its topic (a member of its kind's topic enum), the name of its schema and,
-    for nfdrive's own JSON channels, the JSON Schema itself; ``schema`` None is a Foxglove
-    well-known type, protobuf in its official schema (:func:`foxglove`)."""
+    for nfdrive's own JSON channels, the JSON Schema itself; ``schema`` None is a protobuf
+    channel: a Foxglove well-known type in its official schema (:func:`foxglove`), or one of
+    nfdrive's own protobuf messages (:data:`nfdrive.io.foxglove_schemas.FIELD_VALUES`)."""
 
     topic: StrEnum
     schema_name: str
@@ -111,8 +114,9 @@ class ChannelSpec:
 
     @classmethod
     def foxglove(cls, topic: StrEnum, schema_name: str) -> ChannelSpec:
-        """A channel of Foxglove's well-known type ``schema_name`` (``foxglove.LaserScan``...)."""
-        foxglove_schemas.official_schema(schema_name)  # KeyError now if there is none
+        """A protobuf channel of ``schema_name``: Foxglove's well-known types
+        (``foxglove.LaserScan``...) and nfdrive's own protobuf messages."""
+        foxglove_schemas.schema_data(schema_name)  # KeyError now if there is none
         return cls(topic, schema_name, None)
 
     @property
@@ -128,7 +132,7 @@ class ChannelSpec:
     def schema_bytes(self) -> bytes:
         """The schema as the bytes stored in an MCAP Schema record."""
         if self.schema is None:
-            return foxglove_schemas.official_schema(self.schema_name)
+            return foxglove_schemas.schema_data(self.schema_name)
         return orjson.dumps(self.schema)
 
     def encode(self, message: Any) -> bytes:

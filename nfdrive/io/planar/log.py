@@ -1,15 +1,24 @@
 """A mobile base's log, both ways: what the recorder writes (run header and arena scene once,
-then scan, frames, pose, state and the field's two rings every tick) and what reading it gives
-back (:class:`LogData`: arrays over its ticks).
+then scan, state and the field's values every tick, frames, pose and the field's ring at most
+at ``VIEW_RATE_HZ``) and what reading it gives back (:class:`LogData`: arrays over its ticks).
 
-The field is written as a ring around the robot (``foxglove.PointCloud``, one point per neuron
-at its preferred direction, world-aligned, ``RING_GAP_M`` outside the robot's disk) carrying
-each neuron's activation and stimulus as float64 fields: Foxglove colours the ring by either,
-and the log's activation and stimulus are read back from it exactly.
+The field's activation and stimulus are written every tick as ``nfdrive.FieldValues`` (packed
+float64, read back exactly: what replay compares and analysis draws). What only Foxglove shows
+goes at ``VIEW_RATE_HZ`` of log time, the view's rate, whatever the loop's: the field as a ring
+around the robot (``foxglove.PointCloud``, one point per neuron at its preferred direction,
+world-aligned, ``RING_GAP_M`` outside the robot's disk, coloured by the activation or the
+stimulus), the robot's frames and its pose (Foxglove places each scan by interpolating the
+frames around its time: ``CoordinateFrame.findClosestTransforms`` in Foxglove's 3D panel). The
+ring and the frames were 11 of the 14 KB of a tick (360 neurons and beams) and more than half of
+the recorder's time (docs/performance.md, part 5).
+
+Logs written before (the field's values in a ring at every tick, no ``/nfdrive/field``) are
+read from their rings.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +30,7 @@ from nfdrive.interfaces import FloatArray
 from nfdrive.io import foxglove_wire as wire
 from nfdrive.io.foxglove import ring_cloud, ring_points, ring_values, stamp_of
 from nfdrive.io.health import decode_health, health_columns
-from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
+from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RawMessage, RunLog, TickParts
 from nfdrive.io.messages import WORLD_FRAME, Message
 from nfdrive.io.planar.records import (
     RunHeader,
@@ -39,6 +48,9 @@ from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
 
 __all__ = ["LogData", "PlanarLayout", "ScanData"]
 
+#: Most messages a second of what only Foxglove shows (ring, frames, pose), in log time: a
+#: display's rate, a tenth of the daemon's 500 Hz loop.
+VIEW_RATE_HZ = 50.0
 #: How far outside the robot's disk the field's ring lies, m.
 RING_GAP_M = 0.15
 #: Height of the ring above the floor, m (above the scan's plane, so both show).
@@ -102,15 +114,18 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
     run_topic = Topic.RUN.value
     header_name = "nfdrive run header"
     tick_topics = (Topic.STATE.value,)
-    # Foxglove's messages carry no tick: they are matched by (log time, sequence).
-    stamp_topics = (Topic.SCAN.value, Topic.RING.value)
-    required = (Topic.STATE.value, Topic.RING.value)
+    # The protobuf messages carry no tick: they are matched by (log time, sequence), so only
+    # those written every tick.
+    stamp_topics = (Topic.SCAN.value, Topic.FIELD.value)
+    required = (Topic.STATE.value, Topic.FIELD.value)
 
     def __init__(self, header: RunHeader) -> None:
         super().__init__(header)
         self._last_angles: FloatArray | None = None
         self._last_angles_even = True
         self._ring = _ring(header, RING_GAP_M)
+        self._view_period_ns = round(1e9 / VIEW_RATE_HZ)
+        self._last_view_ns: int | None = None
 
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and arena scene."""
@@ -121,19 +136,35 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         ]
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
-        """Scan, frames, pose, state, the field's ring (last: see :mod:`nfdrive.io.layouts`)."""
-        stamp, pose = record.stamp_ns, record.pose
+        """Scan, state and the field's values; frames, pose and the field's ring when the view
+        is due (:meth:`view_due`); the values last (see :mod:`nfdrive.io.layouts`)."""
+        state = state_message(record, beams_even=self.beams_even(record))
+        values = wire.field_values(record.activation, record.stimulus)
+        if not self.view_due(record.stamp_ns):
+            return [(Topic.SCAN, laser_scan(record)), (Topic.STATE, state), (Topic.FIELD, values)]
+        pose = record.pose
         centre = wire.pose((pose.x_m, pose.y_m, RING_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
         ring = ring_cloud(
-            stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
+            record.stamp_ns, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
         )
         return [
             (Topic.SCAN, laser_scan(record)),
             (Topic.TF, tf_message(record)),
             (Topic.POSE, pose_message(record)),
-            (Topic.STATE, state_message(record, beams_even=self.beams_even(record))),
+            (Topic.STATE, state),
             (Topic.RING, ring),
+            (Topic.FIELD, values),
         ]
+
+    def view_due(self, stamp_ns: int) -> bool:
+        """Whether a tick at ``stamp_ns`` carries what only Foxglove shows: the first tick, then
+        the first one at least a ``VIEW_RATE_HZ`` period after the last that did (and any tick
+        whose clock went back)."""
+        last = self._last_view_ns
+        if last is not None and 0 <= stamp_ns - last < self._view_period_ns:
+            return False
+        self._last_view_ns = stamp_ns
+        return True
 
     def beams_even(self, record: TickRecord) -> bool:
         """Whether the tick's beams are evenly spaced (:func:`beams_evenly_spaced`). Drivers
@@ -148,11 +179,24 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
     decode_header = staticmethod(decode_run_header)
 
     @classmethod
+    def read(cls, path: str, raws: Sequence[RawMessage], recovered: bool, detail: str) -> Any:
+        """Assemble a log; one written before ``/nfdrive/field`` from its rings."""
+        if cls is PlanarLayout and not any(raw.topic == Topic.FIELD for raw in raws):
+            return _RingValuesLayout.read(path, raws, recovered, detail)
+        return super().read(path, raws, recovered, detail)
+
+    @staticmethod
+    def field_values(tick: TickParts) -> tuple[Any, Any]:
+        """A tick's activation and stimulus."""
+        values = tick[Topic.FIELD]
+        return values["activation"], values["stimulus"]
+
+    @classmethod
     def assemble(cls, parts: LogParts[RunHeader]) -> LogData:
         """The columns of the state and field messages, and the scans."""
         path, header, ticks = parts.path, parts.header, parts.ticks
         done = [tick[Topic.STATE] for tick in ticks]
-        rings = [ring_values(tick[Topic.RING]) for tick in ticks]
+        rings = [cls.field_values(tick) for tick in ticks]
         width = len(header.directions_rad)
         try:
             return LogData(
@@ -186,6 +230,19 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise LogError(f"{path!r}: invalid nfdrive.State or field ring: {exc!r}") from None
+
+
+class _RingValuesLayout(PlanarLayout):
+    """Reading a log written before ``/nfdrive/field``: its ring, at every tick, carried the
+    field's values as float64."""
+
+    stamp_topics = (Topic.SCAN.value, Topic.RING.value)
+    required = (Topic.STATE.value, Topic.RING.value)
+
+    @staticmethod
+    def field_values(tick: TickParts) -> tuple[Any, Any]:
+        """A tick's activation and stimulus, from its ring."""
+        return ring_values(tick[Topic.RING])
 
 
 def _ring(header: RunHeader, gap_m: float) -> Any:

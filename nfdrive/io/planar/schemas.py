@@ -3,8 +3,9 @@ of nfdrive's own messages.
 
 Conventions in :mod:`nfdrive.io.messages`; the ``foxglove.*`` channels are protobuf in
 Foxglove's official schemas (:mod:`nfdrive.io.foxglove_schemas`), the ``nfdrive.*`` ones JSON in
-our own. Frames: ``/nfdrive/tf`` places ``base_link`` in ``world`` and ``laser`` on
-``base_link`` every tick; the scan is in ``laser``; the field's ring is centred on the robot.
+our own (the field's values excepted: ``nfdrive.FieldValues``, protobuf in a schema of ours).
+Frames: ``/nfdrive/tf`` places ``base_link`` in ``world`` and ``laser`` on ``base_link``; the
+scan is in ``laser``; the field's ring is centred on the robot.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 from enum import StrEnum
 
 from nfdrive.io import json_schema as js
+from nfdrive.io.foxglove_schemas import FIELD_VALUES
 from nfdrive.io.health import HEALTH_PROPERTIES
 from nfdrive.io.json_schema import JsonSchema
 from nfdrive.io.messages import EVENT_SCHEMA, EVENT_TOPIC, LOG_TOPIC, ChannelSpec, ClockKind
@@ -46,6 +48,7 @@ class Topic(StrEnum):
     TF = "/nfdrive/tf"
     STATE = "/nfdrive/state"
     RING = "/nfdrive/field/ring"
+    FIELD = "/nfdrive/field"
     EVENT = EVENT_TOPIC
     LOG = LOG_TOPIC
 
@@ -187,6 +190,7 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec.foxglove(Topic.TF, "foxglove.FrameTransforms"),
     ChannelSpec(Topic.STATE, "nfdrive.State", STATE_SCHEMA),
     ChannelSpec.foxglove(Topic.RING, "foxglove.PointCloud"),
+    ChannelSpec.foxglove(Topic.FIELD, FIELD_VALUES),
     ChannelSpec(Topic.EVENT, "nfdrive.Event", EVENT_SCHEMA),
     ChannelSpec.foxglove(Topic.LOG, "foxglove.Log"),
 )
