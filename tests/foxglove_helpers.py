@@ -98,8 +98,7 @@ def assert_every_channel_valid(log: LogChannels) -> None:
             assert name in NFDRIVE_PROTOBUF, topic
             assert message_encoding == "protobuf", topic
             cls = schema_class(name, log.schema_data[topic])
-            assert log.raw.get(topic), f"{topic}: no message"
-            for data in log.raw[topic]:
+            for data in log.raw.get(topic, []):
                 _assert_no_unknown_fields(cls.FromString(data), topic)
         else:
             assert name.startswith("nfdrive."), topic

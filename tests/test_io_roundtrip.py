@@ -121,6 +121,31 @@ def test_what_only_foxglove_shows_goes_at_the_view_rate_the_rest_every_tick(
     np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))
 
 
+def test_a_loop_no_faster_than_the_view_has_its_values_in_the_ring_every_tick(
+    tmp_path: Path,
+) -> None:
+    header = synthetic_header(rate_hz=VIEW_RATE_HZ)
+    ticks = list(synthetic_ticks(header, 40))
+    path = tmp_path / "run.mcap"
+    _write(path, ticks, header)
+
+    log = log_channels(path)
+    data = read_log(path, LogData)
+
+    assert_every_channel_valid(log)
+    stamps = [t.stamp_ns for t in ticks]
+    for topic in (Topic.SCAN, Topic.TF, Topic.POSE, Topic.STATE, Topic.RING):
+        assert log.log_times[topic] == stamps, topic
+    assert Topic.FIELD not in log.messages
+    for ring, tick in zip(log.messages[Topic.RING], ticks, strict=True):
+        activation, stimulus = ring_values(ring)
+        np.testing.assert_array_equal(activation, tick.activation)
+        np.testing.assert_array_equal(stimulus, tick.stimulus)
+    assert data.ticks == len(ticks)
+    np.testing.assert_array_equal(data.activation, np.stack([t.activation for t in ticks]))
+    np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))
+
+
 def test_a_log_with_the_fields_values_in_its_rings_still_reads_back(tmp_path: Path) -> None:
     # Logs written before /nfdrive/field: every tick's ring carried the values (float64).
     header = synthetic_header()

@@ -23,19 +23,16 @@ from typing import Any
 import foxglove.messages as _sdk
 from mcap.writer import CompressionType, Writer
 
-from nfdrive.io import foxglove_wire as wire
-from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, ring_cloud, time_of
+from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, time_of
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import BASE_FRAME, LASER_FRAME, WORLD_FRAME, ChannelSpec, Message
 from nfdrive.io.planar.log import RING_HEIGHT_M, PlanarLayout
 from nfdrive.io.planar.records import (
+    RunHeader,
     TickRecord,
     field_message,
-    laser_scan,
-    pose_message,
     scan_message,
     state_message,
-    tf_message,
 )
 from nfdrive.io.planar.schemas import CHANNELS, Topic
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
@@ -84,28 +81,15 @@ class JsonReferenceLayout(PlanarLayout):
 
 
 class RingReferenceLayout(PlanarLayout):
-    """The log before ``/nfdrive/field`` (part 3 and 4 of docs/performance.md): frames, pose
-    and the field's ring every tick, the ring carrying the activation and stimulus as float64
-    (what reading took them from). Still readable by ``read_log``."""
+    """The log before ``/nfdrive/field`` (parts 3 and 4 of docs/performance.md): frames, pose
+    and the field's ring carrying its values every tick, whatever the loop's rate (what
+    :class:`PlanarLayout` still writes for a loop no faster than the view)."""
 
     channels = tuple(spec for spec in CHANNELS if spec.topic is not Topic.FIELD)
-    stamp_topics = (Topic.SCAN.value, Topic.RING.value)
-    required = (Topic.STATE.value, Topic.RING.value)
 
-    def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
-        """Scan, frames, pose, state, the field's ring, every tick."""
-        stamp, pose = record.stamp_ns, record.pose
-        centre = wire.pose((pose.x_m, pose.y_m, RING_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
-        ring = ring_cloud(
-            stamp, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
-        )
-        return [
-            (Topic.SCAN, laser_scan(record)),
-            (Topic.TF, tf_message(record)),
-            (Topic.POSE, pose_message(record)),
-            (Topic.STATE, state_message(record, beams_even=self.beams_even(record))),
-            (Topic.RING, ring),
-        ]
+    def __init__(self, header: RunHeader) -> None:
+        super().__init__(header)
+        self.values_apart = False
 
 
 class SdkReferenceLayout(RingReferenceLayout):

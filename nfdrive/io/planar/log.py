@@ -1,19 +1,20 @@
 """A mobile base's log, both ways: what the recorder writes (run header and arena scene once,
-then scan, state and the field's values every tick, frames, pose and the field's ring at most
-at ``VIEW_RATE_HZ``) and what reading it gives back (:class:`LogData`: arrays over its ticks).
+then scan, frames, pose, state and the field every tick, or, for a loop faster than
+``VIEW_RATE_HZ``, frames, pose and the field's ring at that rate only) and what reading it gives
+back (:class:`LogData`: arrays over its ticks).
 
-The field's activation and stimulus are written every tick as ``nfdrive.FieldValues`` (packed
-float64, read back exactly: what replay compares and analysis draws). What only Foxglove shows
-goes at ``VIEW_RATE_HZ`` of log time, the view's rate, whatever the loop's: the field as a ring
-around the robot (``foxglove.PointCloud``, one point per neuron at its preferred direction,
-world-aligned, ``RING_GAP_M`` outside the robot's disk, coloured by the activation or the
-stimulus), the robot's frames and its pose (Foxglove places each scan by interpolating the
-frames around its time: ``CoordinateFrame.findClosestTransforms`` in Foxglove's 3D panel). The
-ring and the frames were 11 of the 14 KB of a tick (360 neurons and beams) and more than half of
-the recorder's time (docs/performance.md, part 5).
-
-Logs written before (the field's values in a ring at every tick, no ``/nfdrive/field``) are
-read from their rings.
+The field is shown as a ring around the robot (``foxglove.PointCloud``, one point per neuron at
+its preferred direction, world-aligned, ``RING_GAP_M`` outside the robot's disk) carrying each
+neuron's activation and stimulus as float64 fields: Foxglove colours the ring by either. A loop
+at ``VIEW_RATE_HZ`` or slower writes the ring every tick, and the log's activation and stimulus
+are read back from it exactly. A faster one (the daemon's 500 Hz) writes them every tick as
+``nfdrive.FieldValues`` (packed float64, read back exactly: what replay compares and analysis
+draws), and what only Foxglove shows at ``VIEW_RATE_HZ`` of log time: the ring, the robot's
+frames and its pose (Foxglove places each scan by interpolating the frames around its time:
+``CoordinateFrame.findClosestTransforms`` of its 3D panel). At 500 Hz the ring and the frames
+were 10 of the 14 KB of a tick (360 neurons and beams) and most of the recorder's time; at
+50 Hz the ring alone is cheaper than the ring and the values apart (docs/performance.md, part
+5).
 """
 
 from __future__ import annotations
@@ -124,6 +125,8 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         self._last_angles: FloatArray | None = None
         self._last_angles_even = True
         self._ring = _ring(header, RING_GAP_M)
+        #: Whether the loop outruns the view: the values then go apart, the view at its rate.
+        self.values_apart = header.rate_hz > VIEW_RATE_HZ
         self._view_period_ns = round(1e9 / VIEW_RATE_HZ)
         self._last_view_ns: int | None = None
 
@@ -136,25 +139,31 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         ]
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Message | bytes]]:
-        """Scan, state and the field's values; frames, pose and the field's ring when the view
-        is due (:meth:`view_due`); the values last (see :mod:`nfdrive.io.layouts`)."""
+        """Scan, frames, pose, state and the field's ring; with the values apart, the frames,
+        pose and ring only when the view is due (:meth:`view_due`), and the values every tick.
+        The field last (see :mod:`nfdrive.io.layouts`)."""
         state = state_message(record, beams_even=self.beams_even(record))
-        values = wire.field_values(record.activation, record.stimulus)
-        if not self.view_due(record.stamp_ns):
-            return [(Topic.SCAN, laser_scan(record)), (Topic.STATE, state), (Topic.FIELD, values)]
+        values = None
+        if self.values_apart:
+            values = wire.field_values(record.activation, record.stimulus)
+            if not self.view_due(record.stamp_ns):
+                scan = laser_scan(record)
+                return [(Topic.SCAN, scan), (Topic.STATE, state), (Topic.FIELD, values)]
         pose = record.pose
         centre = wire.pose((pose.x_m, pose.y_m, RING_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
         ring = ring_cloud(
             record.stamp_ns, WORLD_FRAME, centre, self._ring, record.activation, record.stimulus
         )
-        return [
+        messages: list[tuple[str, Message | bytes]] = [
             (Topic.SCAN, laser_scan(record)),
             (Topic.TF, tf_message(record)),
             (Topic.POSE, pose_message(record)),
             (Topic.STATE, state),
             (Topic.RING, ring),
-            (Topic.FIELD, values),
         ]
+        if values is not None:
+            messages.append((Topic.FIELD, values))
+        return messages
 
     def view_due(self, stamp_ns: int) -> bool:
         """Whether a tick at ``stamp_ns`` carries what only Foxglove shows: the first tick, then
@@ -180,7 +189,8 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
 
     @classmethod
     def read(cls, path: str, raws: Sequence[RawMessage], recovered: bool, detail: str) -> Any:
-        """Assemble a log; one written before ``/nfdrive/field`` from its rings."""
+        """Assemble a log; one without ``/nfdrive/field`` messages (a loop no faster than the
+        view, or a log from before) from its rings."""
         if cls is PlanarLayout and not any(raw.topic == Topic.FIELD for raw in raws):
             return _RingValuesLayout.read(path, raws, recovered, detail)
         return super().read(path, raws, recovered, detail)
@@ -233,8 +243,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
 
 
 class _RingValuesLayout(PlanarLayout):
-    """Reading a log written before ``/nfdrive/field``: its ring, at every tick, carried the
-    field's values as float64."""
+    """Reading a log whose ring carries the field's values at every tick."""
 
     stamp_topics = (Topic.SCAN.value, Topic.RING.value)
     required = (Topic.STATE.value, Topic.RING.value)
