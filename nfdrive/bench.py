@@ -43,7 +43,12 @@ from nfdrive.field import (
 )
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
-from nfdrive.io.benchmark import CURRENT_RECORDER, REFERENCE_RECORDER, compare_recorders
+from nfdrive.io.benchmark import (
+    CURRENT_RECORDER,
+    REFERENCE_RECORDER,
+    RING_RECORDER,
+    compare_recorders,
+)
 from nfdrive.kinds.planar import PlanarConfig
 from nfdrive.kinematics import (
     IIWA14,
@@ -665,7 +670,12 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     ratio_recorder = (
         recorders[REFERENCE_RECORDER].writer_cpu_us_per_tick / ours.writer_cpu_us_per_tick
     )
-    out["ratios"] = {"field N=5760 / N=360": ratio_n, "recorder before / now": ratio_recorder}
+    ratio_ring = recorders[RING_RECORDER].writer_cpu_us_per_tick / ours.writer_cpu_us_per_tick
+    out["ratios"] = {
+        "field N=5760 / N=360": ratio_n,
+        "recorder before / now": ratio_recorder,
+        "recorder ring every tick / now": ratio_ring,
+    }
 
     print("| case | median (us) | p99 (us) |")
     print("| --- | ---: | ---: |")
@@ -692,7 +702,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     print(
         f"field step N=5760 / N=360: {ratio_n:.1f}x; FFT cheaper from N={crossover} here "
         f"(the table in nfdrive/field/kernel.py switches at N={CIRCULANT_MIN_NEURONS}); "
-        f"recorder writer, before / now: {ratio_recorder:.1f}x"
+        f"recorder writer, before / now: {ratio_recorder:.1f}x, the ring every tick / now: "
+        f"{ratio_ring:.2f}x"
     )
     if json_path is not None:
         json_path.write_text(json.dumps(out, indent=2), encoding="utf-8")

@@ -1,8 +1,10 @@
-"""Measure what recording costs: writer time per tick and throughput with synthetic ticks, the
-log as written today against the logs it replaced, kept here as references: JSON messages
-(``nfdrive.Field`` with the activation and stimulus as JSON arrays) through mcap's Python writer,
-and the same Foxglove log as today's with its messages built as foxglove-sdk objects and encoded
-by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB chunks.
+"""Measure what recording costs: writer time per tick and throughput with synthetic ticks (360
+neurons and beams at the daemon's 500 Hz), the log as written today against the logs it
+replaced, kept here as references: JSON messages (``nfdrive.Field`` with the activation and
+stimulus as JSON arrays) through mcap's Python writer; the Foxglove log with its messages built
+as foxglove-sdk objects and encoded by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB
+chunks; and the log before ``/nfdrive/field`` (:class:`RingReferenceLayout`: the ring carrying
+the field's values, frames and pose, every tick).
 
 ``nfdrive bench`` (or a developer: ``python3 -m nfdrive.io.benchmark``) calls
 ``compare_recorders``; nothing here runs at import.
@@ -10,6 +12,7 @@ by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB chunks.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import statistics
@@ -334,17 +337,24 @@ def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, Record
     return out
 
 
-def main() -> None:
-    """Print :func:`compare_recorders` as a table, with each case's ratio to the reference."""
-    results = compare_recorders()
-    base = next(iter(results.values())).writer_cpu_us_per_tick
+def main(argv: list[str] | None = None) -> None:
+    """Print :func:`compare_recorders` as a table, with each case's ratio to the reference
+    (``--rounds N``: more rounds for a steadier median on a busy machine)."""
+    parser = argparse.ArgumentParser(prog="python3 -m nfdrive.io.benchmark")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (3)")
+    parser.add_argument("--ticks", type=int, default=2000, help="ticks per case and round")
+    args = parser.parse_args(argv)
+    results = compare_recorders(ticks=args.ticks, rounds=args.rounds)
+    base = results[REFERENCE_RECORDER].writer_cpu_us_per_tick
+    ring = results[RING_RECORDER].writer_cpu_us_per_tick
     print(
-        f"{'case':60} {'writer CPU us/tick':>18} {'x before':>9} {'wall us/tick':>12} "
-        f"{'record() us':>11} {'B/tick':>8}"
+        f"{'case':72} {'writer CPU us/tick':>18} {'x JSON':>7} {'/ ring':>7} "
+        f"{'wall us/tick':>12} {'record() us':>11} {'B/tick':>8}"
     )
     for label, r in results.items():
+        cpu = r.writer_cpu_us_per_tick
         print(
-            f"{label:60} {r.writer_cpu_us_per_tick:18.1f} {base / r.writer_cpu_us_per_tick:9.2f} "
+            f"{label:72} {cpu:18.1f} {base / cpu:7.2f} {cpu / ring:7.2f} "
             f"{r.writer_us_per_tick:12.1f} {r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
         )
 

@@ -178,7 +178,7 @@ def laser_scan(
             _short(_LEN_KEYS[2], pose_bytes),
             _maybe(_DOUBLE_KEYS[3], start_angle),
             _maybe(_DOUBLE_KEYS[4], end_angle),
-            _packed(_LEN_KEYS[5], ranges),
+            *_packed(_LEN_KEYS[5], ranges),
         )
     )
 
@@ -239,10 +239,11 @@ def frame_transforms(transforms: Sequence[bytes]) -> bytes:
 def field_values(activation: FloatArray, stimulus: FloatArray) -> bytes:
     """``nfdrive.FieldValues`` (:data:`nfdrive.io.foxglove_schemas.FIELD_VALUES`): the
     activation and stimulus as packed float64, bit for bit (an empty array: left out)."""
-    return _packed(_LEN_KEYS[0], activation) + _packed(_LEN_KEYS[1], stimulus)
+    return b"".join((*_packed(_LEN_KEYS[0], activation), *_packed(_LEN_KEYS[1], stimulus)))
 
 
-def _packed(key: bytes, values: FloatArray) -> bytes:
-    """A packed repeated double field of ``values`` as float64, bit for bit; empty: left out."""
+def _packed(key: bytes, values: FloatArray) -> tuple[bytes, bytes]:
+    """A packed repeated double field of ``values`` as float64, bit for bit, as its key and
+    length, then the values (joined by the caller: one copy); empty: left out."""
     data = np.ascontiguousarray(values, dtype="<f8").tobytes()
-    return key + _varint(len(data)) + data if data else b""
+    return (key + _varint(len(data)), data) if data else (b"", b"")
