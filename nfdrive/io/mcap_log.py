@@ -155,11 +155,12 @@ class McapRecorder(Closing):
 
     #: How long (s) a blocked ``record`` waits before checking that the writer is still alive.
     PUT_POLL_S = 0.25
-    #: Default uncompressed chunk size: about 18 ticks with 360-element arrays (14 KB a tick), a
-    #: fraction of a second of real time, what a SIGKILL can lose. 1 MB chunks compress 3 %
-    #: better and cost the writer the same CPU; neither bounds how long one message's write
-    #: holds the GIL (zstd compresses each 128 KB block as the chunk fills, 0.5 ms here, at any
-    #: chunk size): nfdrive.io.benchmark, docs/performance.md.
+    #: Default uncompressed chunk size: about 25 ticks of a 500 Hz loop with 360-element arrays
+    #: (10 KB a tick; 18 of a 50 Hz one, 14 KB), a fraction of a second of real time, what a
+    #: SIGKILL can lose. 1 MB chunks compress 3 % better and cost the writer 0-10 % less CPU
+    #: (docs/performance.md, part 5); neither bounds how long one message's write holds the
+    #: GIL (zstd compresses each 128 KB block as the chunk fills, 0.5 ms here, at any chunk
+    #: size): nfdrive.io.benchmark, docs/performance.md.
     DEFAULT_CHUNK_SIZE = 256 * 1024
 
     def __init__(
