@@ -189,11 +189,15 @@ def _to_dict(message: PbMessage, descriptor: Descriptor) -> dict[str, Any]:
 
 
 def decode(name: str, data: bytes) -> dict[str, Any]:
-    """The dict of a protobuf message of schema ``name`` (every field, defaults included);
+    """The dict of a protobuf message of schema ``name`` (every field, defaults included; the
+    arrays of nfdrive's own messages as float64 arrays, a reader holds a log's worth of them);
     ValueError if the bytes are not one."""
     cls = message_class(name)
     try:
         message = cls.FromString(data)
     except DecodeError as exc:
         raise ValueError(f"not a {name} message: {exc}") from None
-    return _to_dict(message, cls.DESCRIPTOR)
+    out = _to_dict(message, cls.DESCRIPTOR)
+    if name in _OWN_SCHEMAS:
+        return {key: np.asarray(value, dtype=np.float64) for key, value in out.items()}
+    return out
