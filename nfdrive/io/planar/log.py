@@ -191,7 +191,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
     def read(cls, path: str, raws: Sequence[RawMessage], recovered: bool, detail: str) -> Any:
         """Assemble a log; one without ``/nfdrive/field`` messages (a loop no faster than the
         view, or a log from before) from its rings."""
-        if cls is PlanarLayout and not any(raw.topic == Topic.FIELD for raw in raws):
+        if cls is not _RingValuesLayout and not any(raw.topic == Topic.FIELD for raw in raws):
             return _RingValuesLayout.read(path, raws, recovered, detail)
         return super().read(path, raws, recovered, detail)
 
