@@ -1,8 +1,10 @@
-"""Measure what recording costs: writer time per tick and throughput with synthetic ticks, the
-log as written today against the logs it replaced, kept here as references: JSON messages
-(``nfdrive.Field`` with the activation and stimulus as JSON arrays) through mcap's Python writer,
-and the same Foxglove log as today's with its messages built as foxglove-sdk objects and encoded
-by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB chunks.
+"""Measure what recording costs: writer time per tick and throughput with synthetic ticks (360
+neurons and beams at the daemon's 500 Hz), the log as written today against the logs it
+replaced, kept here as references: JSON messages (``nfdrive.Field`` with the activation and
+stimulus as JSON arrays) through mcap's Python writer; the Foxglove log with its messages built
+as foxglove-sdk objects and encoded by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB
+chunks; and the log before ``/nfdrive/field`` (:class:`RingReferenceLayout`: the ring carrying
+the field's values, frames and pose, every tick).
 
 ``nfdrive bench`` (or a developer: ``python3 -m nfdrive.io.benchmark``) calls
 ``compare_recorders``; nothing here runs at import.
@@ -10,6 +12,7 @@ by the SDK (before :mod:`nfdrive.io.foxglove_wire`), in 1 MB chunks.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import statistics
@@ -28,6 +31,7 @@ from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.messages import BASE_FRAME, LASER_FRAME, WORLD_FRAME, ChannelSpec, Message
 from nfdrive.io.planar.log import RING_HEIGHT_M, PlanarLayout
 from nfdrive.io.planar.records import (
+    RunHeader,
     TickRecord,
     field_message,
     scan_message,
@@ -39,8 +43,10 @@ from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 __all__ = [
     "CURRENT_RECORDER",
     "REFERENCE_RECORDER",
+    "RING_RECORDER",
     "SDK_RECORDER",
     "RecorderBenchmark",
+    "RingReferenceLayout",
     "benchmark_recorder",
     "compare_recorders",
 ]
@@ -77,9 +83,22 @@ class JsonReferenceLayout(PlanarLayout):
         ]
 
 
-class SdkReferenceLayout(PlanarLayout):
-    """Today's log with each tick's Foxglove messages built as foxglove-sdk objects, as the
-    recorder did before :mod:`nfdrive.io.foxglove_wire` (the same bytes, slower)."""
+class RingReferenceLayout(PlanarLayout):
+    """The log before ``/nfdrive/field`` (parts 3 and 4 of docs/performance.md): frames, pose
+    and the field's ring carrying its values every tick, whatever the loop's rate (what
+    :class:`PlanarLayout` still writes for a loop no faster than the view)."""
+
+    channels = tuple(spec for spec in CHANNELS if spec.topic is not Topic.FIELD)
+
+    def __init__(self, header: RunHeader) -> None:
+        super().__init__(header)
+        self.values_apart = False
+
+
+class SdkReferenceLayout(RingReferenceLayout):
+    """:class:`RingReferenceLayout` with each tick's Foxglove messages built as foxglove-sdk
+    objects, as the recorder did before :mod:`nfdrive.io.foxglove_wire` (the same bytes,
+    slower)."""
 
     def tick_messages(self, record: TickRecord) -> list[tuple[str, Any]]:
         """Scan, frames, pose and ring as SDK objects; the state as today."""
@@ -237,11 +256,12 @@ def benchmark_recorder(
     compression: CompressionType = CompressionType.ZSTD,
     layout_type: type[PlanarLayout] | None = PlanarLayout,
     chunk_size: int = McapRecorder.DEFAULT_CHUNK_SIZE,
+    rate_hz: float = 500.0,
 ) -> RecorderBenchmark:
-    """Record ``ticks`` synthetic ticks (made beforehand) as fast as the writer takes them;
-    ``layout_type`` None: the log as it was (JSON through mcap's Python writer, no queue, so
-    no caller time)."""
-    header = synthetic_header(neurons=neurons)
+    """Record ``ticks`` synthetic ticks (made beforehand, ``rate_hz`` apart in log time: the
+    daemon's 500 Hz by default) as fast as the writer takes them; ``layout_type`` None: the log
+    as it was (JSON through mcap's Python writer, no queue, so no caller time)."""
+    header = synthetic_header(neurons=neurons, rate_hz=rate_hz)
     records = list(synthetic_ticks(header, ticks, beams=beams))
     if layout_type is None:
         layout = JsonReferenceLayout(header)
@@ -276,12 +296,14 @@ def benchmark_recorder(
 #: The logs as they were, and as the recorder writes it now (labels of :data:`CASES`).
 REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
 SDK_RECORDER = "before: Foxglove protobuf as SDK objects, zstd, 1 MB chunks"
-CURRENT_RECORDER = "now: Foxglove protobuf, foxglove-sdk writer, zstd"
+RING_RECORDER = "before: the field's values in the ring, every message every tick, zstd"
+CURRENT_RECORDER = "now: /nfdrive/field every tick, the view at 50 Hz, zstd"
 #: The cases of :func:`compare_recorders`: label -> (layout, compression, chunk size); a layout
 #: None is the JSON reference through mcap's Python writer.
 CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType, int]] = {
     REFERENCE_RECORDER: (None, CompressionType.ZSTD, _MB),
     SDK_RECORDER: (SdkReferenceLayout, CompressionType.ZSTD, _MB),
+    RING_RECORDER: (RingReferenceLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
     CURRENT_RECORDER: (PlanarLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
     "now, 1 MB chunks": (PlanarLayout, CompressionType.ZSTD, _MB),
     "now, lz4": (PlanarLayout, CompressionType.LZ4, McapRecorder.DEFAULT_CHUNK_SIZE),
@@ -315,17 +337,24 @@ def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, Record
     return out
 
 
-def main() -> None:
-    """Print :func:`compare_recorders` as a table, with each case's ratio to the reference."""
-    results = compare_recorders()
-    base = next(iter(results.values())).writer_cpu_us_per_tick
+def main(argv: list[str] | None = None) -> None:
+    """Print :func:`compare_recorders` as a table, with each case's ratio to the reference
+    (``--rounds N``: more rounds for a steadier median on a busy machine)."""
+    parser = argparse.ArgumentParser(prog="python3 -m nfdrive.io.benchmark")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (3)")
+    parser.add_argument("--ticks", type=int, default=2000, help="ticks per case and round")
+    args = parser.parse_args(argv)
+    results = compare_recorders(ticks=args.ticks, rounds=args.rounds)
+    base = results[REFERENCE_RECORDER].writer_cpu_us_per_tick
+    ring = results[RING_RECORDER].writer_cpu_us_per_tick
     print(
-        f"{'case':60} {'writer CPU us/tick':>18} {'x before':>9} {'wall us/tick':>12} "
-        f"{'record() us':>11} {'B/tick':>8}"
+        f"{'case':72} {'writer CPU us/tick':>18} {'x JSON':>7} {'/ ring':>7} "
+        f"{'wall us/tick':>12} {'record() us':>11} {'B/tick':>8}"
     )
     for label, r in results.items():
+        cpu = r.writer_cpu_us_per_tick
         print(
-            f"{label:60} {r.writer_cpu_us_per_tick:18.1f} {base / r.writer_cpu_us_per_tick:9.2f} "
+            f"{label:72} {cpu:18.1f} {base / cpu:7.2f} {cpu / ring:7.2f} "
             f"{r.writer_us_per_tick:12.1f} {r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
         )
 
