@@ -377,10 +377,12 @@ def free_port() -> int:
         return port
 
 
-def daemon_config_text(rate_hz: float, state_hz: float) -> str:
-    """The embedded default config at another loop and state rate, its arena path absolute."""
+def daemon_config_text(rate_hz: float, state_hz: float, priority: int = 0) -> str:
+    """The embedded default config at another loop and state rate (and its loop's thread on
+    SCHED_FIFO at ``priority`` if not 0), its arena path absolute."""
     configs = resources.files("nfdrive") / "configs"
     text = (configs / "default.toml").read_text(encoding="utf-8")
+    text = text.replace("realtime_priority = 0", f"realtime_priority = {priority}")
     text = text.replace("rate_hz = 50.0", f"rate_hz = {rate_hz}")
     text = text.replace("state_hz = 20.0", f"state_hz = {state_hz}")
     arena = configs / "arenas" / "paper_fig2.toml"
@@ -395,15 +397,18 @@ def daemon_command(
     log_and_zenoh: bool,
     endpoint: str,
     zenoh: bool | None = None,
+    priority: int = 0,
 ) -> list[str]:
     """``nfdrive run`` of the default robot at ``rate_hz`` for ``seconds``, printing its JSON
     summary: with an MCAP log and Zenoh listening on ``endpoint`` (a loopback address; the
     session never scouts), or with neither; ``zenoh`` (if given) says Zenoh apart from the log
-    (``log_and_zenoh`` then says the log alone)."""
+    (``log_and_zenoh`` then says the log alone); ``priority``: the loop's SCHED_FIFO priority
+    (``[service] realtime_priority``)."""
     zenoh = log_and_zenoh if zenoh is None else zenoh
-    name = f"{'log' if log_and_zenoh else 'nolog'}-{'zenoh' if zenoh else 'nozenoh'}"
+    name = f"{'log' if log_and_zenoh else 'nolog'}-{'zenoh' if zenoh else 'nozenoh'}-{priority}"
     config = folder / f"daemon-{rate_hz:g}-{name}.toml"
-    config.write_text(daemon_config_text(rate_hz, min(rate_hz, 100.0)), encoding="utf-8")
+    text = daemon_config_text(rate_hz, min(rate_hz, 100.0), priority)
+    config.write_text(text, encoding="utf-8")
     args = [sys.executable, "-m", "nfdrive", "run", str(config), "--duration", str(seconds)]
     args += ["--json", "--listen", endpoint]
     if log_and_zenoh:
@@ -424,11 +429,18 @@ def daemon_run(
     *,
     log_and_zenoh: bool,
     zenoh: bool | None = None,
+    priority: int = 0,
 ) -> DaemonRun:
     """One daemon run as its own process (:func:`daemon_command`)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     args = daemon_command(
-        folder, rate_hz, seconds, log_and_zenoh=log_and_zenoh, endpoint=endpoint, zenoh=zenoh
+        folder,
+        rate_hz,
+        seconds,
+        log_and_zenoh=log_and_zenoh,
+        endpoint=endpoint,
+        zenoh=zenoh,
+        priority=priority,
     )
     load = os.getloadavg()[0]
     done = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 120.0, check=True)
@@ -436,6 +448,8 @@ def daemon_run(
     label = {(True, True): "log and Zenoh", (False, False): "neither"}.get(
         (log_and_zenoh, zenoh), "log only" if log_and_zenoh else "Zenoh only"
     )
+    if priority:
+        label += f", SCHED_FIFO {priority}"
     return _daemon_result(label, rate_hz, seconds, daemon_summary(done.stdout), load)
 
 
@@ -471,12 +485,14 @@ def daemon_comparison(seconds: float, rate_hz: float = 500.0) -> tuple[DaemonRun
     return case, base
 
 
-#: What :func:`daemon_cases` runs: label -> (log, Zenoh); None is the bare loop.
-DAEMON_CASES: dict[str, tuple[bool, bool] | None] = {
-    "neither": (False, False),
-    "Zenoh only": (False, True),
-    "log only": (True, False),
-    "log and Zenoh": (True, True),
+#: What :func:`daemon_cases` runs: label -> (log, Zenoh, the loop's SCHED_FIFO priority); None
+#: is the bare loop.
+DAEMON_CASES: dict[str, tuple[bool, bool, int] | None] = {
+    "neither": (False, False, 0),
+    "Zenoh only": (False, True, 0),
+    "log only": (True, False, 0),
+    "log and Zenoh": (True, True, 0),
+    "log and Zenoh, SCHED_FIFO 50": (True, True, 50),
     "bare loop (the machine's share)": None,
 }
 
@@ -530,9 +546,17 @@ def daemon_cases(
                 if case is None:
                     runs[label].append(bare_loop_run(rate_hz, seconds, busy_ms))
                 else:
-                    log, zenoh = case
+                    log, zenoh, priority = case
+                    folder = Path(tmp)
                     runs[label].append(
-                        daemon_run(Path(tmp), rate_hz, seconds, log_and_zenoh=log, zenoh=zenoh)
+                        daemon_run(
+                            folder,
+                            rate_hz,
+                            seconds,
+                            log_and_zenoh=log,
+                            zenoh=zenoh,
+                            priority=priority,
+                        )
                     )
     return runs
 

@@ -139,6 +139,8 @@ def plan(config: Config, goal: object | None, driver_lines: tuple[str, ...]) -> 
         f"{service.rate_hz:g} Hz, a tick every {1e3 / service.rate_hz:g} ms; an observation "
         f"older than {service.max_observation_age_s:g} s stops the robot (fault)",
     )
+    if service.realtime_priority:
+        say("", f"the loop's thread on SCHED_FIFO at priority {service.realtime_priority}")
     say("goal", _goal(config, goal))
     say("log", _log(config))
     z = config.zenoh

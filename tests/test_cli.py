@@ -125,6 +125,10 @@ def test_analyze_draws_the_papers_figures(
 BAD_CONFIGS = {
     "wrong type": ('[service]\nrate_hz = "fast"\n', "service.rate_hz: expected a number"),
     "negative rate": ("[service]\nrate_hz = -5.0\n", "service.rate_hz: expected a rate"),
+    "realtime priority": (
+        "[service]\nrealtime_priority = 100\n",
+        "service.realtime_priority: expected a SCHED_FIFO priority 1-99",
+    ),
     "nan": (
         "[controller]\ncruise_speed_mps = nan\n",
         "controller.cruise_speed_mps: expected a finite",
@@ -315,8 +319,10 @@ def test_check_says_the_goal_the_log_zenoh_and_the_live_view(
         "max_bytes = 100000000\nmax_duration_s = 600.0\n",
     )
     text = text.replace("# [foxglove]", '[foxglove]\nlisten = "127.0.0.1:8765"\n#')
+    text = text.replace("realtime_priority = 0", "realtime_priority = 50")
     config.write_text(text)
     out = check_says(capsys, config)
+    assert "the loop's thread on SCHED_FIFO at priority 50" in out
     assert "goal      (20, 5) m within 1 m" in out
     assert f"MCAP to {log}, a new piece every 100 MB or 600 s" in out
     assert "Foxglove WebSocket on ws://127.0.0.1:8765" in out

@@ -116,3 +116,83 @@ def test_overlapping_real_time_loops_restore_the_interpreter_when_the_last_ends(
     inner.__exit__(None, None, None)
     assert sys.getswitchinterval() == before
     assert gc.get_freeze_count() == 0
+
+
+def _fifo_allowed() -> bool:
+    import os
+    import threading
+
+    allowed: list[bool] = []
+
+    def probe() -> None:  # on a thread of its own, which ends with whatever it set
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except (AttributeError, OSError):
+            allowed.append(False)
+        else:
+            allowed.append(True)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    return allowed[0]
+
+
+@pytest.mark.skipif(not _fifo_allowed(), reason="this process may not use SCHED_FIFO")
+def test_a_real_time_loop_with_a_priority_runs_its_ticks_on_sched_fifo_then_restores() -> None:
+    import os
+    import threading
+
+    from nfdrive.runtime.clock import MonotonicClock
+    from nfdrive.runtime.loop import ControlLoop
+
+    seen: list[tuple[int, int]] = []
+    after: list[int] = []
+
+    def step(tick: int, now_ns: int, period_ns: int, work_start: int) -> bool:
+        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+        return tick < 2
+
+    def run() -> None:
+        ControlLoop(MonotonicClock(), MS, priority=50).run(step)
+        after.append(os.sched_getscheduler(0))
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    thread.join()
+    assert seen == [(os.SCHED_FIFO, 50)] * 3
+    assert after == [os.SCHED_OTHER]
+    # The other threads (here the test's own) were never moved.
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    # Priority 0 (the default) and the virtual clock leave the scheduler alone.
+    seen.clear()
+    ControlLoop(MonotonicClock(), MS).run(step)
+    ControlLoop(VirtualClock(), MS, priority=50).run(step)
+    assert seen == [(os.SCHED_OTHER, 0)] * 6
+
+
+def test_a_refused_realtime_priority_is_a_warning_and_the_loop_runs_on(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import os
+
+    from nfdrive.runtime.clock import MonotonicClock
+    from nfdrive.runtime.loop import ControlLoop
+
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    ticks: list[int] = []
+
+    def step(tick: int, now_ns: int, period_ns: int, work_start: int) -> bool:
+        ticks.append(tick)
+        return tick < 2
+
+    with caplog.at_level("WARNING", logger="nfdrive.runtime.loop"):
+        ControlLoop(MonotonicClock(), MS, priority=50).run(step)
+    assert ticks == [0, 1, 2]
+    assert (
+        "realtime_priority 50 not set: Operation not permitted (needs CAP_SYS_NICE or "
+        "LimitRTPRIO=50); the loop runs on the normal scheduler"
+    ) in caplog.text

@@ -75,6 +75,9 @@ class ServiceConfig:
     stall_timeout_s: float = 20.0
     #: Observations older than this stop the robot (fault: stale data).
     max_observation_age_s: float = 0.25
+    #: SCHED_FIFO priority (1-99) of the real-time loop's thread, as ros2_control's controller
+    #: manager runs its update thread (``thread_priority``); 0: the normal scheduler.
+    realtime_priority: int = 0
 
     def __post_init__(self) -> None:
         require(
@@ -84,6 +87,12 @@ class ServiceConfig:
             self.robot_id,
         )
         require(0.0 < self.rate_hz <= 2000.0, "rate_hz", "a rate in (0, 2000] Hz", self.rate_hz)
+        require(
+            0 <= self.realtime_priority <= 99,
+            "realtime_priority",
+            "a SCHED_FIFO priority 1-99, or 0 for the normal scheduler",
+            self.realtime_priority,
+        )
         for name in ("status_period_s", "timeout_s", "stall_timeout_s", "max_observation_age_s"):
             value = getattr(self, name)
             require(value > 0.0, name, "a positive time in seconds", value)

@@ -2,13 +2,16 @@
 the stop flag, an end after a duration or (virtual clock) a timeout, and the systemd watchdog.
 
 What a tick does is the caller's ``step``; the loop owns when it happens. In real time it also
-sets the interpreter up for a loop that must wake on time (:func:`realtime_interpreter`).
+sets the interpreter up for a loop that must wake on time (:func:`realtime_interpreter`) and,
+if asked, puts its thread on the real-time scheduler (:func:`realtime_thread`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
+import logging
+import os
 import sys
 import threading
 import time
@@ -72,6 +75,39 @@ def realtime_interpreter(switch_interval_s: float = REALTIME_SWITCH_INTERVAL_S) 
                 gc.unfreeze()
 
 
+@contextlib.contextmanager
+def realtime_thread(priority: int) -> Iterator[str | None]:
+    """The calling thread on SCHED_FIFO at ``priority`` (1-99; 0: nothing), restored afterwards;
+    yields None, or why the scheduler refused (the thread then stays on the normal one).
+
+    A FIFO thread runs as soon as it wakes, before every normal thread of any process on its
+    core (sched(7)), so a busy machine no longer delays the tick: on this project's shared 2-core
+    machine it took a 500 Hz loop with log and Zenoh from hundreds of overruns a 10 s run to a
+    few (docs/performance.md). Only this thread: the recorder's and Zenoh's threads stay normal.
+    Linux lets an unprivileged process do this only with CAP_SYS_NICE or an RLIMIT_RTPRIO of at
+    least ``priority`` (systemd's ``LimitRTPRIO=``); the kernel's RT throttling
+    (``sched_rt_runtime_us``, 95 % by default) keeps a runaway loop from locking a core.
+    """
+    if priority == 0:
+        yield None
+        return
+    try:
+        previous = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except AttributeError:
+        yield "this system has no sched_setscheduler"
+        return
+    except OSError as exc:
+        yield f"{exc.strerror or exc} (needs CAP_SYS_NICE or LimitRTPRIO={priority})"
+        return
+    try:
+        yield None
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, *previous)
+
+
+_log = logging.getLogger(__name__)
 _realtime_lock = threading.Lock()
 _realtime_loops = 0
 _previous_switch_interval_s = sys.getswitchinterval()
@@ -88,10 +124,13 @@ class ControlLoop:
         *,
         notifier: SystemdNotifier | None = None,
         realtime: bool | None = None,
+        priority: int = 0,
     ) -> None:
         """``realtime``: run in :func:`realtime_interpreter`; None: on any clock but the
-        virtual one."""
+        virtual one. ``priority``: a real-time run's thread on SCHED_FIFO at it
+        (:func:`realtime_thread`; 0: not)."""
         self.clock = clock
+        self.priority = priority
         self.realtime = not isinstance(clock, VirtualClock) if realtime is None else realtime
         self.period_ns = period_ns
         self.notifier = notifier
@@ -116,8 +155,15 @@ class ControlLoop:
         timeout_s: float | None = None,
     ) -> LoopEnd:
         """Run ticks; ``after(ticks_done, now_ns)`` runs after each tick that goes on."""
-        setup = realtime_interpreter() if self.realtime else contextlib.nullcontext()
-        with setup:
+        if not self.realtime:
+            return self._run(step, after, duration_s, timeout_s)
+        with realtime_interpreter(), realtime_thread(self.priority) as refused:
+            if refused is not None:
+                _log.warning(
+                    "realtime_priority %d not set: %s; the loop runs on the normal scheduler",
+                    self.priority,
+                    refused,
+                )
             return self._run(step, after, duration_s, timeout_s)
 
     def _run(

@@ -167,7 +167,9 @@ class Service:
             self.state = Lifecycle.ACTIVE
             self.telemetry.driver_notes(self.clock.now_ns(), self.driver)
             # The grid starts once the devices are up: a slow start-up is not an overrun.
-            self._loop = ControlLoop(self.clock, cfg.period_ns, notifier=self.notifier)
+            self._loop = ControlLoop(
+                self.clock, cfg.period_ns, notifier=self.notifier, priority=cfg.realtime_priority
+            )
             start_ns = self._loop.deadlines.next_ns - cfg.period_ns
             next_status = [start_ns]
             aim = "no goal: idle" if self.goal is None else f"goal {self.goal}"
