@@ -40,8 +40,17 @@ def test_service_drives_the_emulated_base_through_the_paper_arena(interface: str
     # At full speed a tick of 80 ms there is 1.2 m of arc, integrated from the wheels' positions
     # at its two ends; with the loaded machine's uneven ticks the odometry drifted 6 m (seen
     # twice, beside other work; 0.9-1.5 m otherwise), so the check below was of the machine.
+    # The stale-data limit is 50 ticks, not the config's 25 (as in the arm's fig. 8 test): this
+    # test is about the run and the odometry, and a loaded machine held the emulated one for
+    # 2.4 s once (a stale-pose fault, right but not this test's subject; tested apart).
     scale = time_scale(interface)
     config = fast(base_config(), scale=scale)
+    config = dataclasses.replace(
+        config,
+        service=dataclasses.replace(
+            config.service, max_observation_age_s=50 / config.service.rate_hz
+        ),
+    )
     with rig(config, interface) as r:
         # The truth when the goal is reached (the last tick's odometry is of that moment).
         at_goal: list[tuple[BaseTruth, float]] = []
