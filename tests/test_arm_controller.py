@@ -93,6 +93,19 @@ def test_free_space_reaching_follows_a_straight_line() -> None:
     check_limits(run)
 
 
+def test_a_stretched_arm_steps_on_slowly_near_the_elbow_singularity() -> None:
+    # Where a joint fault stopped the arm in fig. 8's scene (seen in the CAN recovery test):
+    # the elbow nearly straight (q4 8.8 deg), the wrist at the edge of its reach. A 1.9 mm step
+    # to the goal asks 3.2 times the joints' velocity limits, and near the singularity the
+    # joint motion grows as the step's square root: three shrinks by the ratio (3.2, 1.8, 1.3,
+    # 1.16) were not enough, and the controller held the arm for good ("no solution").
+    stretched = (30.7588, 69.5185, 133.5671, 8.7951, 44.6421, -104.3424, 24.2301)
+    run = drive(replace(FIGURE8, start_deg=stretched))
+    assert run.out.mode is ArmMode.REACHED, run.out
+    assert not run.collided
+    check_limits(run)
+
+
 def test_the_orientation_is_held() -> None:
     run = drive(FIGURE8)
     rotations = forward_kinematics(IIWA14, run.joints).rotation

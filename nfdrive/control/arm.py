@@ -89,6 +89,9 @@ PAIR_FIELD = FieldParams(
     output_beta=4.0,
 )
 
+#: Shrinks of a step by its joint-velocity ratio squared, after three linear ones (``_solve``).
+_SINGULAR_SHRINKS = 5
+
 
 class ArmMode(enum.Enum):
     """What the arm controller is doing this tick."""
@@ -538,7 +541,7 @@ class ArmController:
         max_step = model.velocity_limits * period_s
         for arm in (arm_step, 0.0):
             scale = 1.0
-            for _ in range(3):
+            for attempt in range(3 + _SINGULAR_SHRINKS):
                 sol = inverse_kinematics(
                     model,
                     p0 + scale * flange_step,
@@ -552,8 +555,12 @@ class ArmController:
                 ratio = float(np.max(np.abs(sol.joints - q0) / max_step))
                 if ratio <= 1.0:
                     return sol
-                # Joint motion is nearly linear in a small step: shrink it to the limit.
-                scale /= ratio * 1.001
+                # Joint motion is nearly linear in a small step: shrink it to the limit. Near
+                # the stretched elbow's singularity it grows as the step's square root, and a
+                # linear shrink only takes the ratio to its root (3.2, 1.8, 1.3, 1.16, ...: the
+                # arm stood still for good, "no solution", a valid slower step at hand): after
+                # three linear shrinks, by the ratio's square.
+                scale /= ratio * 1.001 if attempt < 3 else ratio * ratio * 1.01
             if arm == 0.0:
                 break
         return None
