@@ -103,13 +103,16 @@ def daemon(tmp_path: Path, config: Path, *args: str, name: str = "daemon") -> It
 
 
 @contextmanager
-def service_thread(service: Service, endpoint: str) -> Iterator[tuple[Robot, list[RunResult]]]:
-    """``service.run(60 s)`` on a thread of this process (its Zenoh link listening on
+def service_thread(
+    service: Service, endpoint: str, duration_s: float = 60.0
+) -> Iterator[tuple[Robot, list[RunResult]]]:
+    """``service.run(duration_s)`` on a thread of this process (its Zenoh link listening on
     ``endpoint``; in-process emulated devices need it there), and a client of it, waited on
     until ready (:func:`wait_ready`); on exit the client closed, the run stopped and joined.
-    The list holds the run's result once it ended."""
+    The list holds the run's result once it ended. The duration is a no-hang bound: a test
+    whose waits add up to more gives its own (the run ending first reads "no state")."""
     results: list[RunResult] = []
-    runner = threading.Thread(target=lambda: results.append(service.run(duration_s=60.0)))
+    runner = threading.Thread(target=lambda: results.append(service.run(duration_s=duration_s)))
     runner.start()
     robot = Robot(service.config.service.robot_id, connect=[endpoint])
     try:

@@ -60,6 +60,10 @@ pytestmark = pytest.mark.timeout(60 * TIME_SCALE)
 FIG8_GOAL_M = (0.6, 0.15, 0.4)
 
 
+#: The daemon's run in the Zenoh tests, s: within their own limit of 180 s.
+ARM_DAEMON_RUN_S = 170.0
+
+
 def arm_config(cruise_speed_mps: float = 0.4, **changes: object) -> ArmConfig:
     """``configs/can_arm.toml``, faster, with driver options replaced; the fig. 8 target
     unless ``goal_m`` says otherwise."""
@@ -619,7 +623,8 @@ def test_a_joint_drive_slower_than_the_model_is_warned_about_and_never_limited(
 
 # The waits below add up to more than the module's 60 s (the target alone has 60 s, as a
 # no-hang bound: a loaded machine stretched a 6 s run to 21 s here, and past 60 s in a full
-# run): the test's own limit covers its waits, start-up and shutdown.
+# run): the test's own limit covers its waits, start-up and shutdown, and the daemon's run
+# lasts nearly as long (its 60 s ran out in a full run beside other work: "no state").
 @pytest.mark.timeout(180 * TIME_SCALE)
 def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
     """The daemon's loop with its Zenoh link on loopback (in this process: the emulated drives
@@ -645,7 +650,7 @@ def test_a_faulted_can_arm_is_recovered_over_zenoh_by_cmd_reset() -> None:
         service = Service(
             r.config, MonotonicClock(), driver=r.driver, zenoh=True, on_event=events.append
         )
-        with service_thread(service, endpoint) as (robot, results):
+        with service_thread(service, endpoint, ARM_DAEMON_RUN_S) as (robot, results):
             wait_for(lambda: robot.state()["mode"] == "moving", 10.0, "the arm on its way")
             r.arm.joints[1].inject_fault()  # joint 2's drive: overcurrent
             wait_for(lambda: robot.state()["lifecycle"] == "fault", 5.0, "the fault")
@@ -705,7 +710,7 @@ def test_an_arm_without_a_goal_starts_idle_holds_its_joints_then_reaches_cmd_goa
     with arm_rig(config) as r:
         start = r.arm.positions_rad()
         service = Service(r.config, MonotonicClock(), driver=r.driver, zenoh=True)
-        with service_thread(service, endpoint) as (robot, results):
+        with service_thread(service, endpoint, ARM_DAEMON_RUN_S) as (robot, results):
             status = robot.status()
             assert (status["lifecycle"], status["mode"]) == ("active", "idle"), status
             wait_until("idle ticks", lambda: len(r.driver.sent) >= idle_ticks, 30.0)
