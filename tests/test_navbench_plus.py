@@ -109,3 +109,113 @@ def test_the_arc_check_slows_a_turn_towards_a_post_the_heading_does_not_see() ->
     # The path it brakes along at that speed ends clear of the post.
     assert controller._arc_is_free(0.0, turning, 1.0)
     assert not controller._arc_is_free(0.0, straight, 1.0)
+
+
+# -- coarse sectors: the memory carves each arc down to its obstacle (issue 18, part 3) --------
+def _sector_scan(ranges: list[float], width_deg: float = 5.0) -> RangeScan:
+    """Sectors of ``width_deg`` centred on the heading, one per range, in increasing angle."""
+    n = len(ranges)
+    angles = (np.arange(n, dtype=np.float64) - 0.5 * (n - 1)) * math.radians(width_deg)
+    widths = np.full(n, math.radians(width_deg))
+    return RangeScan(0, angles, np.array(ranges), 30.0, widths_rad=widths)
+
+
+def test_a_later_sector_that_sees_past_a_point_of_an_arc_clears_it() -> None:
+    from nfdrive.control.planar_plus import FreeWedges
+
+    # One sector straight ahead saw its nearest return at 2 m: the memory holds the arc.
+    wedges = FreeWedges.of_scan(_sector_scan([2.0]), 0.0, 0.0, 0.0)
+    on_arc = np.array([[2.0, 0.0], [2.0 * math.cos(0.04), 2.0 * math.sin(0.04)]])
+    in_front = np.array([[1.5, 0.0], [1.0, 0.04]])
+    beside = np.array([[1.0, 0.5]])  # outside the 5 degrees
+    covered = wedges.covers(np.vstack([on_arc, in_front, beside]), 0.05)
+    assert covered.tolist() == [False, False, True, True, False]
+    # Nothing seen: free up to the sensor's range.
+    assert FreeWedges.of_scan(_sector_scan([math.inf]), 0, 0, 0).covers(in_front, 0.05).all()
+
+
+def test_the_arc_of_a_sector_shrinks_to_its_obstacle_as_the_robot_turns() -> None:
+    # A post 2 m ahead, seen as one 5-degree sector: the memory holds its arc, 17 cm at 2 m
+    # (on a 1 cm grid, so that no two of its points merge). Then the robot turns by 4
+    # degrees: the post is in the sector from -3.5 to 1.5 degrees (world frame), and the one
+    # from 1.5 to 6.5 degrees sees nothing.
+    controller = PlanarPlusController(PlanarParams(), ROBOT, PlusParams(memory_cell_m=0.01))
+    goal = Goal2D(10.0, 0.0, 0.5)
+    first = _sector_scan([math.inf, 2.0, math.inf])
+    controller.update(PlanarObservation(0, Pose2D(0, 0, 0), 0, first), goal, 0, 0.05)
+    bearings = np.degrees(np.arctan2(controller._points[:, 1], controller._points[:, 0]))
+    assert bearings.min() < -2.4  # the whole arc
+    assert bearings.max() > 2.4
+    turned = Pose2D(0.0, 0.0, math.radians(4.0))
+    scan = _sector_scan([2.0, math.inf, math.inf])
+    controller.update(PlanarObservation(10**8, turned, 10**8, scan), goal, 10**8, 0.05)
+    kept = np.degrees(np.arctan2(controller._points[:, 1], controller._points[:, 0]))
+    # Left: where both readings allow the post, the 4 degrees both arcs share (edges kept);
+    # the arc's part the turned sector saw past, and the new arc's part the first scan saw
+    # past, are gone.
+    assert kept.size > 0
+    assert kept.min() > -2.5 - 1e-6
+    assert kept.max() < 1.5 + 1e-6
+    ranges = np.hypot(controller._points[:, 0], controller._points[:, 1])
+    assert ranges == pytest.approx(np.full(ranges.size, 2.0))
+
+
+def test_rays_are_never_carved() -> None:
+    # The same ray scans with and without carving: the same memory, bit for bit.
+    angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 271)
+    goal = Goal2D(10.0, 0.0, 0.5)
+    results = []
+    for carve in (0, 8):
+        controller = PlanarPlusController(PlanarParams(), ROBOT, PlusParams(carve_scans=carve))
+        for tick, x in enumerate((0.0, 0.3, 0.6)):
+            ranges = np.where(np.abs(angles) < 1.0, (3.0 - x) / np.cos(angles), np.inf)
+            obs = _observation(Pose2D(x, 0.0, 0.05 * tick), ranges, angles)
+            controller.update(obs, goal, tick * 10**8, 0.05)
+        results.append((controller._points.copy(), controller.free_m.copy()))
+    assert np.array_equal(results[0][0], results[1][0])
+    assert np.array_equal(results[0][1], results[1][1])
+
+
+def _sector_gap_arena(path: Path) -> Path:
+    """A row of posts (radius 0.1 m, 0.35 m apart) across the way 3 m ahead, 16 m long, with
+    one gap of 0.64 m between post surfaces on the straight line: wide enough for the
+    controller's inflated disk (0.6 m), and seen through 5-degree sectors at 3 m each sector
+    is 26 cm of arc."""
+    posts, y = [], 0.42
+    while y < 8.0:
+        posts += [y, -y]
+        y = round(y + 0.35, 3)
+    lines = ['name = "sector-gap"', "timeout_s = 30.0"]
+    lines += ["[start]", "x_m = 0.0", "y_m = 0.0", "yaw_rad = 0.0"]
+    lines += ["[goal]", "x_m = 6.0", "y_m = 0.0", "tolerance_m = 0.5"]
+    for y in sorted(posts):
+        lines += ["[[circle]]", "x_m = 3.0", f"y_m = {y}", "radius_m = 0.1"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def test_a_sector_sensed_robot_passes_the_gap_its_whole_arcs_close(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nfdrive.sim import realism
+
+    # OBSTACLE_DISTANCE's sectors and nothing else (no noise, no faults, a perfect pose), so
+    # that what is measured is the arc alone.
+    coarse = realism.RealismProfile(
+        0.0, realism.RealismConfig(sectors=realism.Sectors(72, 5.0, 0.01))
+    )
+    monkeypatch.setitem(realism.PROFILES, "coarse", coarse)
+    ref = ArenaRef(str(_sector_gap_arena(tmp_path / "gap.toml")))
+
+    def run(planner: str) -> dict[str, object]:
+        return run_job(Job(ref, Case(planner, 270.0, 0.5, "coarse"), 0, default_robot_path()))
+
+    carved = run("plus")
+    assert carved["outcome"] == "reached"
+    assert carved["success"]
+    clearance = carved["min_clearance_m"]
+    assert isinstance(clearance, float)
+    assert clearance > 0.0
+    # Every arc kept whole (the memory before carving): the gap is a wall until the robot
+    # stands in it, and the run times out in front of the row.
+    assert run("plus:carve_scans=0")["outcome"] == "timeout"

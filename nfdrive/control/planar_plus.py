@@ -16,7 +16,9 @@ kernel, readout and differential-drive mapping) and changes what the stimulus sa
   direction with less than ``stop_distance_m`` of free travel gets ``s''`` as in eq. 7;
 * **a memory of obstacle points** in the world frame (the last ``memory_s`` seconds within
   ``memory_radius_m``), so that a sensor narrower than 360 degrees still blocks what it saw
-  and no longer sees;
+  and no longer sees; for coarse sectors, the free space of the recent scans clears the
+  remembered points it covers (``carve_scans``), so that an arc of candidate points narrows
+  to where the obstacle can be;
 * **a memory of visited places** (``visit_gain``): the target term of a direction leading to
   where the robot has already spent time is lowered, so a peak that keeps the robot in a
   dead end fades and the field selects a way out;
@@ -33,6 +35,7 @@ supports (``docs/benchmark.md``).
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -47,6 +50,7 @@ from nfdrive.control.planar import (
 from nfdrive.interfaces import (
     FloatArray,
     PlanarObservation,
+    RangeScan,
     RobotSpec,
     require,
 )
@@ -90,6 +94,19 @@ class PlusParams:
     narrow_weight: float = 0.5
     #: The margin left in a narrow gap, m.
     narrow_margin_m: float = 0.01
+    #: Coarse sectors only (scans with widths; rays are never carved): a sector reading says
+    #: "free up to r over the whole arc, an obstacle somewhere on it at r", and the memory
+    #: holds the arc. The free wedges of this many recent scans, taken ``carve_every_s``
+    #: apart, and of the current one clear every remembered point they cover by more than
+    #: ``carve_tolerance_m`` (0: off, every arc kept whole for ``memory_s``). As the robot
+    #: moves and turns, the sectors' edges sweep over the obstacles and each arc shrinks to
+    #: where its obstacle can be.
+    carve_scans: int = 8
+    #: Time between two scans of the carving history, s.
+    carve_every_s: float = 0.25
+    #: A point is cleared only this far inside a free wedge, m (range noise, the sector's
+    #: rounding, pose drift between the scans).
+    carve_tolerance_m: float = 0.05
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -111,6 +128,14 @@ class PlusParams:
         weight = self.narrow_weight
         require(0.0 <= weight <= 1.0, "narrow_weight", "a share in [0, 1]", weight)
         require(self.narrow_margin_m >= 0.0, "narrow_margin_m", ">= 0", self.narrow_margin_m)
+        require(0 <= self.carve_scans <= 100, "carve_scans", "in [0, 100]", self.carve_scans)
+        require(self.carve_every_s >= 0.0, "carve_every_s", ">= 0", self.carve_every_s)
+        require(
+            0.0 <= self.carve_tolerance_m < math.inf,
+            "carve_tolerance_m",
+            "a finite number >= 0",
+            self.carve_tolerance_m,
+        )
 
 
 def free_travel(
@@ -298,6 +323,53 @@ def first_per_cell(cells: IntArray) -> IntArray:
     return sorted_first
 
 
+#: A sector's free wedge stops this short of its edges, rad (far above rounding, far below a beam).
+_EDGE_RAD = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class FreeWedges:
+    """The free space one scan of sectors saw: from the pose ``(x_m, y_m, yaw_rad)`` each
+    sector's arc ``[lo, hi)`` (relative to the heading, ``lo`` increasing from ``lo[0]``, the
+    arcs not overlapping) is free up to ``reach_m`` (its range, or the sensor's maximum where
+    it saw nothing)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    lo_rad: FloatArray
+    hi_rad: FloatArray
+    reach_m: FloatArray
+
+    @classmethod
+    def of_scan(cls, scan: RangeScan, x_m: float, y_m: float, yaw_rad: float) -> FreeWedges:
+        """The wedges of ``scan`` (which must have widths) seen from the pose."""
+        assert scan.widths_rad is not None
+        order = np.argsort(scan.angles_rad, kind="stable")
+        half = 0.5 * scan.widths_rad[order]
+        centre = scan.angles_rad[order]
+        reach = np.where(np.isfinite(scan.ranges_m[order]), scan.ranges_m[order], scan.range_max_m)
+        return cls(x_m, y_m, yaw_rad, centre - half, centre + half, reach)
+
+    def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` (world frame, ``(k, 2)``) lie within a sector's arc more than
+        ``tolerance_m`` nearer than its reach: space the scan saw free."""
+        dx, dy = points[:, 0] - self.x_m, points[:, 1] - self.y_m
+        bearing = np.arctan2(dy, dx) - self.yaw_rad
+        first = float(self.lo_rad[0])
+        bearing -= first
+        np.mod(bearing, 2.0 * math.pi, out=bearing)
+        bearing += first
+        sector = np.searchsorted(self.lo_rad, bearing, side="right") - 1
+        np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
+        # A point on an edge (the arc's own ends, spread from this very scan) is in neither
+        # sector: kept, whichever side its rounding puts it.
+        inside = bearing < self.hi_rad[sector] - _EDGE_RAD
+        inside &= bearing > self.lo_rad[sector] + _EDGE_RAD
+        inside &= np.hypot(dx, dy) < self.reach_m[sector] - tolerance_m
+        return inside
+
+
 class PlanarPlusController(PlanarController):
     """The planar controller with the extensions of :class:`PlusParams` (mode ``plus``).
 
@@ -325,6 +397,12 @@ class PlanarPlusController(PlanarController):
         self._visit_iy = np.empty(params.neurons, dtype=np.int64)
         self._fused = fused_products_match(self.codebook, self.kernels)
         self._work = np.empty(0)
+        #: The free space of recent sector scans (``carve_scans``), oldest first, and when the
+        #: newest of them was taken.
+        self._wedges: collections.deque[FreeWedges] = collections.deque(
+            maxlen=max(1, self.plus.carve_scans)
+        )
+        self._wedge_ns: int | None = None
 
     def use_kernels(self, kernels: Kernels | None) -> None:
         """As the paper controller's, and the free travel's products checked again."""
@@ -337,9 +415,44 @@ class PlanarPlusController(PlanarController):
         self._points = np.zeros((0, 2))
         self._seen_ns = np.zeros(0, dtype=np.int64)
         self._visits.clear()
+        self._wedges.clear()
+        self._wedge_ns = None
 
     def _remember(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
-        """World-frame obstacle points: this scan's hits merged with the remembered ones."""
+        """World-frame obstacle points: this scan's hits merged with the remembered ones, and
+        for sectors without what recent scans saw free (:meth:`_carve`)."""
+        points = self._merge(observation, now_ns)
+        scan = observation.scan
+        if self.plus.carve_scans > 0 and scan.widths_rad is not None and scan.widths_rad.size:
+            points = self._carve(observation, points, now_ns)
+        return points
+
+    def _carve(self, observation: PlanarObservation, points: FloatArray, now_ns: int) -> FloatArray:
+        """``points`` without those a recent scan's free wedges, or this one's, cover.
+
+        The world is taken as static over the history (``carve_scans`` times
+        ``carve_every_s``): what a sector saw free a second ago is free now. A real obstacle's
+        points are never covered by a scan that sees it (its sector's range is at most their
+        distance); the rest of an arc, in front of the obstacle or beside it, is covered as
+        soon as a sector from another pose or heading sees past it."""
+        q, pose = self.plus, observation.pose
+        current = FreeWedges.of_scan(observation.scan, pose.x_m, pose.y_m, pose.yaw_rad)
+        if points.shape[0]:
+            free = current.covers(points, q.carve_tolerance_m)
+            for wedges in self._wedges:
+                free |= wedges.covers(points, q.carve_tolerance_m)
+            if np.any(free):
+                keep = ~free
+                points = points[keep]
+                if q.memory_s > 0.0:
+                    self._points, self._seen_ns = points, self._seen_ns[keep]
+        if self._wedge_ns is None or now_ns - self._wedge_ns >= q.carve_every_s * 1e9:
+            self._wedges.append(current)
+            self._wedge_ns = now_ns
+        return points
+
+    def _merge(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
+        """This scan's hits merged with the remembered points (the memory itself)."""
         q = self.plus
         pose = observation.pose
         # A sector of a coarse sensor stands for the arc of points it may hold.
