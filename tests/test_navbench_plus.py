@@ -138,8 +138,10 @@ def test_the_arc_of_a_sector_shrinks_to_its_obstacle_as_the_robot_turns() -> Non
     # A post 2 m ahead, seen as one 5-degree sector: the memory holds its arc, 17 cm at 2 m
     # (on a 1 cm grid, so that no two of its points merge). Then the robot turns by 4
     # degrees: the post is in the sector from -3.5 to 1.5 degrees (world frame), and the one
-    # from 1.5 to 6.5 degrees sees nothing.
-    controller = PlanarPlusController(PlanarParams(), ROBOT, PlusParams(memory_cell_m=0.01))
+    # from 1.5 to 6.5 degrees sees nothing. One vote clears (the geometry alone; the next
+    # test counts the votes).
+    plus = PlusParams(memory_cell_m=0.01, carve_votes=1)
+    controller = PlanarPlusController(PlanarParams(), ROBOT, plus)
     goal = Goal2D(10.0, 0.0, 0.5)
     first = _sector_scan([math.inf, 2.0, math.inf])
     controller.update(PlanarObservation(0, Pose2D(0, 0, 0), 0, first), goal, 0, 0.05)
@@ -158,6 +160,26 @@ def test_the_arc_of_a_sector_shrinks_to_its_obstacle_as_the_robot_turns() -> Non
     assert kept.max() < 1.5 + 1e-6
     ranges = np.hypot(controller._points[:, 0], controller._points[:, 1])
     assert ranges == pytest.approx(np.full(ranges.size, 2.0))
+
+
+def test_one_scan_that_claims_free_space_does_not_clear_a_post_two_do() -> None:
+    # A post 2 m ahead in one sector; then a scan whose sector reads nothing there (the return
+    # dropped by a filter, or lost): the post stays. Seen past by two scans, it goes (the
+    # default: two votes, the history taking a scan every 0.1 s).
+    controller = PlanarPlusController(PlanarParams(), ROBOT)
+    goal = Goal2D(10.0, 0.0, 0.5)
+    post = _sector_scan([math.inf, 2.0, math.inf])
+    empty = _sector_scan([math.inf, math.inf, math.inf])
+    pose = Pose2D(0.0, 0.0, 0.0)
+    controller.update(PlanarObservation(0, pose, 0, post), goal, 0, 0.05)
+    count = controller._points.shape[0]
+    for tick, scan in enumerate((post, empty), start=1):  # one vote against the post
+        now_ns = tick * 3 * 10**8
+        controller.update(PlanarObservation(now_ns, pose, now_ns, scan), goal, now_ns, 0.05)
+    assert controller._points.shape[0] == count
+    now_ns = 9 * 10**8  # a second scan that sees past it
+    controller.update(PlanarObservation(now_ns, pose, now_ns, empty), goal, now_ns, 0.05)
+    assert controller._points.shape[0] == 0
 
 
 def test_rays_are_never_carved() -> None:

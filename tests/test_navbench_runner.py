@@ -15,6 +15,7 @@ from nfdrive.navbench.runner import (
     Job,
     default_robot_path,
     resolve_arenas,
+    run_job,
     run_jobs,
     subsample,
     totals,
@@ -156,6 +157,30 @@ def test_figures_draw_from_results(tmp_path: Path) -> None:
     ]
     assert success_by_difficulty(runs, tmp_path / "s.png", 0.5).stat().st_size > 0
     assert paths(runs, tmp_path / "p.png", ["gen-clutter-0"], 270.0, 0.5).stat().st_size > 0
+
+
+def test_a_recovered_run_says_where_each_attempt_started_and_is_drawn(tmp_path: Path) -> None:
+    from nfdrive.navbench.figures import recovered_runs
+    from tests.test_planar_robust import POCKET
+
+    arena = tmp_path / "pocket.toml"
+    arena.write_text(POCKET)
+    case = Case("plus+recover", 270.0, 0.5, "ideal")
+    run = run_job(Job(ArenaRef(str(arena)), case, 0, default_robot_path(), keep_path=True))
+    assert run["outcome"] == "reached"
+    attempts = run["recoveries"]
+    assert len(attempts) == run["recovery_attempts"] >= 2
+    assert [a["manoeuvre"] for a in attempts[:2]] == ["rotate", "back_out"]
+    # Each started inside the dead end (x from 0 to the end wall at 2 m, between the side
+    # walls at |y| = 0.8 m), where the collapse was, at increasing times.
+    for a in attempts:
+        assert 0.0 < a["x_m"] < 2.0 - 0.25
+        assert abs(a["y_m"]) < 0.8 - 0.25
+    assert [a["time_s"] for a in attempts] == sorted(a["time_s"] for a in attempts)
+    figure = recovered_runs([run], tmp_path / "r.png", ["pocket"])
+    assert figure.stat().st_size > 0
+    with pytest.raises(ValueError, match="no run with recovery attempts"):
+        recovered_runs([run], tmp_path / "none.png", ["elsewhere"])
 
 
 def test_planner_suffixes_take_their_parameters() -> None:

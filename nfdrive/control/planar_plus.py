@@ -101,12 +101,16 @@ class PlusParams:
     #: ``carve_tolerance_m`` (0: off, every arc kept whole for ``memory_s``). As the robot
     #: moves and turns, the sectors' edges sweep over the obstacles and each arc shrinks to
     #: where its obstacle can be.
-    carve_scans: int = 8
+    carve_scans: int = 16
     #: Time between two scans of the carving history, s.
-    carve_every_s: float = 0.25
+    carve_every_s: float = 0.1
     #: A point is cleared only this far inside a free wedge, m (range noise, the sector's
     #: rounding, pose drift between the scans).
     carve_tolerance_m: float = 0.05
+    #: A point is cleared once this many of the scans (history and current) saw past it: one
+    #: reading that claims free space it does not have (a return a filter dropped, a beam
+    #: lost) cannot clear a real obstacle alone.
+    carve_votes: int = 2
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -136,6 +140,7 @@ class PlusParams:
             "a finite number >= 0",
             self.carve_tolerance_m,
         )
+        require(1 <= self.carve_votes <= 101, "carve_votes", "in [1, 101]", self.carve_votes)
 
 
 def free_travel(
@@ -323,7 +328,8 @@ def first_per_cell(cells: IntArray) -> IntArray:
     return sorted_first
 
 
-#: A sector's free wedge stops this short of its edges, rad (far above rounding, far below a beam).
+#: A point this close to a sector edge is taken as on it, rad (far above rounding, far below a
+#: beam's spacing).
 _EDGE_RAD = 1e-6
 
 
@@ -360,14 +366,17 @@ class FreeWedges:
         bearing -= first
         np.mod(bearing, 2.0 * math.pi, out=bearing)
         bearing += first
-        sector = np.searchsorted(self.lo_rad, bearing, side="right") - 1
-        np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
-        # A point on an edge (the arc's own ends, spread from this very scan) is in neither
-        # sector: kept, whichever side its rounding puts it.
-        inside = bearing < self.hi_rad[sector] - _EDGE_RAD
-        inside &= bearing > self.lo_rad[sector] + _EDGE_RAD
-        inside &= np.hypot(dx, dy) < self.reach_m[sector] - tolerance_m
-        return inside
+        # A point on an edge (the arc's own ends, spread from this very scan) belongs to both
+        # sectors, whichever side its rounding puts it: free only as far as both saw free.
+        reach = np.full(bearing.size, math.inf)
+        for side in (-_EDGE_RAD, _EDGE_RAD):
+            shifted = bearing + side
+            sector = np.searchsorted(self.lo_rad, shifted, side="right") - 1
+            np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
+            seen = (shifted >= self.lo_rad[sector]) & (shifted < self.hi_rad[sector])
+            np.minimum(reach, np.where(seen, self.reach_m[sector], 0.0), out=reach)
+        covered: npt.NDArray[np.bool_] = np.hypot(dx, dy) < reach - tolerance_m
+        return covered
 
 
 class PlanarPlusController(PlanarController):
@@ -438,9 +447,10 @@ class PlanarPlusController(PlanarController):
         q, pose = self.plus, observation.pose
         current = FreeWedges.of_scan(observation.scan, pose.x_m, pose.y_m, pose.yaw_rad)
         if points.shape[0]:
-            free = current.covers(points, q.carve_tolerance_m)
+            votes = current.covers(points, q.carve_tolerance_m).astype(np.int64)
             for wedges in self._wedges:
-                free |= wedges.covers(points, q.carve_tolerance_m)
+                votes += wedges.covers(points, q.carve_tolerance_m)
+            free = votes >= q.carve_votes
             if np.any(free):
                 keep = ~free
                 points = points[keep]

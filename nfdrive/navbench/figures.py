@@ -1,7 +1,10 @@
-"""Figures of a benchmark's results: success by world difficulty, and paths per planner.
+"""Figures of a benchmark's results: success by world difficulty, paths per planner, and
+recovered runs.
 
-``python -m nfdrive.navbench.figures RESULTS.json OUT_DIR [--worlds I,J,K]`` draws both from
-the JSON of ``nfdrive bench nav --paths --out RESULTS.json``.
+``python -m nfdrive.navbench.figures RESULTS.json OUT_DIR [--worlds I,J,K]`` draws the first
+two from the JSON of ``nfdrive bench nav --paths --out RESULTS.json``; ``--recovered I,J,K``
+draws, instead, one panel per named arena of its first run with recovery attempts: its
+obstacles, its true path, and where each attempt started.
 """
 
 from __future__ import annotations
@@ -90,13 +93,7 @@ def paths(
         ]
         if not chosen:
             continue
-        first = chosen[0]
-        arena = load_ref(ArenaRef(first["source"], first["index"], first["world"]))
-        world = arena.world
-        for cx, cy, cr in world.circles:
-            axes.add_patch(Circle((cx, cy), cr, color="0.3"))
-        for x1, y1, x2, y2 in world.segments:
-            axes.plot([x1, x2], [y1, y2], color="0.3", lw=2)
+        _draw_arena(axes, chosen[0])
         for r in sorted(chosen, key=lambda r: planners.index(r["planner"])):
             xy = r["path"]
             mark = "" if r["success"] else f" ({r['outcome']})"
@@ -107,13 +104,6 @@ def paths(
                 color=_colour(r["planner"], planners),
                 label=f"{r['planner']}{mark}",
             )
-        g = arena.goal
-        axes.add_patch(Circle((g.x_m, g.y_m), g.tolerance_m, fill=False, ls=":", color="g"))
-        axes.plot(arena.start.x_m, arena.start.y_m, "k^")
-        x0, y0, x1, y1 = arena.bounds(0.5)
-        axes.set_xlim(x0, x1)
-        axes.set_ylim(y0, max(y1, g.y_m + g.tolerance_m + 0.2))
-        axes.set_aspect("equal")
         axes.set_xlabel(name)
         axes.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.04), ncol=2)
     fig.suptitle(f"Paths, {fov_deg:g} deg field of view, {speed_mps:g} m/s")
@@ -122,8 +112,72 @@ def paths(
     return path
 
 
+#: Marker of each recovery manoeuvre where it started (``Manoeuvre.value``).
+_MANOEUVRE_MARKERS = {"rotate": ("o", "C1"), "back_out": ("s", "C3")}
+
+
+def _draw_arena(axes: Any, run: Mapping[str, Any]) -> None:
+    """The obstacles, start and goal of ``run``'s arena, and the axes fitted to it."""
+    arena = load_ref(ArenaRef(run["source"], run["index"], run["world"]))
+    for cx, cy, cr in arena.world.circles:
+        axes.add_patch(Circle((cx, cy), cr, color="0.3"))
+    for x1, y1, x2, y2 in arena.world.segments:
+        axes.plot([x1, x2], [y1, y2], color="0.3", lw=2)
+    g = arena.goal
+    axes.add_patch(Circle((g.x_m, g.y_m), g.tolerance_m, fill=False, ls=":", color="g"))
+    axes.plot(arena.start.x_m, arena.start.y_m, "k^")
+    x0, y0, x1, y1 = arena.bounds(0.5)
+    axes.set_xlim(x0, x1)
+    axes.set_ylim(y0, max(y1, g.y_m + g.tolerance_m + 0.2))
+    axes.set_aspect("equal")
+
+
+def recovered_runs(runs: Sequence[Mapping[str, Any]], path: Path, arenas: Sequence[str]) -> Path:
+    """One panel per arena of ``arenas``: its first run (in file order) that made recovery
+    attempts and kept its path, with a numbered marker where each attempt started."""
+    chosen = []
+    for name in arenas:
+        for r in runs:
+            if r["arena"] == name and r.get("recoveries") and r.get("path"):
+                chosen.append(r)
+                break
+    if not chosen:
+        raise ValueError(f"no run with recovery attempts and a path in {', '.join(arenas)}")
+    fig = Figure(figsize=(4 * len(chosen), 6))
+    axes_row = fig.subplots(1, len(chosen), squeeze=False)
+    for axes, r in zip(axes_row[0], chosen, strict=True):
+        _draw_arena(axes, r)
+        xy = r["path"]
+        axes.plot([q[0] for q in xy], [q[1] for q in xy], lw=1.2, color="C0", label="true path")
+        shown: set[str] = set()
+        for k, attempt in enumerate(r["recoveries"], start=1):
+            marker, colour = _MANOEUVRE_MARKERS.get(attempt["manoeuvre"], ("x", "k"))
+            label = attempt["manoeuvre"] if attempt["manoeuvre"] not in shown else None
+            shown.add(attempt["manoeuvre"])
+            axes.plot(attempt["x_m"], attempt["y_m"], marker, color=colour, ms=7, label=label)
+            axes.annotate(
+                str(k),
+                (attempt["x_m"], attempt["y_m"]),
+                textcoords="offset points",
+                xytext=(5, 4 + 9 * ((k - 1) % 2)),
+                fontsize=7,
+            )
+        axes.set_xlabel(
+            f"{r['arena']}, {r['realism']}, seed {r['run']}: {r['outcome']} in {r['time_s']:.1f} s"
+        )
+        axes.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.02), ncol=3)
+    first = chosen[0]
+    fig.suptitle(
+        f"Recovered runs: {first['planner']}, {first['fov_deg']:g} deg, {first['speed_mps']:g} m/s",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Draw both figures from a results file."""
+    """Draw the figures from a results file."""
     p = argparse.ArgumentParser(prog="python -m nfdrive.navbench.figures")
     p.add_argument("results", type=Path)
     p.add_argument("out", type=Path)
@@ -131,9 +185,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--fov", type=float, default=270.0)
     p.add_argument("--speed", type=float, default=0.5)
     p.add_argument("--prefix", default="benchmark")
+    p.add_argument(
+        "--recovered",
+        default="",
+        help="arena names: draw only their first recovered runs (PREFIX_recovered.png)",
+    )
     args = p.parse_args(argv)
     runs = json.loads(args.results.read_text(encoding="utf-8"))["runs"]
     args.out.mkdir(parents=True, exist_ok=True)
+    recovered = [n for n in args.recovered.split(",") if n]
+    if recovered:
+        recovered_runs(runs, args.out / f"{args.prefix}_recovered.png", recovered)
+        return 0
     success_by_difficulty(runs, args.out / f"{args.prefix}_success.png", args.speed)
     names = [n for n in args.worlds.split(",") if n]
     if not names:
@@ -148,4 +211,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["main", "paths", "success_by_difficulty"]
+__all__ = ["main", "paths", "recovered_runs", "success_by_difficulty"]

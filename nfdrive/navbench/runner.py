@@ -24,6 +24,7 @@ JSON file of ``--out``.
 from __future__ import annotations
 
 import argparse
+import bisect
 import concurrent.futures
 import contextlib
 import dataclasses
@@ -236,6 +237,8 @@ class TracingDriver(SimPlanarDriver):
     def __init__(self, config: SimConfig, robot: RobotSpec, *, arena: Arena) -> None:
         super().__init__(config, robot, arena=arena)
         self.path: list[tuple[float, float]] = []
+        #: When each pose of :attr:`path` was read (ns).
+        self.path_ns: list[int] = []
         self.min_clearance_m = math.inf
         self.near_time_s = 0.0
         self._last_read_ns: int | None = None
@@ -245,6 +248,7 @@ class TracingDriver(SimPlanarDriver):
         observation = super()._read(now_ns)
         pose = self.pose  # the truth, not the (odometry) estimate of the observation
         self.path.append((pose.x_m, pose.y_m))
+        self.path_ns.append(now_ns)
         clearance = self.arena.world.clearance(pose.x_m, pose.y_m) - self.robot.radius_m
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         if self._last_read_ns is not None and self._last_near:
@@ -375,6 +379,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "near_time_s": driver.near_time_s,
         "recovery_attempts": None if recovering is None else recovering.attempts,
         "gave_up": None if recovering is None else recovering.gave_up,
+        "recoveries": None if recovering is None else _recoveries(recovering, driver),
         "true_goal_distance_m": true_goal_m,
         "optimal_time_s": arena.optimal_time_s,
         "score": barn_score(success, time_s, arena.optimal_time_s),
@@ -384,6 +389,25 @@ def run_job(job: Job) -> dict[str, Any]:
     }
     if job.keep_path:
         out["path"] = [[round(x, 3), round(y, 3)] for x, y in driver.path[::PATH_STRIDE]]
+    return out
+
+
+def _recoveries(recovering: RecoveringController, driver: TracingDriver) -> list[dict[str, Any]]:
+    """Every recovery attempt of a run: when it started, what it did, and where the robot truly
+    was then (the last pose read at or before the start; the controller's own pose may be an
+    estimate)."""
+    out = []
+    for start_ns, manoeuvre in recovering.log:
+        i = max(0, bisect.bisect_right(driver.path_ns, start_ns) - 1)
+        x_m, y_m = driver.path[i] if driver.path else (math.nan, math.nan)
+        out.append(
+            {
+                "time_s": start_ns * 1e-9,
+                "manoeuvre": manoeuvre.value,
+                "x_m": round(x_m, 3),
+                "y_m": round(y_m, 3),
+            }
+        )
     return out
 
 
