@@ -46,8 +46,42 @@ def test_sectors_keep_their_neighbours_and_lose_only_the_body() -> None:
     ranges = np.array([5.0, 0.2, 1.0, 5.0, 9.0])
     widths = np.full(5, math.radians(5.0))
     out = filter_scan(_scan(ranges, widths), RADIUS_M, ScanFilterParams()).ranges_m
-    assert math.isinf(out[1])
+    assert math.isnan(out[1])  # unknown: not "nothing in this sector" (inf)
     assert list(out[[0, 2, 3, 4]]) == [5.0, 1.0, 5.0, 9.0]
+
+
+def test_a_sector_return_the_filter_drops_does_not_clear_the_obstacle_it_stood_for() -> None:
+    # A post 0.45 m ahead in the middle one of three 5-degree sectors, in the memory of plus.
+    # Closer, the nearest of the sector's noisy beams falls inside the 0.25 m body and the
+    # filter drops it, scan after scan: the post must stay in the memory (as "nothing there"
+    # two such scans would clear it, and the robot drive into it).
+    from nfdrive.control.planar import PlanarParams
+    from nfdrive.control.planar_plus import PlanarPlusController
+    from nfdrive.control.scan_filter import ScanFilteringController
+    from nfdrive.interfaces import RobotSpec
+
+    inner = PlanarPlusController(PlanarParams(), RobotSpec(RADIUS_M, 1.0, 3.0, 2.0, 8.0))
+    wrapper = ScanFilteringController(inner, RADIUS_M)
+    widths = np.full(3, math.radians(5.0))
+    angles = np.radians([-5.0, 0.0, 5.0])
+    pose = Pose2D(0.0, 0.0, 0.0)
+    for k, middle in enumerate([0.45, 0.22, 0.23, 0.21, 0.22]):
+        scan = RangeScan(
+            k * TICK_NS,
+            angles,
+            np.array([math.inf, middle, math.inf]),
+            30.0,
+            range_min_m=0.1,
+            widths_rad=widths,
+        )
+        wrapper.update(
+            PlanarObservation(k * TICK_NS, pose, k * TICK_NS, scan), GOAL, k * TICK_NS, 0.05
+        )
+    post = np.hypot(inner._points[:, 0] - 0.45, inner._points[:, 1]) < 0.05
+    assert np.count_nonzero(post) > 0
+    ahead = int(np.argmin(np.abs(inner.directions_rad)))
+    # Straight ahead still ends at the post (0.45 m less the radius; 2 m of horizon without it).
+    assert inner.free_m[ahead] == pytest.approx(0.45 - RADIUS_M, abs=0.01)
 
 
 def test_the_median_shrinks_range_noise_keeps_an_edge_and_fills_a_dropped_beam() -> None:
@@ -105,7 +139,7 @@ def test_persistence_drops_a_one_scan_echo_in_a_sector_and_keeps_an_obstacle() -
         wrapper.update(observation, GOAL, k, 0.05)
     first, second, third = (s.ranges_m for s in inner.scans)
     assert list(first) == scans[0]  # nothing to compare with yet
-    assert math.isinf(second[2])  # the one-scan echo is gone
+    assert math.isnan(second[2])  # the one-scan echo is gone (unknown, not "nothing there")
     assert second[1] == 2.02  # the obstacle seen twice stays
     assert third[3] == 8.95  # confirmed by the neighbouring sector of the scan before
 

@@ -337,8 +337,9 @@ _EDGE_RAD = 1e-6
 class FreeWedges:
     """The free space one scan of sectors saw: from the pose ``(x_m, y_m, yaw_rad)`` each
     sector's arc ``[lo, hi)`` (relative to the heading, ``lo`` increasing from ``lo[0]``, the
-    arcs not overlapping) is free up to ``reach_m`` (its range, or the sensor's maximum where
-    it saw nothing)."""
+    arcs not overlapping) is free up to ``reach_m``: its range, the sensor's maximum where it
+    saw nothing (``inf``), nothing where its reading is unknown (``nan``, a return a filter
+    dropped)."""
 
     x_m: float
     y_m: float
@@ -354,7 +355,9 @@ class FreeWedges:
         order = np.argsort(scan.angles_rad, kind="stable")
         half = 0.5 * scan.widths_rad[order]
         centre = scan.angles_rad[order]
-        reach = np.where(np.isfinite(scan.ranges_m[order]), scan.ranges_m[order], scan.range_max_m)
+        ranges = scan.ranges_m[order]
+        reach = np.where(np.isfinite(ranges), ranges, scan.range_max_m)
+        reach[np.isnan(ranges)] = 0.0
         return cls(x_m, y_m, yaw_rad, centre - half, centre + half, reach)
 
     def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:

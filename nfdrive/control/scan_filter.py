@@ -10,10 +10,17 @@ speckle filters of laser-filter chains):
   ``speckle_tolerance_m``) is an isolated echo and is dropped. A real obstacle within the
   controller's reach spans several beams (a 0.15 m post at 2 m covers 11 beams of 0.375 deg).
 
-Dropped returns read ``inf`` (no return). Scans of sectors (``widths_rad`` set) pass the body
-rule only: neighbouring sectors are not the same surface. The obstacle memory of ``plus`` keeps
-every point for its ``memory_s``: one unfiltered false echo inside the disk blocks the robot's
-way for that long, which is why the filter sits in front of it.
+Dropped returns of rays read ``inf`` (no return). Scans of sectors (``widths_rad`` set) pass
+the body rule only (neighbouring sectors are not the same surface), and a dropped sector reads
+``nan``, unknown: a sector that reads ``inf`` says its whole arc is free up to the sensor's
+range, and ``plus`` clears its obstacle memory with that (``carve_scans``), so a filter must not
+turn "a return I do not believe" into "nothing there". Near an obstacle the nearest of a
+sector's noisy beams falls inside the body often (3 cm noise, 13 beams: 4 cm short on average),
+and as ``inf`` those drops cleared the obstacle the robot was about to touch (BARN world 129).
+
+For rays, the obstacle memory of ``plus`` keeps every point for its ``memory_s``: one
+unfiltered false echo inside the disk blocks the robot's way for that long, which is why the
+filter sits in front of it.
 """
 
 from __future__ import annotations
@@ -71,7 +78,7 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
     """``scan`` without returns inside the body and without isolated echoes."""
     ranges: FloatArray = np.array(scan.ranges_m, dtype=np.float64)
     drop = ranges < params.body_factor * radius_m
-    rays = scan.widths_rad is None or not np.any(scan.widths_rad > 0.0)
+    rays = _rays(scan)
     if rays and params.speckle_tolerance_m > 0.0 and ranges.size >= 3:
         order = np.argsort(scan.angles_rad, kind="stable")
         r = ranges[order]
@@ -85,7 +92,7 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
         ranges = _median(ranges, scan.angles_rad, params.median_beams)
     elif not np.any(drop):
         return scan
-    ranges[drop] = math.inf
+    ranges[drop] = _dropped(scan)
     ranges.setflags(write=False)
     return dataclasses.replace(scan, ranges_m=ranges)
 
@@ -144,6 +151,17 @@ class ScanFilteringController(WrappedController):
         if not np.any(lonely):
             return scan
         ranges = np.array(scan.ranges_m, dtype=np.float64)
-        ranges[order[lonely]] = math.inf
+        ranges[order[lonely]] = _dropped(scan)
         ranges.setflags(write=False)
         return dataclasses.replace(scan, ranges_m=ranges)
+
+
+def _rays(scan: RangeScan) -> bool:
+    """Whether ``scan`` is of rays (no reading has a width)."""
+    return scan.widths_rad is None or not np.any(scan.widths_rad > 0.0)
+
+
+def _dropped(scan: RangeScan) -> float:
+    """What a dropped reading of ``scan`` reads: ``inf`` for a ray, ``nan`` (unknown) for a
+    sector, whose ``inf`` would claim its whole arc free."""
+    return math.inf if _rays(scan) else math.nan
