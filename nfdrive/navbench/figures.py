@@ -112,8 +112,10 @@ def paths(
     return path
 
 
-#: Marker of each recovery manoeuvre where it started (``Manoeuvre.value``).
-_MANOEUVRE_MARKERS = {"rotate": ("o", "C1"), "back_out": ("s", "C3")}
+#: Marker of each recovery manoeuvre where it started (``Manoeuvre.value``): marker, colour,
+#: size, filled. A back-out starts where the rotation before it ended, often the same place:
+#: a ring around a square shows both.
+_MANOEUVRE_MARKERS = {"rotate": ("o", "C1", 11, False), "back_out": ("s", "C3", 5, True)}
 
 
 def _draw_arena(axes: Any, run: Mapping[str, Any]) -> None:
@@ -143,7 +145,7 @@ def recovered_runs(runs: Sequence[Mapping[str, Any]], path: Path, arenas: Sequen
                 break
     if not chosen:
         raise ValueError(f"no run with recovery attempts and a path in {', '.join(arenas)}")
-    fig = Figure(figsize=(4 * len(chosen), 6))
+    fig = Figure(figsize=(3.4 * len(chosen), 5))
     axes_row = fig.subplots(1, len(chosen), squeeze=False)
     for axes, r in zip(axes_row[0], chosen, strict=True):
         _draw_arena(axes, r)
@@ -151,10 +153,21 @@ def recovered_runs(runs: Sequence[Mapping[str, Any]], path: Path, arenas: Sequen
         axes.plot([q[0] for q in xy], [q[1] for q in xy], lw=1.2, color="C0", label="true path")
         shown: set[str] = set()
         for k, attempt in enumerate(r["recoveries"], start=1):
-            marker, colour = _MANOEUVRE_MARKERS.get(attempt["manoeuvre"], ("x", "k"))
+            marker, colour, size, filled = _MANOEUVRE_MARKERS.get(
+                attempt["manoeuvre"], ("x", "k", 7, True)
+            )
             label = attempt["manoeuvre"] if attempt["manoeuvre"] not in shown else None
             shown.add(attempt["manoeuvre"])
-            axes.plot(attempt["x_m"], attempt["y_m"], marker, color=colour, ms=7, label=label)
+            axes.plot(
+                attempt["x_m"],
+                attempt["y_m"],
+                marker,
+                color=colour,
+                ms=size,
+                mfc=colour if filled else "none",
+                mew=1.5,
+                label=label,
+            )
             axes.annotate(
                 str(k),
                 (attempt["x_m"], attempt["y_m"]),
@@ -163,7 +176,9 @@ def recovered_runs(runs: Sequence[Mapping[str, Any]], path: Path, arenas: Sequen
                 fontsize=7,
             )
         axes.set_xlabel(
-            f"{r['arena']}, {r['realism']}, seed {r['run']}: {r['outcome']} in {r['time_s']:.1f} s"
+            f"{r['arena']}, {r['realism']}, seed {r['run']}\n"
+            f"{r['outcome']} in {r['time_s']:.1f} s, {len(r['recoveries'])} attempts",
+            fontsize=8,
         )
         axes.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.02), ncol=3)
     first = chosen[0]
@@ -172,7 +187,7 @@ def recovered_runs(runs: Sequence[Mapping[str, Any]], path: Path, arenas: Sequen
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     return path
 
 
@@ -190,8 +205,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="",
         help="arena names: draw only their first recovered runs (PREFIX_recovered.png)",
     )
+    p.add_argument("--realism", help="only the runs of this realism profile")
     args = p.parse_args(argv)
     runs = json.loads(args.results.read_text(encoding="utf-8"))["runs"]
+    if args.realism is not None:
+        runs = [r for r in runs if r.get("realism") == args.realism]
     args.out.mkdir(parents=True, exist_ok=True)
     recovered = [n for n in args.recovered.split(",") if n]
     if recovered:
