@@ -182,6 +182,27 @@ def test_one_scan_that_claims_free_space_does_not_clear_a_post_two_do() -> None:
     assert controller._points.shape[0] == 0
 
 
+def test_a_post_that_steps_into_space_seen_free_is_back_after_one_scan() -> None:
+    # Three scans see nothing ahead; then a post (a person stepping in) 1 m ahead. The history
+    # says that space is free, so the first scan of the post is cleared like a false echo;
+    # the second confirms the first, and the post stays, blocking the way.
+    controller = PlanarPlusController(PlanarParams(), ROBOT)
+    goal = Goal2D(10.0, 0.0, 0.5)
+    empty = _sector_scan([math.inf, math.inf, math.inf])
+    post = _sector_scan([math.inf, 1.0, math.inf])
+    pose = Pose2D(0.0, 0.0, 0.0)
+    ahead = int(np.argmin(np.abs(controller.directions_rad)))
+    tick_ns = 10**8
+    for k, scan in enumerate((empty, empty, empty, post, post)):
+        controller.update(
+            PlanarObservation(k * tick_ns, pose, k * tick_ns, scan), goal, k * tick_ns, 0.05
+        )
+        if k == 3:  # one scan: not believed
+            assert controller._points.shape[0] == 0
+    assert controller._points.shape[0] > 0
+    assert controller.free_m[ahead] == pytest.approx(1.0 - ROBOT.radius_m, abs=0.01)
+
+
 def test_rays_are_never_carved() -> None:
     # The same ray scans with and without carving: the same memory, bit for bit.
     angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 271)

@@ -111,6 +111,11 @@ class PlusParams:
     #: reading that claims free space it does not have (a return a filter dropped, a beam
     #: lost) cannot clear a real obstacle alone.
     carve_votes: int = 2
+    #: The world may change: a sector of the current scan whose every point the history would
+    #: clear (something stepped into space seen free a moment ago) keeps its whole arc when
+    #: the scan before read a return within this (m) in the same or a neighbouring sector. A
+    #: one-scan false echo is not confirmed and is cleared; a newcomer is back after one scan.
+    carve_confirm_m: float = 0.1
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -141,6 +146,12 @@ class PlusParams:
             self.carve_tolerance_m,
         )
         require(1 <= self.carve_votes <= 101, "carve_votes", "in [1, 101]", self.carve_votes)
+        require(
+            0.0 <= self.carve_confirm_m < math.inf,
+            "carve_confirm_m",
+            "a finite number >= 0",
+            self.carve_confirm_m,
+        )
 
 
 def free_travel(
@@ -347,6 +358,8 @@ class FreeWedges:
     lo_rad: FloatArray
     hi_rad: FloatArray
     reach_m: FloatArray
+    #: The sectors' readings, in the same order.
+    ranges_m: FloatArray
 
     @classmethod
     def of_scan(cls, scan: RangeScan, x_m: float, y_m: float, yaw_rad: float) -> FreeWedges:
@@ -358,17 +371,45 @@ class FreeWedges:
         ranges = scan.ranges_m[order]
         reach = np.where(np.isfinite(ranges), ranges, scan.range_max_m)
         reach[np.isnan(ranges)] = 0.0
-        return cls(x_m, y_m, yaw_rad, centre - half, centre + half, reach)
+        return cls(x_m, y_m, yaw_rad, centre - half, centre + half, reach, ranges)
 
-    def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
-        """Which of ``points`` (world frame, ``(k, 2)``) lie within a sector's arc more than
-        ``tolerance_m`` nearer than its reach: space the scan saw free."""
+    def _bearings(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Each point's bearing from the pose relative to the heading (in ``[lo[0], lo[0] +
+        2 pi)``) and its distance."""
         dx, dy = points[:, 0] - self.x_m, points[:, 1] - self.y_m
         bearing = np.arctan2(dy, dx) - self.yaw_rad
         first = float(self.lo_rad[0])
         bearing -= first
         np.mod(bearing, 2.0 * math.pi, out=bearing)
         bearing += first
+        return bearing, np.hypot(dx, dy)
+
+    def sectors_of(self, points: FloatArray) -> IntArray:
+        """The index of the sector whose arc holds each point (-1 outside every arc)."""
+        bearing, _ = self._bearings(points)
+        sector = np.searchsorted(self.lo_rad, bearing, side="right") - 1
+        np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
+        inside = (bearing >= self.lo_rad[sector]) & (bearing < self.hi_rad[sector])
+        found: IntArray = np.where(inside, sector, -1)
+        return found
+
+    def confirmed_by(self, before: FreeWedges | None, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Per sector, whether ``before`` (the scan before, of the same sectors) read a return
+        within ``tolerance_m`` of this one's in the same or a neighbouring sector."""
+        now = self.ranges_m
+        confirmed = np.zeros(now.size, dtype=np.bool_)
+        if before is None or before.ranges_m.shape != now.shape:
+            return confirmed
+        with np.errstate(invalid="ignore"):  # inf - inf, nan
+            for shift in (-1, 0, 1):
+                confirmed |= np.abs(now - np.roll(before.ranges_m, shift)) <= tolerance_m
+        confirmed &= np.isfinite(now)
+        return confirmed
+
+    def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` (world frame, ``(k, 2)``) lie within a sector's arc more than
+        ``tolerance_m`` nearer than its reach: space the scan saw free."""
+        bearing, distance = self._bearings(points)
         # A point on an edge (the arc's own ends, spread from this very scan) belongs to both
         # sectors, whichever side its rounding puts it: free only as far as both saw free.
         reach = np.full(bearing.size, math.inf)
@@ -378,7 +419,7 @@ class FreeWedges:
             np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
             seen = (shifted >= self.lo_rad[sector]) & (shifted < self.hi_rad[sector])
             np.minimum(reach, np.where(seen, self.reach_m[sector], 0.0), out=reach)
-        covered: npt.NDArray[np.bool_] = np.hypot(dx, dy) < reach - tolerance_m
+        covered: npt.NDArray[np.bool_] = distance < reach - tolerance_m
         return covered
 
 
@@ -415,6 +456,8 @@ class PlanarPlusController(PlanarController):
             maxlen=max(1, self.plus.carve_scans)
         )
         self._wedge_ns: int | None = None
+        #: The previous tick's sector scan, for :attr:`PlusParams.carve_confirm_m`.
+        self._last_wedges: FreeWedges | None = None
 
     def use_kernels(self, kernels: Kernels | None) -> None:
         """As the paper controller's, and the free travel's products checked again."""
@@ -429,6 +472,7 @@ class PlanarPlusController(PlanarController):
         self._visits.clear()
         self._wedges.clear()
         self._wedge_ns = None
+        self._last_wedges = None
 
     def _remember(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
         """World-frame obstacle points: this scan's hits merged with the remembered ones, and
@@ -440,13 +484,16 @@ class PlanarPlusController(PlanarController):
         return points
 
     def _carve(self, observation: PlanarObservation, points: FloatArray, now_ns: int) -> FloatArray:
-        """``points`` without those a recent scan's free wedges, or this one's, cover.
+        """``points`` without those that ``carve_votes`` of the recent scans' free wedges and
+        this one's cover.
 
         The world is taken as static over the history (``carve_scans`` times
         ``carve_every_s``): what a sector saw free a second ago is free now. A real obstacle's
         points are never covered by a scan that sees it (its sector's range is at most their
         distance); the rest of an arc, in front of the obstacle or beside it, is covered as
-        soon as a sector from another pose or heading sees past it."""
+        soon as sectors from other poses or headings see past it. Where the world did change
+        (every point of a sector's new arc covered), a reading the scan before confirms keeps
+        its arc (:meth:`_keep_confirmed`)."""
         q, pose = self.plus, observation.pose
         current = FreeWedges.of_scan(observation.scan, pose.x_m, pose.y_m, pose.yaw_rad)
         if points.shape[0]:
@@ -455,6 +502,7 @@ class PlanarPlusController(PlanarController):
                 votes += wedges.covers(points, q.carve_tolerance_m)
             free = votes >= q.carve_votes
             if np.any(free):
+                self._keep_confirmed(current, points, free, now_ns)
                 keep = ~free
                 points = points[keep]
                 if q.memory_s > 0.0:
@@ -462,7 +510,28 @@ class PlanarPlusController(PlanarController):
         if self._wedge_ns is None or now_ns - self._wedge_ns >= q.carve_every_s * 1e9:
             self._wedges.append(current)
             self._wedge_ns = now_ns
+        self._last_wedges = current
         return points
+
+    def _keep_confirmed(
+        self, current: FreeWedges, points: FloatArray, free: npt.NDArray[np.bool_], now_ns: int
+    ) -> None:
+        """Unmark (in ``free``) this scan's points of every sector whose whole new arc is
+        marked, when the scan before confirms the sector's reading: a sector's reading says an
+        obstacle is somewhere on its arc, and history that rules out all of the arc means the
+        world changed there (someone stepped in), not that nothing is there."""
+        fresh = self._seen_ns == now_ns if self.plus.memory_s > 0.0 else np.ones(free.size, bool)
+        sector = current.sectors_of(points)
+        fresh &= sector >= 0
+        if not np.any(fresh & free):
+            return
+        count = current.lo_rad.size
+        total = np.bincount(sector[fresh], minlength=count)
+        marked = np.bincount(sector[fresh & free], minlength=count)
+        emptied = (total > 0) & (marked == total)
+        emptied &= current.confirmed_by(self._last_wedges, self.plus.carve_confirm_m)
+        if np.any(emptied):
+            free &= ~(fresh & emptied[np.maximum(sector, 0)])
 
     def _merge(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
         """This scan's hits merged with the remembered points (the memory itself)."""
