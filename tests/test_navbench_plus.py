@@ -203,6 +203,24 @@ def test_a_post_that_steps_into_space_seen_free_is_back_after_one_scan() -> None
     assert controller.free_m[ahead] == pytest.approx(1.0 - ROBOT.radius_m, abs=0.01)
 
 
+def test_a_reading_a_few_centimetres_short_of_the_history_is_no_change_of_the_world() -> None:
+    # The history saw the post at 1.2 m; two scans now read it 0.1 m nearer (range noise,
+    # the sector's nearest beam): not a newcomer, so the new arc is cleared as before and the
+    # memory keeps the post where the history and the new scans agree it can be.
+    controller = PlanarPlusController(PlanarParams(), ROBOT)
+    goal = Goal2D(10.0, 0.0, 0.5)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    tick_ns = 10**8
+    for k, middle in enumerate((1.2, 1.2, 1.2, 1.1, 1.1)):
+        scan = _sector_scan([math.inf, middle, math.inf])
+        controller.update(
+            PlanarObservation(k * tick_ns, pose, k * tick_ns, scan), goal, k * tick_ns, 0.05
+        )
+    ranges = np.hypot(controller._points[:, 0], controller._points[:, 1])
+    assert ranges.size > 0
+    assert ranges.min() > 1.15
+
+
 def test_rays_are_never_carved() -> None:
     # The same ray scans with and without carving: the same memory, bit for bit.
     angles = np.linspace(-0.75 * math.pi, 0.75 * math.pi, 271)

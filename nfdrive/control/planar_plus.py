@@ -112,10 +112,15 @@ class PlusParams:
     #: lost) cannot clear a real obstacle alone.
     carve_votes: int = 2
     #: The world may change: a sector of the current scan whose every point the history would
-    #: clear (something stepped into space seen free a moment ago) keeps its whole arc when
-    #: the scan before read a return within this (m) in the same or a neighbouring sector. A
-    #: one-scan false echo is not confirmed and is cleared; a newcomer is back after one scan.
+    #: clear by more than ``carve_change_m`` (something stepped into space seen free a moment
+    #: ago; range noise moves a reading by centimetres, not that much) keeps its whole arc
+    #: when the scan before read a return within ``carve_confirm_m`` (m) in the same or a
+    #: neighbouring sector. A one-scan false echo is not confirmed and is cleared; a newcomer
+    #: is back after one scan.
     carve_confirm_m: float = 0.1
+    #: How far in front of what the history saw free a new arc must lie to count as a change
+    #: of the world, m.
+    carve_change_m: float = 0.3
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -146,12 +151,9 @@ class PlusParams:
             self.carve_tolerance_m,
         )
         require(1 <= self.carve_votes <= 101, "carve_votes", "in [1, 101]", self.carve_votes)
-        require(
-            0.0 <= self.carve_confirm_m < math.inf,
-            "carve_confirm_m",
-            "a finite number >= 0",
-            self.carve_confirm_m,
-        )
+        for name in ("carve_confirm_m", "carve_change_m"):
+            value = getattr(self, name)
+            require(0.0 <= value < math.inf, name, "a finite number >= 0", value)
 
 
 def free_travel(
@@ -516,20 +518,30 @@ class PlanarPlusController(PlanarController):
     def _keep_confirmed(
         self, current: FreeWedges, points: FloatArray, free: npt.NDArray[np.bool_], now_ns: int
     ) -> None:
-        """Unmark (in ``free``) this scan's points of every sector whose whole new arc is
-        marked, when the scan before confirms the sector's reading: a sector's reading says an
-        obstacle is somewhere on its arc, and history that rules out all of the arc means the
-        world changed there (someone stepped in), not that nothing is there."""
-        fresh = self._seen_ns == now_ns if self.plus.memory_s > 0.0 else np.ones(free.size, bool)
+        """Unmark (in ``free``) this scan's points of every sector whose whole new arc the
+        history marks by more than ``carve_change_m``, when the scan before confirms the
+        sector's reading: a sector's reading says an obstacle is somewhere on its arc, and
+        history that rules out all of the arc by that much means the world changed there
+        (someone stepped in), not that nothing is there."""
+        q = self.plus
+        fresh = self._seen_ns == now_ns if q.memory_s > 0.0 else np.ones(free.size, bool)
         sector = current.sectors_of(points)
         fresh &= sector >= 0
         if not np.any(fresh & free):
             return
+        # Marked by as many scans with the change's margin: far in front of what they saw.
+        changed = np.zeros(free.size, dtype=np.bool_)
+        candidates = np.flatnonzero(fresh & free)
+        votes = np.zeros(candidates.size, dtype=np.int64)
+        tolerance = q.carve_tolerance_m + q.carve_change_m
+        for wedges in self._wedges:
+            votes += wedges.covers(points[candidates], tolerance)
+        changed[candidates] = votes >= q.carve_votes
         count = current.lo_rad.size
         total = np.bincount(sector[fresh], minlength=count)
-        marked = np.bincount(sector[fresh & free], minlength=count)
-        emptied = (total > 0) & (marked == total)
-        emptied &= current.confirmed_by(self._last_wedges, self.plus.carve_confirm_m)
+        moved = np.bincount(sector[fresh & changed], minlength=count)
+        emptied = (total > 0) & (moved == total)
+        emptied &= current.confirmed_by(self._last_wedges, q.carve_confirm_m)
         if np.any(emptied):
             free &= ~(fresh & emptied[np.maximum(sector, 0)])
 
