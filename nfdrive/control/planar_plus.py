@@ -114,9 +114,9 @@ class PlusParams:
     #: The world may change: a sector of the current scan whose every point the history would
     #: clear by more than ``carve_change_m`` (something stepped into space seen free a moment
     #: ago; range noise moves a reading by centimetres, not that much) keeps its whole arc
-    #: when the scan before read a return within ``carve_confirm_m`` (m) in the same or a
-    #: neighbouring sector. A one-scan false echo is not confirmed and is cleared; a newcomer
-    #: is back after one scan.
+    #: when the scan before saw a return within ``carve_confirm_m`` (m) of one of the arc's
+    #: points (its own sector there, from its own pose). A one-scan false echo is not
+    #: confirmed and is cleared; a newcomer is back after one scan.
     carve_confirm_m: float = 0.1
     #: How far in front of what the history saw free a new arc must lie to count as a change
     #: of the world, m.
@@ -395,18 +395,16 @@ class FreeWedges:
         found: IntArray = np.where(inside, sector, -1)
         return found
 
-    def confirmed_by(self, before: FreeWedges | None, tolerance_m: float) -> npt.NDArray[np.bool_]:
-        """Per sector, whether ``before`` (the scan before, of the same sectors) read a return
-        within ``tolerance_m`` of this one's in the same or a neighbouring sector."""
-        now = self.ranges_m
-        confirmed = np.zeros(now.size, dtype=np.bool_)
-        if before is None or before.ranges_m.shape != now.shape:
-            return confirmed
+    def sees_at(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` this scan saw a return at: within ``tolerance_m`` of the range
+        of the sector whose arc holds it (from this scan's own pose, so a turn or a step
+        between two scans does not matter)."""
+        sector = self.sectors_of(points)
+        _, distance = self._bearings(points)
+        ranges = self.ranges_m[np.maximum(sector, 0)]
         with np.errstate(invalid="ignore"):  # inf - inf, nan
-            for shift in (-1, 0, 1):
-                confirmed |= np.abs(now - np.roll(before.ranges_m, shift)) <= tolerance_m
-        confirmed &= np.isfinite(now)
-        return confirmed
+            seen: npt.NDArray[np.bool_] = (sector >= 0) & (np.abs(ranges - distance) <= tolerance_m)
+        return seen
 
     def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
         """Which of ``points`` (world frame, ``(k, 2)``) lie within a sector's arc more than
@@ -494,8 +492,8 @@ class PlanarPlusController(PlanarController):
         points are never covered by a scan that sees it (its sector's range is at most their
         distance); the rest of an arc, in front of the obstacle or beside it, is covered as
         soon as sectors from other poses or headings see past it. Where the world did change
-        (every point of a sector's new arc covered), a reading the scan before confirms keeps
-        its arc (:meth:`_keep_confirmed`)."""
+        (every point of a sector's new arc far inside the history's free space), a reading the
+        scan before confirms keeps its arc (:meth:`_keep_confirmed`)."""
         q, pose = self.plus, observation.pose
         current = FreeWedges.of_scan(observation.scan, pose.x_m, pose.y_m, pose.yaw_rad)
         if points.shape[0]:
@@ -519,8 +517,8 @@ class PlanarPlusController(PlanarController):
         self, current: FreeWedges, points: FloatArray, free: npt.NDArray[np.bool_], now_ns: int
     ) -> None:
         """Unmark (in ``free``) this scan's points of every sector whose whole new arc the
-        history marks by more than ``carve_change_m``, when the scan before confirms the
-        sector's reading: a sector's reading says an obstacle is somewhere on its arc, and
+        history marks by more than ``carve_change_m``, when the scan before saw a return at one
+        of the arc's points: a sector's reading says an obstacle is somewhere on its arc, and
         history that rules out all of the arc by that much means the world changed there
         (someone stepped in), not that nothing is there."""
         q = self.plus
@@ -541,7 +539,12 @@ class PlanarPlusController(PlanarController):
         total = np.bincount(sector[fresh], minlength=count)
         moved = np.bincount(sector[fresh & changed], minlength=count)
         emptied = (total > 0) & (moved == total)
-        emptied &= current.confirmed_by(self._last_wedges, q.carve_confirm_m)
+        if not np.any(emptied) or self._last_wedges is None:
+            return
+        # Confirmed: the scan before saw a return where one of the sector's new points lies.
+        seen = np.zeros(free.size, dtype=np.bool_)
+        seen[candidates] = self._last_wedges.sees_at(points[candidates], q.carve_confirm_m)
+        emptied &= np.bincount(sector[fresh & seen], minlength=count) > 0
         if np.any(emptied):
             free &= ~(fresh & emptied[np.maximum(sector, 0)])
 
