@@ -16,7 +16,9 @@ kernel, readout and differential-drive mapping) and changes what the stimulus sa
   direction with less than ``stop_distance_m`` of free travel gets ``s''`` as in eq. 7;
 * **a memory of obstacle points** in the world frame (the last ``memory_s`` seconds within
   ``memory_radius_m``), so that a sensor narrower than 360 degrees still blocks what it saw
-  and no longer sees;
+  and no longer sees; for coarse sectors, the free space of the recent scans clears the
+  remembered points it covers (``carve_scans``), so that an arc of candidate points narrows
+  to where the obstacle can be;
 * **a memory of visited places** (``visit_gain``): the target term of a direction leading to
   where the robot has already spent time is lowered, so a peak that keeps the robot in a
   dead end fades and the field selects a way out;
@@ -33,6 +35,7 @@ supports (``docs/benchmark.md``).
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -47,6 +50,7 @@ from nfdrive.control.planar import (
 from nfdrive.interfaces import (
     FloatArray,
     PlanarObservation,
+    RangeScan,
     RobotSpec,
     require,
 )
@@ -90,6 +94,33 @@ class PlusParams:
     narrow_weight: float = 0.5
     #: The margin left in a narrow gap, m.
     narrow_margin_m: float = 0.01
+    #: Coarse sectors only (scans with widths; rays are never carved): a sector reading says
+    #: "free up to r over the whole arc, an obstacle somewhere on it at r", and the memory
+    #: holds the arc. The free wedges of this many recent scans, taken ``carve_every_s``
+    #: apart, and of the current one clear every remembered point they cover by more than
+    #: ``carve_tolerance_m`` (0: off, every arc kept whole for ``memory_s``). As the robot
+    #: moves and turns, the sectors' edges sweep over the obstacles and each arc shrinks to
+    #: where its obstacle can be.
+    carve_scans: int = 16
+    #: Time between two scans of the carving history, s.
+    carve_every_s: float = 0.1
+    #: A point is cleared only this far inside a free wedge, m (range noise, the sector's
+    #: rounding, pose drift between the scans).
+    carve_tolerance_m: float = 0.05
+    #: A point is cleared once this many of the scans (history and current) saw past it: one
+    #: reading that claims free space it does not have (a return a filter dropped, a beam
+    #: lost) cannot clear a real obstacle alone.
+    carve_votes: int = 2
+    #: The world may change: a sector of the current scan whose every point the history would
+    #: clear by more than ``carve_change_m`` (something stepped into space seen free a moment
+    #: ago; range noise moves a reading by centimetres, not that much) keeps its whole arc
+    #: when the scan before saw a return within ``carve_confirm_m`` (m) of one of the arc's
+    #: points (its own sector there, from its own pose). A one-scan false echo is not
+    #: confirmed and is cleared; a newcomer is back after one scan.
+    carve_confirm_m: float = 0.1
+    #: How far in front of what the history saw free a new arc must lie to count as a change
+    #: of the world, m.
+    carve_change_m: float = 0.3
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -111,6 +142,18 @@ class PlusParams:
         weight = self.narrow_weight
         require(0.0 <= weight <= 1.0, "narrow_weight", "a share in [0, 1]", weight)
         require(self.narrow_margin_m >= 0.0, "narrow_margin_m", ">= 0", self.narrow_margin_m)
+        require(0 <= self.carve_scans <= 100, "carve_scans", "in [0, 100]", self.carve_scans)
+        require(self.carve_every_s >= 0.0, "carve_every_s", ">= 0", self.carve_every_s)
+        require(
+            0.0 <= self.carve_tolerance_m < math.inf,
+            "carve_tolerance_m",
+            "a finite number >= 0",
+            self.carve_tolerance_m,
+        )
+        require(1 <= self.carve_votes <= 101, "carve_votes", "in [1, 101]", self.carve_votes)
+        for name in ("carve_confirm_m", "carve_change_m"):
+            value = getattr(self, name)
+            require(0.0 <= value < math.inf, name, "a finite number >= 0", value)
 
 
 def free_travel(
@@ -298,6 +341,88 @@ def first_per_cell(cells: IntArray) -> IntArray:
     return sorted_first
 
 
+#: A point this close to a sector edge is taken as on it, rad (far above rounding, far below a
+#: beam's spacing).
+_EDGE_RAD = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class FreeWedges:
+    """The free space one scan of sectors saw: from the pose ``(x_m, y_m, yaw_rad)`` each
+    sector's arc ``[lo, hi)`` (relative to the heading, ``lo`` increasing from ``lo[0]``, the
+    arcs not overlapping) is free up to ``reach_m``: its range, the sensor's maximum where it
+    saw nothing (``inf``), nothing where its reading is unknown (``nan``, a return a filter
+    dropped)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    lo_rad: FloatArray
+    hi_rad: FloatArray
+    reach_m: FloatArray
+    #: The sectors' readings, in the same order.
+    ranges_m: FloatArray
+
+    @classmethod
+    def of_scan(cls, scan: RangeScan, x_m: float, y_m: float, yaw_rad: float) -> FreeWedges:
+        """The wedges of ``scan`` (which must have widths) seen from the pose."""
+        assert scan.widths_rad is not None
+        order = np.argsort(scan.angles_rad, kind="stable")
+        half = 0.5 * scan.widths_rad[order]
+        centre = scan.angles_rad[order]
+        ranges = scan.ranges_m[order]
+        reach = np.where(np.isfinite(ranges), ranges, scan.range_max_m)
+        reach[np.isnan(ranges)] = 0.0
+        return cls(x_m, y_m, yaw_rad, centre - half, centre + half, reach, ranges)
+
+    def _bearings(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Each point's bearing from the pose relative to the heading (in ``[lo[0], lo[0] +
+        2 pi)``) and its distance."""
+        dx, dy = points[:, 0] - self.x_m, points[:, 1] - self.y_m
+        bearing = np.arctan2(dy, dx) - self.yaw_rad
+        first = float(self.lo_rad[0])
+        bearing -= first
+        np.mod(bearing, 2.0 * math.pi, out=bearing)
+        bearing += first
+        return bearing, np.hypot(dx, dy)
+
+    def sectors_of(self, points: FloatArray) -> IntArray:
+        """The index of the sector whose arc holds each point (-1 outside every arc)."""
+        bearing, _ = self._bearings(points)
+        sector = np.searchsorted(self.lo_rad, bearing, side="right") - 1
+        np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
+        inside = (bearing >= self.lo_rad[sector]) & (bearing < self.hi_rad[sector])
+        found: IntArray = np.where(inside, sector, -1)
+        return found
+
+    def sees_at(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` this scan saw a return at: within ``tolerance_m`` of the range
+        of the sector whose arc holds it (from this scan's own pose, so a turn or a step
+        between two scans does not matter)."""
+        sector = self.sectors_of(points)
+        _, distance = self._bearings(points)
+        ranges = self.ranges_m[np.maximum(sector, 0)]
+        with np.errstate(invalid="ignore"):  # inf - inf, nan
+            seen: npt.NDArray[np.bool_] = (sector >= 0) & (np.abs(ranges - distance) <= tolerance_m)
+        return seen
+
+    def covers(self, points: FloatArray, tolerance_m: float) -> npt.NDArray[np.bool_]:
+        """Which of ``points`` (world frame, ``(k, 2)``) lie within a sector's arc more than
+        ``tolerance_m`` nearer than its reach: space the scan saw free."""
+        bearing, distance = self._bearings(points)
+        # A point on an edge (the arc's own ends, spread from this very scan) belongs to both
+        # sectors, whichever side its rounding puts it: free only as far as both saw free.
+        reach = np.full(bearing.size, math.inf)
+        for side in (-_EDGE_RAD, _EDGE_RAD):
+            shifted = bearing + side
+            sector = np.searchsorted(self.lo_rad, shifted, side="right") - 1
+            np.clip(sector, 0, self.lo_rad.size - 1, out=sector)
+            seen = (shifted >= self.lo_rad[sector]) & (shifted < self.hi_rad[sector])
+            np.minimum(reach, np.where(seen, self.reach_m[sector], 0.0), out=reach)
+        covered: npt.NDArray[np.bool_] = distance < reach - tolerance_m
+        return covered
+
+
 class PlanarPlusController(PlanarController):
     """The planar controller with the extensions of :class:`PlusParams` (mode ``plus``).
 
@@ -325,6 +450,14 @@ class PlanarPlusController(PlanarController):
         self._visit_iy = np.empty(params.neurons, dtype=np.int64)
         self._fused = fused_products_match(self.codebook, self.kernels)
         self._work = np.empty(0)
+        #: The free space of recent sector scans (``carve_scans``), oldest first, and when the
+        #: newest of them was taken.
+        self._wedges: collections.deque[FreeWedges] = collections.deque(
+            maxlen=max(1, self.plus.carve_scans)
+        )
+        self._wedge_ns: int | None = None
+        #: The previous tick's sector scan, for :attr:`PlusParams.carve_confirm_m`.
+        self._last_wedges: FreeWedges | None = None
 
     def use_kernels(self, kernels: Kernels | None) -> None:
         """As the paper controller's, and the free travel's products checked again."""
@@ -337,9 +470,86 @@ class PlanarPlusController(PlanarController):
         self._points = np.zeros((0, 2))
         self._seen_ns = np.zeros(0, dtype=np.int64)
         self._visits.clear()
+        self._wedges.clear()
+        self._wedge_ns = None
+        self._last_wedges = None
 
     def _remember(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
-        """World-frame obstacle points: this scan's hits merged with the remembered ones."""
+        """World-frame obstacle points: this scan's hits merged with the remembered ones, and
+        for sectors without what recent scans saw free (:meth:`_carve`)."""
+        points = self._merge(observation, now_ns)
+        scan = observation.scan
+        if self.plus.carve_scans > 0 and scan.widths_rad is not None and scan.widths_rad.size:
+            points = self._carve(observation, points, now_ns)
+        return points
+
+    def _carve(self, observation: PlanarObservation, points: FloatArray, now_ns: int) -> FloatArray:
+        """``points`` without those that ``carve_votes`` of the recent scans' free wedges and
+        this one's cover.
+
+        The world is taken as static over the history (``carve_scans`` times
+        ``carve_every_s``): what a sector saw free a second ago is free now. A real obstacle's
+        points are never covered by a scan that sees it (its sector's range is at most their
+        distance); the rest of an arc, in front of the obstacle or beside it, is covered as
+        soon as sectors from other poses or headings see past it. Where the world did change
+        (every point of a sector's new arc far inside the history's free space), a reading the
+        scan before confirms keeps its arc (:meth:`_keep_confirmed`)."""
+        q, pose = self.plus, observation.pose
+        current = FreeWedges.of_scan(observation.scan, pose.x_m, pose.y_m, pose.yaw_rad)
+        if points.shape[0]:
+            votes = current.covers(points, q.carve_tolerance_m).astype(np.int64)
+            for wedges in self._wedges:
+                votes += wedges.covers(points, q.carve_tolerance_m)
+            free = votes >= q.carve_votes
+            if np.any(free):
+                self._keep_confirmed(current, points, free, now_ns)
+                keep = ~free
+                points = points[keep]
+                if q.memory_s > 0.0:
+                    self._points, self._seen_ns = points, self._seen_ns[keep]
+        if self._wedge_ns is None or now_ns - self._wedge_ns >= q.carve_every_s * 1e9:
+            self._wedges.append(current)
+            self._wedge_ns = now_ns
+        self._last_wedges = current
+        return points
+
+    def _keep_confirmed(
+        self, current: FreeWedges, points: FloatArray, free: npt.NDArray[np.bool_], now_ns: int
+    ) -> None:
+        """Unmark (in ``free``) this scan's points of every sector whose whole new arc the
+        history marks by more than ``carve_change_m``, when the scan before saw a return at one
+        of the arc's points: a sector's reading says an obstacle is somewhere on its arc, and
+        history that rules out all of the arc by that much means the world changed there
+        (someone stepped in), not that nothing is there."""
+        q = self.plus
+        fresh = self._seen_ns == now_ns if q.memory_s > 0.0 else np.ones(free.size, bool)
+        sector = current.sectors_of(points)
+        fresh &= sector >= 0
+        if not np.any(fresh & free):
+            return
+        # Marked by as many scans with the change's margin: far in front of what they saw.
+        changed = np.zeros(free.size, dtype=np.bool_)
+        candidates = np.flatnonzero(fresh & free)
+        votes = np.zeros(candidates.size, dtype=np.int64)
+        tolerance = q.carve_tolerance_m + q.carve_change_m
+        for wedges in self._wedges:
+            votes += wedges.covers(points[candidates], tolerance)
+        changed[candidates] = votes >= q.carve_votes
+        count = current.lo_rad.size
+        total = np.bincount(sector[fresh], minlength=count)
+        moved = np.bincount(sector[fresh & changed], minlength=count)
+        emptied = (total > 0) & (moved == total)
+        if not np.any(emptied) or self._last_wedges is None:
+            return
+        # Confirmed: the scan before saw a return where one of the sector's new points lies.
+        seen = np.zeros(free.size, dtype=np.bool_)
+        seen[candidates] = self._last_wedges.sees_at(points[candidates], q.carve_confirm_m)
+        emptied &= np.bincount(sector[fresh & seen], minlength=count) > 0
+        if np.any(emptied):
+            free &= ~(fresh & emptied[np.maximum(sector, 0)])
+
+    def _merge(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
+        """This scan's hits merged with the remembered points (the memory itself)."""
         q = self.plus
         pose = observation.pose
         # A sector of a coarse sensor stands for the arc of points it may hold.
