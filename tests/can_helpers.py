@@ -136,25 +136,17 @@ def base_config(**changes: Any) -> PlanarConfig:
     return config
 
 
-def fast(config: PlanarConfig, speed_mps: float = 15.0, scale: float = 1.0) -> PlanarConfig:
+def fast(config: PlanarConfig, speed_mps: float = 15.0) -> PlanarConfig:
     """The same robot three times as fast (the arena unchanged), to keep real-time tests short:
-    it accelerates to full speed in a second and brakes from it as fast as the shipped one.
-    ``scale``: time runs that much slower (:func:`time_scale`): speeds divided by it and
-    accelerations by its square, so that each (dilated) tick moves and turns the robot as far
-    as a tick at full speed does, and the run takes ``scale`` times as long."""
+    it accelerates to full speed in a second and brakes from it as fast as the shipped one."""
     factor = speed_mps / config.robot.max_linear_mps
     robot = dataclasses.replace(
-        config.robot,
-        max_linear_mps=speed_mps / scale,
-        max_linear_accel_mps2=speed_mps / scale**2,
-        max_angular_radps=config.robot.max_angular_radps / scale,
-        max_angular_accel_radps2=config.robot.max_angular_accel_radps2 / scale**2,
+        config.robot, max_linear_mps=speed_mps, max_linear_accel_mps2=speed_mps
     )
-    controller = dataclasses.replace(config.controller, cruise_speed_mps=speed_mps / scale)
+    controller = dataclasses.replace(config.controller, cruise_speed_mps=speed_mps)
     options: CanBaseConfig = config.driver_options
     if options.stop_decel_mps2 is not None:
-        decel = options.stop_decel_mps2 * factor / scale**2
-        options = dataclasses.replace(options, stop_decel_mps2=decel)
+        options = dataclasses.replace(options, stop_decel_mps2=options.stop_decel_mps2 * factor)
     return dataclasses.replace(config, robot=robot, controller=controller, driver_options=options)
 
 

@@ -106,8 +106,13 @@ def test_a_client_subscribes_to_scan_and_pose_and_receives_them() -> None:
 
         def feed() -> None:
             view.start(header)
+            # At a loop's pace (1 ms a tick), not in one burst: the view's queue holds 8 and a
+            # burst right after the subscription may be logged before the server has it (the
+            # client then waited for messages that never came, in a loaded full run); the
+            # pose goes at most at 50 Hz of log time, so the view needs a few ticks 20 ms apart.
             for tick in ticks:
                 view.offer(tick)  # never blocks: what the view cannot take it drops
+                time.sleep(0.001)
 
         got = asyncio.run(_receive_scan_and_pose(view.port, 3, 30.0, feed))
 
