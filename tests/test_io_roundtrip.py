@@ -28,7 +28,12 @@ from nfdrive.io.planar.records import (
 )
 from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
-from tests.foxglove_helpers import assert_every_channel_valid, assert_one_time_base, log_channels
+from tests.foxglove_helpers import (
+    LogChannels,
+    assert_every_channel_valid,
+    assert_one_time_base,
+    log_channels,
+)
 
 #: 2026-01-01T00:00:00Z in Unix ns: a real-time run's stamps.
 UNIX_2026_NS = 1_767_225_600_000_000_000
@@ -89,20 +94,26 @@ def test_log_reads_back_tick_for_tick(tmp_path: Path) -> None:
     assert data.header.config_toml == header.config_toml
 
 
+def _written_and_read(
+    tmp_path: Path, header: RunHeader, count: int
+) -> tuple[list[TickRecord], LogChannels, LogData]:
+    """``count`` synthetic ticks of ``header`` logged, read back raw and as arrays; every
+    channel checked against its schema."""
+    ticks = list(synthetic_ticks(header, count))
+    path = tmp_path / "run.mcap"
+    _write(path, ticks, header)
+    log = log_channels(path)
+    assert_every_channel_valid(log)
+    return ticks, log, read_log(path, LogData)
+
+
 def test_what_only_foxglove_shows_goes_at_the_view_rate_the_rest_every_tick(
     tmp_path: Path,
 ) -> None:
     # At the daemon's 500 Hz: the field's values and the scan every tick (replay and analysis
     # read them), the ring, frames and pose at VIEW_RATE_HZ of log time, from the first tick.
     header = synthetic_header(rate_hz=500.0)
-    ticks = list(synthetic_ticks(header, 120))
-    path = tmp_path / "run.mcap"
-    _write(path, ticks, header)
-
-    log = log_channels(path)
-    data = read_log(path, LogData)
-
-    assert_every_channel_valid(log)
+    ticks, log, data = _written_and_read(tmp_path, header, 120)
     stamps = [t.stamp_ns for t in ticks]
     for topic in (Topic.SCAN, Topic.STATE, Topic.FIELD):
         assert log.log_times[topic] == stamps, topic
@@ -125,14 +136,7 @@ def test_a_loop_no_faster_than_the_view_has_its_values_in_the_ring_every_tick(
     tmp_path: Path,
 ) -> None:
     header = synthetic_header(rate_hz=VIEW_RATE_HZ)
-    ticks = list(synthetic_ticks(header, 40))
-    path = tmp_path / "run.mcap"
-    _write(path, ticks, header)
-
-    log = log_channels(path)
-    data = read_log(path, LogData)
-
-    assert_every_channel_valid(log)
+    ticks, log, data = _written_and_read(tmp_path, header, 40)
     stamps = [t.stamp_ns for t in ticks]
     for topic in (Topic.SCAN, Topic.TF, Topic.POSE, Topic.STATE, Topic.RING):
         assert log.log_times[topic] == stamps, topic
