@@ -27,7 +27,7 @@ import pytest
 
 from nfdrive.drivers import DriverState
 from nfdrive.drivers.can import CanArmConfig, CanArmDriver
-from nfdrive.drivers.can.cia402 import CW_QUICK_STOP
+from nfdrive.drivers.can.cia402 import CW_QUICK_STOP, DriveUnits
 from nfdrive.errors import ConfigError, DriverInitializationError, DriverOperationError
 from nfdrive.interfaces import FloatArray, JointCommand
 from nfdrive.io.messages import EventRecord
@@ -217,8 +217,9 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
 @pytest.mark.parametrize("interface", BUSES)
 def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interface: str) -> None:
     events: list[tuple[int, EventRecord, FloatArray]] = []
-    speeds: list[FloatArray] = []
     broke_ns: list[int] = []
+    stops_before: list[int] = []
+    targets_at_fault: list[int] = []
     scale = time_scale(interface)
     with arm_rig(arm_config(), interface) as r:
 
@@ -233,7 +234,10 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         def on_event(event: EventRecord) -> None:
             truth = r.arm.truth()
             events.append((time.monotonic_ns(), event, truth.positions_rad))
-            speeds.append(truth.velocities_radps)
+            if event.kind == "fault" and not stops_before:
+                with r.arm.lock:
+                    stops_before.extend(len(joint.quick_stops) for joint in r.arm.joints)
+                    targets_at_fault.extend(joint.target_position for joint in r.arm.joints)
             if event.kind == "start":
                 timer.start()
 
@@ -254,13 +258,9 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         disabled = {"SWITCH ON DISABLED", "READY TO SWITCH ON"}
         assert {joint.state for joint in r.arm.joints} <= disabled
     assert broke_ns, "the fault was never injected"
-    faults = [
-        (t, e.detail, q, v)
-        for (t, e, q), v in zip(events, speeds, strict=True)
-        if e.kind == "fault"
-    ]
+    faults = [(t, e.detail, q) for t, e, q in events if e.kind == "fault"]
     assert faults, [e.kind for _, e, _ in events]
-    at_ns, detail, at_fault, speed_at_fault = faults[0]
+    at_ns, detail, at_fault = faults[0]
     assert "node 3 (joint 3): no heartbeat" in detail
     assert result.fault is not None
     assert "node 3 (joint 3): no heartbeat" in result.fault
@@ -268,14 +268,33 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
     assert result.path_length_m > 0.1
     period_s = r.options.heartbeat_period_s
     assert 2 * period_s <= (at_ns - broke_ns[0]) / 1e9 <= 3 * period_s + 0.25 * scale
-    # Braked at the quick stop deceleration: barely further than where the fault was seen, at
-    # most 2 degrees beyond the braking distance of the speed each joint had then (v^2 / 2a: a
-    # CSP joint moves in bursts, up to its drive's limit, when a late SYNC left it behind). A
-    # dilated emulator steps its physics less often: a joint may run on for one longer step.
-    longer_step_s = (scale - 1.0) * EmulatedArm.PHYSICS_PERIOD_S
-    run_on_rad = float(np.max(r.arm.model.velocity_limits)) * longer_step_s
-    braking_rad = speed_at_fault**2 / (2 * r.options.quick_stop_decel_radps2)
-    assert bool(np.all(np.abs(held - at_fault) < math.radians(2.0) + run_on_rad + braking_rad))
+    # Held by the quick stop: every joint began one after the fault. Until then it went no
+    # further from where it stood at the fault than the targets it was following (the one it
+    # had at the fault and the last before its quick stop: no new motion once the fault is
+    # seen, however late the loop and the SYNCs run on a loaded machine; a CSP joint that a
+    # late SYNC left behind catches up in bursts, up to its drive's limit); from there it
+    # braked within v^2 / 2a of the speed it had at that moment, at the quick stop
+    # deceleration. Two degrees of slack on each (targets between the two, rounding).
+    slack_rad = math.radians(2.0)
+    decel_radps2 = r.options.quick_stop_decel_radps2
+    for k, (joint, spec) in enumerate(zip(r.arm.joints, r.options.joints, strict=True)):
+        starts = joint.quick_stops[stops_before[k] :]
+        assert starts, f"joint {k + 1} never began a quick stop after the fault"
+        start, units = starts[0], spec.units()
+
+        def angle_rad(counts: float, units: DriveUnits = units) -> float:
+            return (counts - units.offset_counts) * units.rad_per_count
+
+        at_stop_rad = angle_rad(start.position_counts)
+        reach_rad = max(
+            abs(angle_rad(t) - float(at_fault[k]))
+            for t in (targets_at_fault[k], start.target_counts)
+        )
+        went_rad = abs(at_stop_rad - float(at_fault[k]))
+        ran_rad = abs(float(held[k]) - at_stop_rad)
+        braking_rad = (start.velocity_counts * units.rad_per_count) ** 2 / (2 * decel_radps2)
+        assert went_rad <= reach_rad + slack_rad, (k, went_rad, reach_rad)
+        assert ran_rad <= braking_rad + slack_rad, (k, ran_rad, braking_rad)
 
 
 def sdo_downloads(frames: list[can.Message], node_id: int) -> list[tuple[int, int, int]]:

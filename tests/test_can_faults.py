@@ -389,8 +389,17 @@ def test_a_drive_at_its_internal_limit_is_a_warning_then_a_fault(interface: str)
     # It waited for the limit to persist, and faulted once it had: the drive limits at its
     # next step and reports it after the next SYNC, the driver sees it at the next tick (three
     # ticks at most), plus a stalled thread's allowance (0.5 s of the machine's time: in the
-    # emulated VM under a loaded host the fault came 0.38 s after three ticks, twice).
+    # emulated VM under a loaded host the fault came 0.38 s after three ticks, twice). Counted
+    # from the SYNC at which the drive last began to report the limit: a wheel at its limit
+    # drops below it whenever the controller asks it for less (a turn on a late tick), and
+    # the limit then starts anew, on a real drive as here (once, on a loaded VM: 9.5 s).
     period_s = r.config.service.period_ns / 1e9
     limit_s = r.options.limit_fault_s
-    elapsed_s = (at_ns - broke_ns) / 1e9
-    assert limit_s <= elapsed_s <= limit_s + 3 * period_s + 0.5 * time_scale(interface)
+    assert limit_s <= (at_ns - broke_ns) / 1e9
+    onsets_ns = [t for t in r.base.left.limit_onsets_ns if broke_ns <= t <= at_ns]
+    assert onsets_ns, "the drive never reported its internal limit"
+    limited_s = (at_ns - onsets_ns[-1]) / 1e9
+    assert limit_s <= limited_s <= limit_s + 3 * period_s + 0.5 * time_scale(interface), (
+        limited_s,
+        len(onsets_ns),
+    )

@@ -132,6 +132,17 @@ class _Consumer:
     last_ns: int = 0
 
 
+@dataclass(frozen=True, slots=True)
+class QuickStopStart:
+    """Where a drive stood when it began a quick stop (CiA 402 transition 11), increments."""
+
+    position_counts: float
+    velocity_counts: float
+    #: The target it had been following until then (the last one applied before the
+    #: quick stop's controlword: RPDO1 maps the controlword first).
+    target_counts: int
+
+
 class EmulatedDrive:
     """One CiA 402 drive on a canopen network (see the module docstring).
 
@@ -213,6 +224,12 @@ class EmulatedDrive:
         self.tpdo_delay_s = 0.0
         #: Every RPDO the drive applied, as ``(controlword, target)`` (newest last, bounded).
         self.applied: list[tuple[int, int]] = []
+        #: Every quick stop the drive began (for tests: the truth the master cannot see).
+        self.quick_stops: list[QuickStopStart] = []
+        #: monotonic_ns of every SYNC whose TPDOs began to report the internal limit (bit 11)
+        #: after a SYNC that did not (newest last, bounded).
+        self.limit_onsets_ns: list[int] = []
+        self._limit_reported = False
         self.sync_rx_ns = 0
         #: perf_counter_ns at which the last SYNC's RPDO values took effect.
         self.applied_ns = 0
@@ -474,6 +491,10 @@ class EmulatedDrive:
         (here: the quick stop ramp), then SWITCH ON DISABLED; 5-8 the same, staying in QUICK
         STOP ACTIVE. No 0x605A: as 2."""
         option = self._params.get((0x605A, 0), 2)
+        self.quick_stops.append(
+            QuickStopStart(self.position_counts, self.velocity_counts, self.target_position)
+        )
+        del self.quick_stops[:-100]
         if option == 0:
             self.state = "QUICK STOP ACTIVE"
             self._power_off("SWITCH ON DISABLED")
@@ -565,6 +586,11 @@ class EmulatedDrive:
                 self._apply(var.index, var.raw)
             self.applied_ns = time.perf_counter_ns()
         self._interpolate(now_ns)
+        limited = bool(self.statusword & SW_INTERNAL_LIMIT)
+        if limited and not self._limit_reported:
+            self.limit_onsets_ns.append(now_ns)
+            del self.limit_onsets_ns[:-100]
+        self._limit_reported = limited
         for pdo_map in self.node.tpdo.values():
             trans = pdo_map.trans_type
             if not pdo_map.enabled or trans is None or not 1 <= trans <= 240:
