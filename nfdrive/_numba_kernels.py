@@ -25,6 +25,7 @@ import numpy as np
 from llvmlite import ir
 from numba.extending import intrinsic, overload
 
+from nfdrive.compiled import FAST_EXP_MAX, FAST_EXP_MIN
 from nfdrive.kinematics import arm as _arm
 
 _F8 = numba.float64
@@ -34,6 +35,9 @@ _MATRIX = _F8[:, :]
 _IN = numba.types.Array(_F8, 1, "A", readonly=True)
 _IN2 = numba.types.Array(_F8, 2, "A", readonly=True)
 _IN_INT = numba.types.Array(numba.int64, 1, "A", readonly=True)
+#: Contiguous arrays, for the loops that LLVM is to vectorise (it does not on any-layout ones).
+_VECTOR_C = _F8[::1]
+_IN_C = numba.types.Array(_F8, 1, "C", readonly=True)
 
 
 @intrinsic
@@ -83,6 +87,84 @@ def sigmoid(activation, minus_beta, out):  # type: ignore[no-untyped-def]
         if x > 60.0:
             x = 60.0
         out[i] = 1.0 / (math.exp(x) + 1.0)
+
+
+@intrinsic
+def _bits(typingctx, x):  # type: ignore[no-untyped-def]
+    """The IEEE bits of the float64 ``x`` as an unsigned 64-bit integer (a bit cast)."""
+    del typingctx
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return numba.uint64(numba.float64), codegen
+
+
+@intrinsic
+def _from_bits(typingctx, bits):  # type: ignore[no-untyped-def]
+    """The float64 whose IEEE bits are the unsigned 64-bit integer ``bits`` (a bit cast)."""
+    del typingctx
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return numba.float64(numba.uint64), codegen
+
+
+#: The reduction of :func:`_fast_exp`: ``x = k ln2 + r``. ``_LN2_HI`` is ln 2 with its low 32
+#: bits cleared (fdlibm's ``ln2HI``), so ``k * _LN2_HI`` is exact for ``|k| < 2^20``; ``_LN2_LO``
+#: is the rest. ``_SHIFT`` (1.5 * 2^52) rounds ``x / ln 2`` to the integer ``k`` in its low bits.
+_INV_LN2 = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_SHIFT = 6755399441055744.0
+#: Taylor coefficients 1/k! of exp for k = 2..13: on |r| <= ln2 / 2 the first term left out,
+#: r^14 / 14!, is below 4e-18 (0.02 ulp of the result).
+_C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11, _C12, _C13 = (
+    1.0 / math.factorial(k) for k in range(2, 14)
+)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _fast_exp(x):  # type: ignore[no-untyped-def]
+    """``exp(x)`` for ``FAST_EXP_MIN <= x <= FAST_EXP_MAX`` in plain arithmetic that LLVM
+    vectorises (the C library's ``exp`` is one call per value, 5.5-6 ns here): ``x = k ln2 + r``,
+    ``exp(r)`` by its Taylor polynomial to r^13 (Estrin's scheme, explicit fused multiply-adds:
+    the same bits on every CPU), times ``2^k`` built in the exponent's bits. Within 1 ulp of the
+    C library's ``exp`` on that range (``tests/test_field.py`` checks it), not its bits: the
+    large fields only (``nfdrive.field.dynamics.FAST_EXP_MIN_NEURONS``)."""
+    t = x * _INV_LN2 + _SHIFT
+    k = t - _SHIFT
+    r = (x - k * _LN2_HI) - k * _LN2_LO
+    r2 = r * r
+    r4 = r2 * r2
+    c2_5 = _fma(_fma(_C5, r, _C4), r2, _fma(_C3, r, _C2))
+    c6_9 = _fma(_fma(_C9, r, _C8), r2, _fma(_C7, r, _C6))
+    c10_13 = _fma(_fma(_C13, r, _C12), r2, _fma(_C11, r, _C10))
+    c2_13 = _fma(_fma(c10_13, r4, c6_9), r4, c2_5)
+    # 2^k: the exponent field k + 1023 where t's low bits hold k (the shift's low 12 bits are 0).
+    scale = _from_bits((_bits(t) + numba.uint64(1023)) << numba.uint64(52))
+    return (1.0 + _fma(r2, c2_13, r)) * scale
+
+
+@numba.njit(numba.void(_IN_C, _VECTOR_C), cache=True, error_model="numpy")
+def fast_exp(x, out):  # type: ignore[no-untyped-def]
+    """:func:`_fast_exp` of each value (for measuring it against the C library's)."""
+    for i in range(x.shape[0]):
+        out[i] = _fast_exp(x[i])
+
+
+@numba.njit(numba.void(_IN_C, _F8, _VECTOR_C), cache=True, error_model="numpy")
+def fast_sigmoid(activation, minus_beta, out):  # type: ignore[no-untyped-def]
+    """:func:`sigmoid` by :func:`_fast_exp` (its argument also clipped at ``FAST_EXP_MIN``,
+    which changes no result: see there), on contiguous arrays, so that LLVM vectorises it."""
+    for i in range(activation.shape[0]):
+        x = activation[i] * minus_beta
+        if x > FAST_EXP_MAX:  # comparisons, not min and max: a NaN stays a NaN
+            x = FAST_EXP_MAX
+        if x < FAST_EXP_MIN:
+            x = FAST_EXP_MIN
+        out[i] = 1.0 / (_fast_exp(x) + 1.0)
 
 
 @numba.njit(numba.void(_VECTOR, _IN, _F8, _IN, _F8), cache=True, error_model="numpy")
@@ -140,9 +222,9 @@ def _transform(loop, source, factor, target, pointers, shape, strides, scratch):
 
 @numba.njit(
     numba.void(
-        _VECTOR,
+        _VECTOR_C,
         _IN,
-        _VECTOR,
+        _VECTOR_C,
         numba.complex128[:],
         numba.types.Array(numba.complex128, 1, "A", readonly=True),
         _VECTOR,
@@ -152,6 +234,7 @@ def _transform(loop, source, factor, target, pointers, shape, strides, scratch):
         _F8,
         numba.intp,
         numba.intp,
+        numba.boolean,
     ),
     cache=True,
     error_model="numpy",
@@ -169,13 +252,18 @@ def field_step(  # type: ignore[no-untyped-def]
     inverse_scale,
     forward_loop,
     inverse_loop,
+    fast_exp,
 ):
     """``NeuralField.step`` with the sigmoid output on ``CirculantInteraction``'s gufuncs, in
     one call: :func:`sigmoid`, the forward transform (numpy's own loop at
     ``forward_loop``), the product with the kernel's spectrum as numpy's complex multiply
     computes it here (``fma(ar, br, -(ai bi))``, ``fma(ar, bi, ai br)``: checked against it
-    when a field is built, ``NeuralField``), the inverse transform, :func:`euler`."""
-    sigmoid(activation, minus_beta, output)
+    when a field is built, ``NeuralField``), the inverse transform, :func:`euler`. With
+    ``fast_exp`` the sigmoid is :func:`fast_sigmoid` (the large fields only)."""
+    if fast_exp:
+        fast_sigmoid(activation, minus_beta, output)
+    else:
+        sigmoid(activation, minus_beta, output)
     pointers = np.empty(3, dtype=np.intp)
     shape = np.empty(3, dtype=np.intp)
     strides = np.empty(5, dtype=np.intp)

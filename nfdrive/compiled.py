@@ -3,10 +3,11 @@
 Each kernel here does, element by element and in the same order, the IEEE operations of the
 numpy code it replaces (``+ - * /``, ``sqrt``, comparisons, and ``exp``, ``asin``, ``atan2``,
 ``cos``, ``sin`` from the C library, which numpy also calls for float64 on this project's
-machines), so its
-results are the numpy path's bit for bit; the tests run both paths and compare them. What a
-kernel saves is numpy's cost per call (about a microsecond on the arrays of a few hundred
-elements these paths use) and the temporaries: ``docs/performance.md`` has the measurements.
+machines), so its results are the numpy path's bit for bit; the tests run both paths and
+compare them. The one exception is ``fast_sigmoid``, for the large fields only (below,
+``FAST_EXP_MIN``). What a kernel saves is numpy's cost per call (about a microsecond on the
+arrays of a few hundred elements these paths use) and the temporaries: ``docs/performance.md``
+has the measurements.
 
 :func:`kernels` returns the compiled functions, or None when numba is not installed or
 ``NFDRIVE_NUMBA=0`` is set; every caller then takes its numpy path. The kernels are compiled
@@ -38,6 +39,21 @@ Kernels = SimpleNamespace
 #: Set to ``0`` to run the numpy paths even where numba is installed.
 ENVIRONMENT_SWITCH = "NFDRIVE_NUMBA"
 
+#: The range the fast exponential (``fast_sigmoid``, ``fast_exp``: a vectorised polynomial
+#: within 1 ulp of the C library's ``exp``, the large fields' only, see
+#: ``nfdrive.field.dynamics.FAST_EXP_MIN_NEURONS``) is used on: the sigmoid's clip at 60 above,
+#: and -40 below, where exp(-40) = 4.2e-18 is less than half an ulp of 1, so that
+#: ``1 + exp(x)`` is 1.0 there as for any lower x.
+FAST_EXP_MIN = -40.0
+FAST_EXP_MAX = 60.0
+#: The fast exponential against the C library's over that range, in ulp: 1 (the largest
+#: difference in 35 million values, ``docs/performance.md`` part 7; ``tests/test_field.py``).
+FAST_EXP_ULP = 1
+#: ``fast_sigmoid`` against ``sigmoid``, relative: the exponential's 1 ulp (2^-52 relative at
+#: most) carried through ``1 / (1 + e)`` (which scales it by ``e / (1 + e) < 1``) and that
+#: expression's two roundings on each side: 2^-52 + 4 x 2^-53 = 3 x 2^-52.
+FAST_SIGMOID_RELATIVE = 3.0 * 2.0**-52
+
 
 @functools.cache
 def kernels() -> Kernels | None:
@@ -60,6 +76,8 @@ def kernels() -> Kernels | None:
         return None
     return Kernels(
         sigmoid=_numba_kernels.sigmoid,
+        fast_sigmoid=_numba_kernels.fast_sigmoid,
+        fast_exp=_numba_kernels.fast_exp,
         euler=_numba_kernels.euler,
         field_step=_numba_kernels.field_step,
         inverse_kinematics=_numba_kernels.inverse_kinematics,

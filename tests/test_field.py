@@ -7,6 +7,8 @@ import importlib.util
 import numpy as np
 import pytest
 
+from nfdrive import compiled
+from nfdrive.compiled import FAST_EXP_MAX, FAST_EXP_MIN, FAST_EXP_ULP, FAST_SIGMOID_RELATIVE
 from nfdrive.field import (
     DEFAULT_FIELD,
     CirculantInteraction,
@@ -24,7 +26,10 @@ from nfdrive.field import (
     speed_factor,
     target_stimulus,
 )
+from nfdrive.field.dynamics import FAST_EXP_MIN_NEURONS
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS, MEASURED_APPLY_US
+
+KERNELS = compiled.kernels()
 
 N = 180
 DT = 0.02
@@ -222,7 +227,12 @@ def test_the_sigmoid_output_is_the_clipped_logistic_to_the_last_bit() -> None:
     u = np.concatenate(
         [np.linspace(-30.0, 30.0, 20001), [-np.inf, np.inf, -15.0, 15.0, -14.999, 1e-300]]
     )
-    field = NeuralField(DEFAULT_FIELD, circle_interaction(u.size, DEFAULT_FIELD.kernel), u.size)
+    field = NeuralField(
+        DEFAULT_FIELD,
+        circle_interaction(u.size, DEFAULT_FIELD.kernel),
+        u.size,
+        fast_exp_min_neurons=u.size + 1,  # the C library's exp at this size too
+    )
     field.activation[:] = u
     beta = DEFAULT_FIELD.output_beta
     expected = 1.0 / (1.0 + np.exp(np.clip(-beta * u, -60.0, 60.0)))
@@ -239,3 +249,75 @@ def test_dense_below_the_measured_crossover_fft_from_it() -> None:
         assert isinstance(circle_interaction(n, DEFAULT_FIELD.kernel), DenseInteraction)
     for n in (CIRCULANT_MIN_NEURONS, 360, 5760):
         assert isinstance(circle_interaction(n, DEFAULT_FIELD.kernel), CirculantInteraction)
+
+
+# -- the fast exponentials of the large fields ------------------------------------------------
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in ulp between positive finite doubles."""
+    return np.abs(a.view(np.int64) - b.view(np.int64))
+
+
+@pytest.mark.skipif(KERNELS is None, reason="numba is not installed")
+def test_the_fast_exponential_is_within_one_ulp_of_the_c_library_over_its_range() -> None:
+    assert KERNELS is not None
+    low, high = FAST_EXP_MIN, FAST_EXP_MAX
+    ln2 = np.log(2.0)
+    k = np.arange(np.ceil(low / ln2), np.floor(high / ln2) + 1)
+    x = np.concatenate(
+        [
+            np.linspace(low, high, 2_000_001),
+            np.random.default_rng(17).uniform(low, high, 1_000_000),
+            np.random.default_rng(18).uniform(-1.0, 1.0, 200_000),
+            # where the reduction's k changes, and the integers of k ln2 themselves
+            np.nextafter((k + 0.5) * ln2, -np.inf),
+            np.nextafter((k + 0.5) * ln2, np.inf),
+            k * ln2,
+            [low, high, 0.0, -0.0, 1e-300, -1e-300],
+        ]
+    )
+    x = x[(x >= low) & (x <= high)]
+    fast = np.empty_like(x)
+    KERNELS.fast_exp(x, fast)
+    assert int(_ulps(fast, np.exp(x)).max()) <= FAST_EXP_ULP
+
+
+@pytest.mark.skipif(KERNELS is None, reason="numba is not installed")
+def test_the_fast_sigmoid_is_the_c_librarys_within_its_bound_and_exact_at_the_clips() -> None:
+    """Its argument is clipped at -40 too: there ``1 + exp(x)`` is 1.0, as for any lower x,
+    so below it (and above the clip at 60) it is the C library's sigmoid exactly."""
+    assert KERNELS is not None
+    beta = DEFAULT_FIELD.output_beta
+    u = np.concatenate(
+        [np.linspace(-16.0, 11.0, 1_000_001), [-np.inf, np.inf, -1e300, 1e300, -15.0, 10.0]]
+    )
+    fast, exact = np.empty_like(u), np.empty_like(u)
+    KERNELS.fast_sigmoid(u, -beta, fast)
+    KERNELS.sigmoid(u, -beta, exact)
+    np.testing.assert_allclose(fast, exact, rtol=FAST_SIGMOID_RELATIVE, atol=0.0)
+    clipped = (-beta * u >= FAST_EXP_MAX) | (-beta * u <= FAST_EXP_MIN)
+    assert clipped.sum() > 1000
+    np.testing.assert_array_equal(fast[clipped], exact[clipped])
+    nan = np.array([np.nan])
+    KERNELS.fast_sigmoid(nan, -beta, nan)
+    assert np.isnan(nan[0])  # a broken activation shows, as through the C library's exp
+
+
+def test_only_the_large_fields_take_the_fast_exponentials() -> None:
+    """Every shipped configuration (360 planar neurons, the arm's 114) keeps the C library's
+    exponentials, so its runs are bit for bit those without numba."""
+    assert 360 < FAST_EXP_MIN_NEURONS <= 1440
+    for n, expected in ((114, False), (360, False), (FAST_EXP_MIN_NEURONS - 1, False)):
+        assert make_field(n).fast_exp is expected
+    for n in (FAST_EXP_MIN_NEURONS, 1440, 5760):
+        assert make_field(n).fast_exp is (KERNELS is not None)
+        field = make_field(n)
+        field.kernels = None
+        assert not field.fast_exp  # numpy alone: the C library's exp
+        assert not NeuralField(
+            DEFAULT_FIELD,
+            circle_interaction(n, DEFAULT_FIELD.kernel),
+            n,
+            fast_exp_min_neurons=n + 1,
+        ).fast_exp

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from nfdrive import compiled
-from nfdrive.compiled import Kernels
+from nfdrive.compiled import FAST_SIGMOID_RELATIVE, Kernels
 from nfdrive.control import PlanarController, PlanarParams, blocked_directions
 from nfdrive.control.planar_plus import (
     PlanarPlusController,
@@ -32,7 +32,14 @@ from nfdrive.control.reference import (
     reference_free_travel,
 )
 from nfdrive.drivers.base import PlanarDriver
-from nfdrive.field import DEFAULT_FIELD, NeuralField, circle_codebook, circle_interaction
+from nfdrive.field import (
+    DEFAULT_FIELD,
+    NeuralField,
+    circle_codebook,
+    circle_interaction,
+    select,
+)
+from nfdrive.field.dynamics import FAST_EXP_MIN_NEURONS
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import Goal2D, PlanarObservation
 from nfdrive.kinds.planar import PlanarConfig
@@ -139,16 +146,38 @@ def test_first_per_cell_is_numpy_unique(seed: int) -> None:
 @pytest.mark.parametrize("n", [90, 256, 360, 361, 1440, 5760])
 def test_the_field_steps_as_before(kernels: Kernels | None, n: int) -> None:
     """Compiled, the FFT-sized fields take the whole step in one call (numpy's own transform
-    loops called from the kernel, even and odd sizes); every path steps as numpy does."""
+    loops called from the kernel, even and odd sizes); every path steps as numpy does, bit for
+    bit below ``FAST_EXP_MIN_NEURONS``. From there on the compiled sigmoid's exponentials are
+    the fast ones (``tests/test_field.py`` bounds them), and each step from the same state is
+    the numpy path's within what that bound allows: the sigmoid's relative error
+    ``FAST_SIGMOID_RELATIVE`` changes ``sum_j w_ij f_j`` by at most that times
+    ``sum_j |w_ij|`` (``f <= 1``), and the update scales it by ``dt / tau``; twice that, for the
+    transforms' own rounding of a slightly different input, and two ulp of the activation for
+    the update's rounding on either side. (Seen: at most 1 ulp of the activation, 4.4e-16 to
+    8.9e-16, against a bound of 1.3e-14; and no drift: 300 steps apart, 8.9e-16.)"""
     rng = np.random.default_rng(3)
     fast = NeuralField(DEFAULT_FIELD, circle_interaction(n, DEFAULT_FIELD.kernel), n)
     fast.kernels = kernels
     assert fast.compiled_step == (kernels is not None and n >= CIRCULANT_MIN_NEURONS)
+    assert fast.fast_exp == (kernels is not None and n >= FAST_EXP_MIN_NEURONS)
     numpy_only = NeuralField(DEFAULT_FIELD, circle_interaction(n, DEFAULT_FIELD.kernel), n)
     numpy_only.kernels = None
+    ratio = 0.02 / DEFAULT_FIELD.tau_s
+    index = np.arange(n)
+    row = DEFAULT_FIELD.kernel.weights(2.0 * np.pi * np.minimum(index, n - index) / n)
+    lateral_bound = FAST_SIGMOID_RELATIVE * float(np.abs(row * (2.0 * np.pi / n)).sum())
     for _ in range(300):
         stimulus = rng.uniform(-4.0, 2.0, n)
-        np.testing.assert_array_equal(fast.step(stimulus, 0.02), numpy_only.step(stimulus, 0.02))
+        if not fast.fast_exp:
+            np.testing.assert_array_equal(
+                fast.step(stimulus, 0.02), numpy_only.step(stimulus, 0.02)
+            )
+            continue
+        fast.activation[:] = numpy_only.activation
+        got, want = fast.step(stimulus, 0.02), numpy_only.step(stimulus, 0.02)
+        bound = 2.0 * ratio * lateral_bound + 2.0 * np.spacing(np.abs(want))
+        assert np.all(np.abs(got - want) <= bound)
+    assert select(numpy_only.activation).peak > 0.0 or n < FAST_EXP_MIN_NEURONS
 
 
 def _barn() -> PlanarConfig:

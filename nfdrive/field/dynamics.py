@@ -22,6 +22,16 @@ from nfdrive.interfaces import FloatArray, require
 
 _FLOAT64 = np.dtype(np.float64)
 
+#: From this size on, a field on the compiled kernels takes its sigmoid's exponentials from a
+#: vectorised polynomial (``nfdrive._numba_kernels.fast_sigmoid``: within 1 ulp of the C
+#: library's ``exp``, 4-5x faster) instead of the C library: there the exponentials are a third
+#: of the step (``docs/performance.md``, parts 5 and 7). Below it, which holds every shipped
+#: configuration (the planar fields' 360 neurons, the arm's 114) with room for twice the planar
+#: resolution, every path gives the C library's bits, the same with numba as without. Above it
+#: the compiled path differs from the numpy path (which keeps the C library's ``exp``) within
+#: the bound that ``tests/test_planar_speed.py`` derives and checks.
+FAST_EXP_MIN_NEURONS = 1024
+
 
 class OutputFunction(enum.Enum):
     """The neurons' output nonlinearity ``f(u)``."""
@@ -82,7 +92,14 @@ class NeuralField:
     buffers made once, and the output function is chosen once, not per step.
     """
 
-    def __init__(self, params: FieldParams, interaction: Interaction, n: int) -> None:
+    def __init__(
+        self,
+        params: FieldParams,
+        interaction: Interaction,
+        n: int,
+        *,
+        fast_exp_min_neurons: int = FAST_EXP_MIN_NEURONS,
+    ) -> None:
         self.params = params
         self.interaction = interaction
         self.n = n
@@ -92,6 +109,9 @@ class NeuralField:
         self._tau_s = params.tau_s
         self._resting_level = params.resting_level
         self._minus_beta = -params.output_beta
+        #: ``FAST_EXP_MIN_NEURONS`` unless told otherwise (the benchmark's baseline with the C
+        #: library's exponentials at every size).
+        self._fast_exp_min_neurons = fast_exp_min_neurons
         self._output_function: Callable[[], FloatArray] = (
             self._step_output if params.output is OutputFunction.STEP else self._sigmoid
         )
@@ -99,6 +119,9 @@ class NeuralField:
         #: its order, the ratio's place marked by None), or None: no fused step.
         self._fused: tuple[Any, ...] | None = None
         self._kernels: compiled.Kernels | None = None
+        #: The compiled sigmoid (the C library's ``exp``, or the fast one from
+        #: ``FAST_EXP_MIN_NEURONS``), or None: numpy's passes.
+        self._sigmoid_kernel: Callable[[FloatArray, float, FloatArray], None] | None = None
         self.kernels = compiled.kernels()
 
     @property
@@ -109,10 +132,19 @@ class NeuralField:
     @kernels.setter
     def kernels(self, kernels: compiled.Kernels | None) -> None:
         self._kernels = kernels
+        self._sigmoid_kernel = None
+        if kernels is not None:
+            self._sigmoid_kernel = kernels.fast_sigmoid if self.fast_exp else kernels.sigmoid
         self._fused = None
         fused = self._compiled_step_arguments(kernels)
         if fused is not None and self._same_as_numpy(fused):
             self._fused = fused
+
+    @property
+    def fast_exp(self) -> bool:
+        """True when the sigmoid's exponentials are the compiled polynomial's, not the C
+        library's (compiled kernels and at least ``FAST_EXP_MIN_NEURONS`` neurons)."""
+        return self._kernels is not None and self.n >= self._fast_exp_min_neurons
 
     @property
     def compiled_step(self) -> bool:
@@ -142,12 +174,24 @@ class NeuralField:
             arguments.inverse_scale,
             arguments.forward_loop,
             arguments.inverse_loop,
+            self.fast_exp,
         )
 
     def _fused_step(self, fused: tuple[Any, ...], stimulus: FloatArray, ratio: float) -> None:
         """One step by ``field_step`` with the arguments ``fused``."""
         assert self._kernels is not None
-        output, spectrum, kernel_hat, lateral, level, minus_beta, scale, forward, inverse = fused
+        (
+            output,
+            spectrum,
+            kernel_hat,
+            lateral,
+            level,
+            minus_beta,
+            scale,
+            forward,
+            inverse,
+            fast,
+        ) = fused
         self._kernels.field_step(
             self.activation,
             stimulus,
@@ -161,13 +205,19 @@ class NeuralField:
             scale,
             forward,
             inverse,
+            fast,
         )
 
     def _same_as_numpy(self, fused: tuple[Any, ...]) -> bool:
         """Whether the fused step gives exactly what the numpy passes do on this machine (its
         complex product follows numpy's, which uses fused multiply-adds where the CPU has
-        them), on random activations and stimuli; the activation is left as it was."""
+        them), on random activations and stimuli; the activation is left as it was. With the
+        fast exponentials the numpy passes take their sigmoid from the same compiled loop:
+        what is checked is the rest of the step (``tests/test_field.py`` checks the sigmoid)."""
         kept = self.activation.copy()
+        sigmoid_kernel = self._sigmoid_kernel
+        if not self.fast_exp:
+            self._sigmoid_kernel = None
         kernels, self._kernels = self._kernels, None
         rng = np.random.default_rng(self.n)
         same = True
@@ -184,6 +234,7 @@ class NeuralField:
                 same = same and bool(np.array_equal(self.activation, expected))
         finally:
             self._kernels = kernels
+            self._sigmoid_kernel = sigmoid_kernel
             self.activation[:] = kept
         return same
 
@@ -202,8 +253,8 @@ class NeuralField:
         # 1 / (1 + exp(-beta u)) in place, no temporaries. Only the upper clip of exp's argument
         # (at 60) matters: below -60, 1 + exp(x) is 1.0 exactly with or without it.
         out = self._output
-        if self._kernels is not None:  # the same operations in one pass
-            self._kernels.sigmoid(self.activation, self._minus_beta, out)
+        if self._sigmoid_kernel is not None:  # in one pass (see FAST_EXP_MIN_NEURONS)
+            self._sigmoid_kernel(self.activation, self._minus_beta, out)
             return out
         np.multiply(self.activation, self._minus_beta, out=out)
         np.minimum(out, 60.0, out=out)
