@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import nfdrive.control.arm as arm_control
+from nfdrive import compiled
 from nfdrive.control import ArmController, ArmControlParams, PlanarController
 from nfdrive.control.planar_plus import PlanarPlusController
 from nfdrive.control.reference import ReferencePlanarController, ReferencePlanarPlusController
@@ -41,6 +42,7 @@ from nfdrive.field import (
     codebook_interaction,
     target_stimulus,
 )
+from nfdrive.field.dynamics import FAST_EXP_MIN_NEURONS
 from nfdrive.field.kernel import CIRCULANT_MIN_NEURONS
 from nfdrive.interfaces import ArmGoal, ArmObservation, Goal2D, PlanarObservation, Pose2D, RangeScan
 from nfdrive.io.benchmark import (
@@ -140,8 +142,10 @@ def compare(
     return Comparison(case, baseline, timed[case], timed[baseline])
 
 
-def _field(n: int, interaction: Interaction) -> Callable[[], object]:
-    field = NeuralField(DEFAULT_FIELD, interaction, n)
+def _field(
+    n: int, interaction: Interaction, fast_exp_min_neurons: int = FAST_EXP_MIN_NEURONS
+) -> Callable[[], object]:
+    field = NeuralField(DEFAULT_FIELD, interaction, n, fast_exp_min_neurons=fast_exp_min_neurons)
     stimulus = target_stimulus(circle_codebook(n), np.array([1.0, 0.3]), 2.0)
     return lambda: field.step(stimulus, 0.02)
 
@@ -151,8 +155,9 @@ def _dense(n: int) -> DenseInteraction:
 
 
 def field_comparisons(rounds: int) -> list[Comparison]:
-    """The field step at several sizes against the dense kernel and against ``np.fft``'s
-    Python wrappers (the path before issue 17, kept as the fallback)."""
+    """The field step at several sizes against the dense kernel, against ``np.fft``'s
+    Python wrappers (the path before issue 17, kept as the fallback) and, from
+    ``FAST_EXP_MIN_NEURONS`` on (compiled), against the C library's exponentials."""
     out = []
     for n in (90, 360, 1440, 5760):
         chosen = circle_interaction(n, DEFAULT_FIELD.kernel)
@@ -166,6 +171,9 @@ def field_comparisons(rounds: int) -> list[Comparison]:
             first_row = _dense(n).weights[0]
             wrapped = _field(n, CirculantInteraction(first_row, fast=False))
             out.append(compare(f"field step, N={n}", step, "np.fft wrappers", wrapped, rounds))
+        if compiled.kernels() is not None and n >= FAST_EXP_MIN_NEURONS:
+            exact = _field(n, circle_interaction(n, DEFAULT_FIELD.kernel), n + 1)
+            out.append(compare(f"field step, N={n}", step, "C library exp", exact, rounds))
     return out
 
 

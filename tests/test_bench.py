@@ -7,7 +7,7 @@ import math
 import pytest
 
 import nfdrive.control.arm as arm_module
-from nfdrive import bench
+from nfdrive import bench, compiled
 from nfdrive.kinematics import reference
 
 
@@ -17,6 +17,9 @@ def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
     assert ("field step, N=360", "dense kernel") in pairs
     assert ("field step, N=360", "np.fft wrappers") in pairs
     assert ("field step, N=5760", "dense kernel") in pairs
+    if compiled.kernels() is not None:  # the fast exponentials beside the C library's
+        assert ("field step, N=5760", "C library exp") in pairs
+        assert ("field step, N=360", "C library exp") not in pairs
     assert ("arm tick, 114 neurons, 10 obstacles", "reference kinematics") in pairs
     assert ("arm forward kinematics, 1 configuration", "reference") in pairs
     for row in rows:
