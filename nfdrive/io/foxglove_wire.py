@@ -57,11 +57,32 @@ _FIXED32_4 = b"\x25"  # PointCloud.point_stride
 
 
 def _varint(value: int) -> bytes:
+    """A non-negative integer as a protobuf varint: 7 bits a byte, low first, the high bit set
+    on all but the last. Unrolled up to five bytes (a time's nanoseconds take four or five, the
+    packed arrays' lengths two): the loop cost a tick's messages several microseconds."""
     if value < 0x80:
         return _SMALL[value]
-    out = []
+    if value < 0x4000:
+        return bytes((value & 0x7F | 0x80, value >> 7))
+    if value < 0x200000:
+        return bytes((value & 0x7F | 0x80, value >> 7 & 0x7F | 0x80, value >> 14))
+    if value < 0x10000000:
+        return bytes(
+            (value & 0x7F | 0x80, value >> 7 & 0x7F | 0x80, value >> 14 & 0x7F | 0x80, value >> 21)
+        )
+    if value < 0x800000000:
+        return bytes(
+            (
+                value & 0x7F | 0x80,
+                value >> 7 & 0x7F | 0x80,
+                value >> 14 & 0x7F | 0x80,
+                value >> 21 & 0x7F | 0x80,
+                value >> 28,
+            )
+        )
+    out = bytearray()
     while value >= 0x80:
-        out.append((value & 0x7F) | 0x80)
+        out.append(value & 0x7F | 0x80)
         value >>= 7
     out.append(value)
     return bytes(out)
@@ -171,16 +192,25 @@ def laser_scan(
     ranges: FloatArray,
 ) -> bytes:
     """``foxglove.LaserScan`` without intensities; ``ranges`` as float64, bit for bit."""
-    return b"".join(
-        (
-            _time_field(stamp_ns),
-            _text(_LEN_KEYS[1], frame_id),
-            _short(_LEN_KEYS[2], pose_bytes),
-            _maybe(_DOUBLE_KEYS[3], start_angle),
-            _maybe(_DOUBLE_KEYS[4], end_angle),
-            *_packed(_LEN_KEYS[5], ranges),
+    key = (frame_id, pose_bytes, start_angle, end_angle)
+    middle = _SCAN_MIDDLES.get(key)
+    if middle is None:  # a sensor's frame, pose and angles: the same every tick
+        middle = b"".join(
+            (
+                _text(_LEN_KEYS[1], frame_id),
+                _short(_LEN_KEYS[2], pose_bytes),
+                _maybe(_DOUBLE_KEYS[3], start_angle),
+                _maybe(_DOUBLE_KEYS[4], end_angle),
+            )
         )
-    )
+        if len(_SCAN_MIDDLES) < 1024:
+            _SCAN_MIDDLES[key] = middle
+    return b"".join((_time_field(stamp_ns), middle, *_packed(_LEN_KEYS[5], ranges)))
+
+
+#: The fields of a scan between its time and its ranges, by (frame, pose, start, end angle);
+#: 0.0 and -0.0, equal as keys, give the same bytes (both left out).
+_SCAN_MIDDLES: dict[tuple[str, bytes, float, float], bytes] = {}
 
 
 def packed_element_fields(fields: Sequence[tuple[str, int, int]]) -> bytes:
@@ -245,5 +275,18 @@ def field_values(activation: FloatArray, stimulus: FloatArray) -> bytes:
 def _packed(key: bytes, values: FloatArray) -> tuple[bytes, bytes]:
     """A packed repeated double field of ``values`` as float64, bit for bit, as its key and
     length, then the values (joined by the caller: one copy); empty: left out."""
-    data = np.ascontiguousarray(values, dtype="<f8").tobytes()
-    return (key + _varint(len(data)), data) if data else (b"", b"")
+    # tobytes() copies in C order whatever the strides; only another dtype needs converting.
+    data = (values if values.dtype == _LITTLE_F8 else np.asarray(values, "<f8")).tobytes()
+    if not data:
+        return b"", b""
+    head = _PACKED_HEADS.get((key, len(data)))
+    if head is None:
+        head = key + _varint(len(data))
+        if len(_PACKED_HEADS) < 1024:
+            _PACKED_HEADS[key, len(data)] = head
+    return head, data
+
+
+_LITTLE_F8 = np.dtype("<f8")
+#: Key and length of the packed arrays seen (the same sizes every tick).
+_PACKED_HEADS: dict[tuple[bytes, int], bytes] = {}
