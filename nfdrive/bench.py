@@ -177,6 +177,16 @@ def field_comparisons(rounds: int) -> list[Comparison]:
     return out
 
 
+def field_scaling(rounds: int) -> float:
+    """The field step at N = 5760 over the step at N = 360 (issue 17: within 10x), the two
+    timed interleaved with each other, so that the machine's load falls on both alike."""
+    timed = _time_interleaved(
+        {str(n): _field(n, circle_interaction(n, DEFAULT_FIELD.kernel)) for n in (360, 5760)},
+        rounds,
+    )
+    return timed["5760"]["median_us"] / timed["360"]["median_us"]
+
+
 def kernel_table(rounds: int) -> dict[int, tuple[float, float]]:
     """Median cost of one kernel application, dense and by FFT, per size (``kernel.py``'s
     ``MEASURED_APPLY_US`` is this table from one run)."""
@@ -687,7 +697,7 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
     out["daemon_cases"] = {
         label: [dataclasses.asdict(run) for run in done] for label, done in daemon_runs.items()
     }
-    ratio_n = results["field step, N=5760"]["median_us"] / results["field step, N=360"]["median_us"]
+    ratio_n = field_scaling(rounds)
     comparisons = [*planar_rows, *field_rows, *arm_rows]
     out["comparisons"] = [
         {"case": c.case, "baseline": c.baseline, "ratio": c.ratio, "case_us": c.case_us}
@@ -732,7 +742,8 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
         print(f"| {n} | {dense_us:.1f} | {fft_us:.1f} |")
     print()
     print(
-        f"field step N=5760 / N=360: {ratio_n:.1f}x; FFT cheaper from N={crossover} here "
+        f"field step N=5760 / N=360 (interleaved): {ratio_n:.1f}x; "
+        f"FFT cheaper from N={crossover} here "
         f"(the table in nfdrive/field/kernel.py switches at N={CIRCULANT_MIN_NEURONS}); "
         f"recorder writer, before / now: {ratio_recorder:.1f}x, the ring every tick / now: "
         f"{ratio_ring:.2f}x"

@@ -28,6 +28,12 @@ def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
         assert row.ratio > 0.0
 
 
+def test_the_field_scaling_is_timed_as_a_ratio_of_the_two_sizes() -> None:
+    ratio = bench.field_scaling(rounds=2)
+    assert math.isfinite(ratio)
+    assert ratio > 1.0  # 16 times the neurons: no size makes the step cheaper
+
+
 def test_the_reference_kinematics_are_swapped_in_only_inside() -> None:
     names = vars(arm_module)  # the controller module's globals, which it calls
     fast = names["forward_kinematics"]
