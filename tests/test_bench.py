@@ -7,7 +7,7 @@ import math
 import pytest
 
 import nfdrive.control.arm as arm_module
-from nfdrive import bench
+from nfdrive import bench, compiled
 from nfdrive.kinematics import reference
 
 
@@ -17,12 +17,21 @@ def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
     assert ("field step, N=360", "dense kernel") in pairs
     assert ("field step, N=360", "np.fft wrappers") in pairs
     assert ("field step, N=5760", "dense kernel") in pairs
+    if compiled.kernels() is not None:  # the fast exponentials beside the C library's
+        assert ("field step, N=5760", "C library exp") in pairs
+        assert ("field step, N=360", "C library exp") not in pairs
     assert ("arm tick, 114 neurons, 10 obstacles", "reference kinematics") in pairs
     assert ("arm forward kinematics, 1 configuration", "reference") in pairs
     for row in rows:
         assert row.case_us["calls"] == row.baseline_us["calls"] > 0
         assert math.isfinite(row.ratio)
         assert row.ratio > 0.0
+
+
+def test_the_field_scaling_is_timed_as_a_ratio_of_the_two_sizes() -> None:
+    ratio = bench.field_scaling(rounds=2)
+    assert math.isfinite(ratio)
+    assert ratio > 1.0  # 16 times the neurons: no size makes the step cheaper
 
 
 def test_the_reference_kinematics_are_swapped_in_only_inside() -> None:
