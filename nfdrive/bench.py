@@ -472,8 +472,20 @@ def daemon_run(
         (log_and_zenoh, zenoh), "log only" if log_and_zenoh else "Zenoh only"
     )
     if priority:
-        label += f", SCHED_FIFO {priority}"
+        label += f", SCHED_FIFO {priority}" + realtime_note(done.stderr)
     return _daemon_result(label, rate_hz, seconds, daemon_summary(done.stdout), load)
+
+
+#: What the daemon's loop warns when the scheduler refuses SCHED_FIFO
+#: (``nfdrive.runtime.loop.ControlLoop.run``): the loop then runs on the normal scheduler.
+REALTIME_REFUSED = "the loop runs on the normal scheduler"
+
+
+def realtime_note(stderr: str) -> str:
+    """What a run's label adds when its loop asked for SCHED_FIFO: nothing if it got it, and
+    that it ran without it if the scheduler refused (no CAP_SYS_NICE, no ``LimitRTPRIO=``; the
+    daemon's warning on ``stderr``), so a row never claims the real-time scheduler it lacked."""
+    return " refused: ran on the normal scheduler" if REALTIME_REFUSED in stderr else ""
 
 
 def _daemon_result(
@@ -593,8 +605,10 @@ def _daemon_cases_table(runs: dict[str, list[DaemonRun]]) -> None:
     )
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for label, done in runs.items():
+        # The runs' own label: it says when the scheduler refused a case's SCHED_FIFO.
+        shown = " / ".join(dict.fromkeys(run.label for run in done)) or label
         print(
-            f"| {label} | {' / '.join(str(r.ticks) for r in done)} "
+            f"| {shown} | {' / '.join(str(r.ticks) for r in done)} "
             f"| {' / '.join(str(r.overruns) for r in done)} "
             f"| {' / '.join(f'{r.period_p99_ms:.2f}' for r in done)} "
             f"| {' / '.join(f'{r.period_max_ms:.1f}' for r in done)} "

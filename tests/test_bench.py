@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import logging
 import math
+import os
+import subprocess
+from pathlib import Path
 
 import pytest
 
 import nfdrive.control.arm as arm_module
 from nfdrive import bench, compiled
 from nfdrive.kinematics import reference
+from nfdrive.runtime.clock import VirtualClock
+from nfdrive.runtime.loop import ControlLoop
 
 
 def test_every_field_and_arm_case_is_timed_beside_its_baseline() -> None:
@@ -85,3 +92,41 @@ def test_the_daemon_cases_run_each_combination_and_the_bare_loop_interleaved() -
         assert 0 < done[0].ticks <= 110
         assert 0.0 < done[0].period_median_ms <= done[0].period_p99_ms <= done[0].period_max_ms
         assert done[0].load >= 0.0
+
+
+def test_a_refused_real_time_case_says_it_ran_on_the_normal_scheduler(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, tmp_path: Path
+) -> None:
+    # The loop's own warning when the scheduler refuses (no CAP_SYS_NICE): what the daemon
+    # prints on stderr, and what the bench reads the refusal from.
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    clock = VirtualClock()
+    with caplog.at_level(logging.WARNING):
+        ControlLoop(clock, 1_000_000, realtime=True, priority=50).run(
+            lambda *args: False, duration_s=0.01
+        )
+    assert bench.realtime_note(caplog.text) != ""
+    assert bench.realtime_note("") == ""  # granted: nothing added
+
+    summary = {
+        "ticks": 10,
+        "overruns": 0,
+        "loop": {"period_median_ms": 10.0, "period_p99_ms": 10.0, "period_max_ms": 10.0},
+    }
+
+    def fake_run(args: list[str], **kwargs: object) -> subprocess.CompletedProcess[str]:
+        return subprocess.CompletedProcess(args, 0, json.dumps(summary) + "\n", caplog.text)
+
+    monkeypatch.setattr(bench.subprocess, "run", fake_run)
+    run = bench.daemon_run(tmp_path, 100.0, 0.1, log_and_zenoh=True, priority=50)
+    assert run.label == "log and Zenoh, SCHED_FIFO 50 refused: ran on the normal scheduler"
+    monkeypatch.setattr(
+        bench.subprocess,
+        "run",
+        lambda args, **kwargs: subprocess.CompletedProcess(args, 0, json.dumps(summary), ""),
+    )
+    run = bench.daemon_run(tmp_path, 100.0, 0.1, log_and_zenoh=True, priority=50)
+    assert run.label == "log and Zenoh, SCHED_FIFO 50"
