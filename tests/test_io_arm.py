@@ -24,6 +24,7 @@ from nfdrive.io.arm.synthetic import (
     synthetic_arm_ticks,
 )
 from nfdrive.io.foxglove import quaternion_from_rotation, ring_values, rotation_from_quaternion
+from nfdrive.io.layouts import VIEW_RATE_HZ
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log, recover_log
 from nfdrive.io.messages import MESSAGE_ENCODING, SCHEMA_ENCODING, EventRecord
@@ -224,15 +225,46 @@ def test_foxglove_schema_names_and_official_schemas(
     end = frames["flange"]["translation"]
     np.testing.assert_allclose([end[k] for k in "xyz"], ticks[19].points_m[-1])
     assert frames["flange"]["rotation"] == pytest.approx(flange["pose"]["orientation"])
+    # The last sphere: at 100 Hz the view (VIEW_RATE_HZ) is on every other tick, tick 18's.
     sphere = messages[ArmTopic.SPHERE][-1]
-    assert sphere["pose"]["position"] == pytest.approx(flange["pose"]["position"])
+    (shown,) = [t for t in ticks[:20] if t.stamp_ns == log.log_times[ArmTopic.SPHERE][-1]]
+    position = sphere["pose"]["position"]
+    np.testing.assert_array_equal([position[k] for k in "xyz"], shown.points_m[-1])
     activation, stimulus = ring_values(sphere)
-    np.testing.assert_array_equal(activation, ticks[19].activation)
-    np.testing.assert_array_equal(stimulus, ticks[19].stimulus)
+    np.testing.assert_array_equal(activation, shown.activation)
+    np.testing.assert_array_equal(stimulus, shown.stimulus)
     joints = messages[ArmTopic.JOINTS][-1]
     assert joints["name"] == [f"joint_{k}" for k in range(1, 8)]
     state = messages[ArmTopic.STATE][-1]
     assert state["mode"] == "moving"
+
+
+def test_a_fast_arm_loop_writes_its_sphere_at_the_view_rate_and_reads_back_exactly(
+    tmp_path: Path,
+) -> None:
+    # At 500 Hz the sphere (Foxglove's view of the field) goes at VIEW_RATE_HZ of log time from
+    # the first tick, each carrying its tick's values; everything else every tick, and the
+    # field's values read back exactly from /nfdrive/arm/field.
+    header = synthetic_arm_header(rate_hz=500.0)
+    ticks = list(synthetic_arm_ticks(header, 60))
+    path = tmp_path / "arm.mcap"
+    _write(path, header, ticks)
+    log = log_channels(path)
+    assert_every_channel_valid(log)
+    stamps = [t.stamp_ns for t in ticks]
+    for topic in (ArmTopic.LINKS, ArmTopic.FLANGE, ArmTopic.TF, ArmTopic.STATE, ArmTopic.FIELD):
+        assert log.log_times[topic] == stamps, topic
+    view = stamps[:: round(header.rate_hz / VIEW_RATE_HZ)]
+    assert view[1] - view[0] == round(1e9 / VIEW_RATE_HZ)
+    assert log.log_times[ArmTopic.SPHERE] == view
+    for sphere, stamp in zip(log.messages[ArmTopic.SPHERE], view, strict=True):
+        activation, stimulus = ring_values(sphere)
+        np.testing.assert_array_equal(activation, ticks[stamps.index(stamp)].activation)
+        np.testing.assert_array_equal(stimulus, ticks[stamps.index(stamp)].stimulus)
+    data = read_log(path, ArmLogData)
+    assert data.ticks == len(ticks)
+    for i, tick in enumerate(ticks):
+        _assert_same_tick(data.record(i), tick)
 
 
 def test_quaternions_round_trip_every_rotation() -> None:

@@ -42,6 +42,7 @@ from nfdrive.io.messages import (
 )
 
 __all__ = [
+    "VIEW_RATE_HZ",
     "AddMessage",
     "IntArray",
     "LogLayout",
@@ -49,6 +50,7 @@ __all__ = [
     "RawMessage",
     "RunLog",
     "TickParts",
+    "ViewRate",
 ]
 
 IntArray = npt.NDArray[np.int64]
@@ -56,6 +58,34 @@ IntArray = npt.NDArray[np.int64]
 #: ``add(topic, stamp_ns, data, sequence)``: write one message (log and publish time
 #: ``stamp_ns``) on a channel of the layout.
 AddMessage = Callable[[str, int, bytes, int], None]
+
+#: Most messages a second of what only Foxglove shows (a mobile base's ring, frames and pose, an
+#: arm's sphere), in log time: a display's rate, a tenth of the daemon's 500 Hz loop.
+VIEW_RATE_HZ = 50.0
+
+
+class ViewRate:
+    """When a tick carries what only Foxglove shows: every tick of a loop at ``VIEW_RATE_HZ`` or
+    slower, and of a faster one (``thinned``) the first tick, then the first one at least a
+    ``VIEW_RATE_HZ`` period of log time after the last that did (and any tick whose clock went
+    back). Foxglove places a message between views by the frames around its time
+    (``CoordinateFrame.findClosestTransforms`` of its 3D panel): docs/performance.md, part 5."""
+
+    def __init__(self, rate_hz: float) -> None:
+        #: Whether the loop outruns the view (so that not every tick carries it).
+        self.thinned = rate_hz > VIEW_RATE_HZ
+        self._period_ns = round(1e9 / VIEW_RATE_HZ)
+        self._last_ns: int | None = None
+
+    def due(self, stamp_ns: int) -> bool:
+        """Whether the tick at ``stamp_ns`` carries the view (called once per tick, in order)."""
+        if not self.thinned:
+            return True
+        last = self._last_ns
+        if last is not None and 0 <= stamp_ns - last < self._period_ns:
+            return False
+        self._last_ns = stamp_ns
+        return True
 
 
 class _Header(Protocol):

@@ -1,6 +1,6 @@
 """An arm run's log, both ways: what the recorder writes (run header and scene once, then links,
-flange, frames, joints, state, the sphere field on a sphere around the flange, and the field
-every tick) and what reading it gives back (:class:`ArmLogData`: arrays over its ticks, each tick
+flange, frames, joints, state and the field every tick, and the sphere field on a sphere around
+the flange every tick or, for a loop faster than ``VIEW_RATE_HZ``, at that rate) and what reading it gives back (:class:`ArmLogData`: arrays over its ticks, each tick
 also as its record)."""
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from nfdrive.io.arm.records import (
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
 from nfdrive.io.foxglove import pose, pose_bytes, ring_cloud, ring_points
 from nfdrive.io.health import LoopHealth, health_columns
-from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog
+from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RunLog, ViewRate
 from nfdrive.io.messages import WORLD_FRAME, Message
 
 __all__ = ["ArmLayout", "ArmLogData"]
@@ -138,6 +138,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
         super().__init__(header)
         codebook = np.asarray(header.codebook, dtype=np.float64)
         self._sphere = ring_points(FIELD_SPHERE_M * codebook)
+        self._view = ViewRate(header.rate_hz)
 
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and the static scene (obstacles, goal)."""
@@ -149,24 +150,28 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
 
     def tick_messages(self, record: ArmTickRecord) -> list[tuple[str, Message | bytes]]:
         """Links, flange, frames, joints, state, the field's sphere, the field (last, as in
-        every layout)."""
-        sphere = ring_cloud(
-            record.stamp_ns,
-            WORLD_FRAME,
-            pose_bytes(pose(record.points_m[-1])),
-            self._sphere,
-            record.activation,
-            record.stimulus,
-        )
-        return [
+        every layout). The sphere is for Foxglove alone (reading takes the values from the
+        field, exactly): for a loop faster than ``VIEW_RATE_HZ`` only when the view is due
+        (:class:`~nfdrive.io.layouts.ViewRate`)."""
+        messages: list[tuple[str, Message | bytes]] = [
             (ArmTopic.LINKS, links_message(record, self.header.model)),
             (ArmTopic.FLANGE, flange_message(record)),
             (ArmTopic.TF, tf_message(record)),
             (ArmTopic.JOINTS, joints_message(record)),
             (ArmTopic.STATE, arm_state_message(record)),
-            (ArmTopic.SPHERE, sphere),
-            (ArmTopic.FIELD, arm_field_message(record)),
         ]
+        if self._view.due(record.stamp_ns):
+            sphere = ring_cloud(
+                record.stamp_ns,
+                WORLD_FRAME,
+                pose_bytes(pose(record.points_m[-1])),
+                self._sphere,
+                record.activation,
+                record.stimulus,
+            )
+            messages.append((ArmTopic.SPHERE, sphere))
+        messages.append((ArmTopic.FIELD, arm_field_message(record)))
+        return messages
 
     decode_header = staticmethod(decode_arm_run_header)
 

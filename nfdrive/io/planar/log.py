@@ -31,7 +31,16 @@ from nfdrive.interfaces import FloatArray
 from nfdrive.io import foxglove_wire as wire
 from nfdrive.io.foxglove import ring_cloud, ring_points, ring_values, stamp_of
 from nfdrive.io.health import decode_health, health_columns
-from nfdrive.io.layouts import IntArray, LogLayout, LogParts, RawMessage, RunLog, TickParts
+from nfdrive.io.layouts import (
+    VIEW_RATE_HZ,
+    IntArray,
+    LogLayout,
+    LogParts,
+    RawMessage,
+    RunLog,
+    TickParts,
+    ViewRate,
+)
 from nfdrive.io.messages import WORLD_FRAME, Message
 from nfdrive.io.planar.records import (
     RunHeader,
@@ -47,11 +56,8 @@ from nfdrive.io.planar.records import (
 )
 from nfdrive.io.planar.schemas import CHANNELS, Mode, Topic
 
-__all__ = ["LogData", "PlanarLayout", "ScanData"]
+__all__ = ["VIEW_RATE_HZ", "LogData", "PlanarLayout", "ScanData"]
 
-#: Most messages a second of what only Foxglove shows (ring, frames, pose), in log time: a
-#: display's rate, a tenth of the daemon's 500 Hz loop.
-VIEW_RATE_HZ = 50.0
 #: How far outside the robot's disk the field's ring lies, m.
 RING_GAP_M = 0.15
 #: Height of the ring above the floor, m (above the scan's plane, so both show).
@@ -125,10 +131,9 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         self._last_angles: FloatArray | None = None
         self._last_angles_even = True
         self._ring = _ring(header, RING_GAP_M)
+        self._view = ViewRate(header.rate_hz)
         #: Whether the loop outruns the view: the values then go apart, the view at its rate.
-        self.values_apart = header.rate_hz > VIEW_RATE_HZ
-        self._view_period_ns = round(1e9 / VIEW_RATE_HZ)
-        self._last_view_ns: int | None = None
+        self.values_apart = self._view.thinned
 
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and arena scene."""
@@ -166,14 +171,8 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         return messages
 
     def view_due(self, stamp_ns: int) -> bool:
-        """Whether a tick at ``stamp_ns`` carries what only Foxglove shows: the first tick, then
-        the first one at least a ``VIEW_RATE_HZ`` period after the last that did (and any tick
-        whose clock went back)."""
-        last = self._last_view_ns
-        if last is not None and 0 <= stamp_ns - last < self._view_period_ns:
-            return False
-        self._last_view_ns = stamp_ns
-        return True
+        """Whether a tick at ``stamp_ns`` carries what only Foxglove shows (:class:`ViewRate`)."""
+        return self._view.due(stamp_ns)
 
     def beams_even(self, record: TickRecord) -> bool:
         """Whether the tick's beams are evenly spaced (:func:`beams_evenly_spaced`). Drivers
