@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 
 from nfdrive.interfaces import RangeScan
 from nfdrive.io.benchmark import RingReferenceLayout
@@ -145,6 +147,22 @@ def test_a_loop_no_faster_than_the_view_has_its_values_in_the_ring_every_tick(
         activation, stimulus = ring_values(ring)
         np.testing.assert_array_equal(activation, tick.activation)
         np.testing.assert_array_equal(stimulus, tick.stimulus)
+    assert data.ticks == len(ticks)
+    np.testing.assert_array_equal(data.activation, np.stack([t.activation for t in ticks]))
+    np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))
+
+
+@pytest.mark.parametrize(("rate_hz", "compression"), [(500.0, "lz4"), (VIEW_RATE_HZ, "zstd")])
+def test_a_loop_faster_than_the_view_is_logged_in_lz4_chunks_a_slower_one_in_zstd(
+    tmp_path: Path, rate_hz: float, compression: str
+) -> None:
+    # lz4 where the writer's CPU a tick matters (the values apart), zstd where the ring every
+    # tick makes lz4's files 1.57x bigger (docs/performance.md, parts 5 and 8); exact either way.
+    ticks, _, data = _written_and_read(tmp_path, synthetic_header(rate_hz=rate_hz), 300)
+    with (tmp_path / "run.mcap").open("rb") as stream:
+        chunks = [r for r in StreamReader(stream, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 1
+    assert {chunk.compression for chunk in chunks} == {compression}
     assert data.ticks == len(ticks)
     np.testing.assert_array_equal(data.activation, np.stack([t.activation for t in ticks]))
     np.testing.assert_array_equal(data.stimulus, np.stack([t.stimulus for t in ticks]))

@@ -13,6 +13,8 @@ the field's values, frames and pose, every tick).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import math
 import os
 import statistics
@@ -24,12 +26,16 @@ from pathlib import Path
 from typing import Any
 
 import foxglove.messages as _sdk
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from nfdrive.interfaces import FloatArray, RangeScan
 from nfdrive.io.foxglove import ORIGIN_POSE, RING_DTYPE, planar_pose, time_of
+from nfdrive.io.foxglove_wire import _varint
 from nfdrive.io.mcap_log import McapRecorder
+from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import BASE_FRAME, LASER_FRAME, WORLD_FRAME, ChannelSpec, Message
-from nfdrive.io.planar.log import RING_HEIGHT_M, PlanarLayout
+from nfdrive.io.planar.log import RING_HEIGHT_M, LogData, PlanarLayout
 from nfdrive.io.planar.records import (
     RunHeader,
     TickRecord,
@@ -45,10 +51,14 @@ __all__ = [
     "REFERENCE_RECORDER",
     "RING_RECORDER",
     "SDK_RECORDER",
+    "ZSTD_RECORDER",
+    "BytePlanesLayout",
     "RecorderBenchmark",
     "RingReferenceLayout",
     "benchmark_recorder",
+    "byte_planes_field_values",
     "compare_recorders",
+    "ticks_from_log",
 ]
 
 
@@ -93,6 +103,26 @@ class RingReferenceLayout(PlanarLayout):
     def __init__(self, header: RunHeader) -> None:
         super().__init__(header)
         self.values_apart = False
+
+
+def byte_planes_field_values(activation: FloatArray, stimulus: FloatArray) -> bytes:
+    """``nfdrive.FieldValues`` as it was tried and dropped (docs/performance.md, part 8): each
+    array's float64 values as their 8 byte planes (plane k: byte k of every value, the shuffle of
+    HDF5's and Blosc's filters) in bytes fields 3 and 4, for the benchmark only (the schema has
+    no such fields; nothing reads them)."""
+    out = []
+    for key, values in ((b"\x1a", activation), (b"\x22", stimulus)):
+        planes = np.ascontiguousarray(values, "<f8").view(np.uint8).reshape(-1, 8).T.tobytes()
+        out += [key, _varint(len(planes)), planes]
+    return b"".join(out)
+
+
+class BytePlanesLayout(PlanarLayout):
+    """:class:`PlanarLayout` with the field's values as byte planes
+    (:func:`byte_planes_field_values`): what the shuffle costs the writer and saves of the
+    bytes. Not readable by ``read_log``."""
+
+    encode_values = staticmethod(byte_planes_field_values)
 
 
 class SdkReferenceLayout(RingReferenceLayout):
@@ -247,25 +277,60 @@ def _write_reference(
         return time.perf_counter_ns() - started, time.thread_time_ns() - started_cpu
 
 
+def ticks_from_log(header: RunHeader, records: list[TickRecord], path: str) -> list[TickRecord]:
+    """``records`` (synthetic ticks of ``header``) with the field's values and the scans of a
+    mobile base's log (a real run's: its values and ranges compress as a robot's do, where the
+    synthetic stimulus is uniform noise and the scan the same every tick), from its middle tick
+    on (past a run's start, when the robot speeds up), cycling through the log's second half.
+    ValueError if its sizes are not the header's."""
+    activation, stimulus, ranges, angles = _log_values(path)
+    if activation.shape[1] != len(header.directions_rad):
+        raise ValueError(f"{path!r}: {activation.shape[1]} neurons, not the benchmark's")
+    out = []
+    for i, record in enumerate(records):
+        half = len(activation) // 2
+        j = half + i % (len(activation) - half)
+        scan = RangeScan(record.stamp_ns, angles[j], ranges[j], header.range_max_m)
+        out.append(
+            dataclasses.replace(record, activation=activation[j], stimulus=stimulus[j], scan=scan)
+        )
+    return out
+
+
+@functools.cache
+def _log_values(path: str) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """A log's activation, stimulus, ranges and beam angles, (T, N) each, read once."""
+    log = read_log(path, LogData)
+    if log.scans is None or log.ticks == 0:
+        raise ValueError(f"{path!r}: no ticks with scans")
+    return log.activation, log.stimulus, log.scans.ranges_m, log.scans.angles_rad
+
+
 def benchmark_recorder(
     path: str | os.PathLike[str],
     *,
     ticks: int = 5000,
     neurons: int = 360,
     beams: int = 360,
-    compression: CompressionType = CompressionType.ZSTD,
+    compression: CompressionType | None = None,
     layout_type: type[PlanarLayout] | None = PlanarLayout,
     chunk_size: int = McapRecorder.DEFAULT_CHUNK_SIZE,
     rate_hz: float = 500.0,
+    values_from: str | None = None,
 ) -> RecorderBenchmark:
     """Record ``ticks`` synthetic ticks (made beforehand, ``rate_hz`` apart in log time: the
-    daemon's 500 Hz by default) as fast as the writer takes them; ``layout_type`` None: the log
-    as it was (JSON through mcap's Python writer, no queue, so no caller time)."""
+    daemon's 500 Hz by default; with ``values_from``, a log's values and scans in them:
+    :func:`ticks_from_log`) as fast as the writer takes them; ``compression`` None: the
+    layout's; ``layout_type`` None: the log as it was (JSON through mcap's Python writer, no
+    queue, so no caller time)."""
     header = synthetic_header(neurons=neurons, rate_hz=rate_hz)
     records = list(synthetic_ticks(header, ticks, beams=beams))
+    if values_from is not None:
+        records = ticks_from_log(header, records, values_from)
     if layout_type is None:
         layout = JsonReferenceLayout(header)
-        busy_ns, cpu_ns = _write_reference(path, layout, records, compression, chunk_size)
+        zstd = CompressionType.ZSTD if compression is None else compression
+        busy_ns, cpu_ns = _write_reference(path, layout, records, zstd, chunk_size)
         writer_us, writer_cpu_us = busy_ns / 1000.0 / ticks, cpu_ns / 1000.0 / ticks
         caller_ns, total_ns = 0, busy_ns
     else:
@@ -297,23 +362,37 @@ def benchmark_recorder(
 REFERENCE_RECORDER = "before: JSON, mcap's Python writer, zstd"
 SDK_RECORDER = "before: Foxglove protobuf as SDK objects, zstd, 1 MB chunks"
 RING_RECORDER = "before: the field's values in the ring, every message every tick, zstd"
-CURRENT_RECORDER = "now: /nfdrive/field every tick, the view at 50 Hz, zstd"
+ZSTD_RECORDER = "before: /nfdrive/field every tick, the view at 50 Hz, zstd (part 7)"
+CURRENT_RECORDER = "now: the same in lz4 chunks (a loop faster than the view)"
 #: The cases of :func:`compare_recorders`: label -> (layout, compression, chunk size); a layout
-#: None is the JSON reference through mcap's Python writer.
-CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType, int]] = {
+#: None is the JSON reference through mcap's Python writer, a compression None the layout's.
+CASES: dict[str, tuple[type[PlanarLayout] | None, CompressionType | None, int]] = {
     REFERENCE_RECORDER: (None, CompressionType.ZSTD, _MB),
     SDK_RECORDER: (SdkReferenceLayout, CompressionType.ZSTD, _MB),
     RING_RECORDER: (RingReferenceLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
-    CURRENT_RECORDER: (PlanarLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
-    "now, 1 MB chunks": (PlanarLayout, CompressionType.ZSTD, _MB),
-    "now, lz4": (PlanarLayout, CompressionType.LZ4, McapRecorder.DEFAULT_CHUNK_SIZE),
+    ZSTD_RECORDER: (PlanarLayout, CompressionType.ZSTD, McapRecorder.DEFAULT_CHUNK_SIZE),
+    CURRENT_RECORDER: (PlanarLayout, None, McapRecorder.DEFAULT_CHUNK_SIZE),
+    "now, 1 MB chunks": (PlanarLayout, None, _MB),
     "now, no compression": (PlanarLayout, CompressionType.NONE, McapRecorder.DEFAULT_CHUNK_SIZE),
+    "tried: the values as byte planes, zstd": (
+        BytePlanesLayout,
+        CompressionType.ZSTD,
+        McapRecorder.DEFAULT_CHUNK_SIZE,
+    ),
+    "tried: the values as byte planes, lz4": (
+        BytePlanesLayout,
+        CompressionType.LZ4,
+        McapRecorder.DEFAULT_CHUNK_SIZE,
+    ),
 }
 
 
-def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, RecorderBenchmark]:
+def compare_recorders(
+    *, ticks: int = 2000, rounds: int = 3, values_from: str | None = None
+) -> dict[str, RecorderBenchmark]:
     """Every case of :data:`CASES`, interleaved ``rounds`` times in this process (a shared
-    machine's load hits them alike); per case the round with the median writer CPU time."""
+    machine's load hits them alike); per case the round with the median writer CPU time;
+    ``values_from``: a log whose values and scans the ticks carry (:func:`ticks_from_log`)."""
     runs: dict[str, list[RecorderBenchmark]] = {label: [] for label in CASES}
     with tempfile.TemporaryDirectory() as tmp:
         for round_index in range(rounds):
@@ -328,6 +407,7 @@ def compare_recorders(*, ticks: int = 2000, rounds: int = 3) -> dict[str, Record
                     compression=compression,
                     layout_type=layout,
                     chunk_size=chunk_size,
+                    values_from=values_from,
                 )
                 runs[label].append(result)
     out: dict[str, RecorderBenchmark] = {}
@@ -343,19 +423,27 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python3 -m nfdrive.io.benchmark")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (3)")
     parser.add_argument("--ticks", type=int, default=2000, help="ticks per case and round")
+    parser.add_argument(
+        "--values-from",
+        metavar="LOG",
+        help="a mobile base's log (360 neurons) whose field values and scans the ticks carry",
+    )
     args = parser.parse_args(argv)
-    results = compare_recorders(ticks=args.ticks, rounds=args.rounds)
+    results = compare_recorders(ticks=args.ticks, rounds=args.rounds, values_from=args.values_from)
     base = results[REFERENCE_RECORDER].writer_cpu_us_per_tick
     ring = results[RING_RECORDER].writer_cpu_us_per_tick
+    zstd = results[ZSTD_RECORDER]
     print(
-        f"{'case':72} {'writer CPU us/tick':>18} {'x JSON':>7} {'/ ring':>7} "
-        f"{'wall us/tick':>12} {'record() us':>11} {'B/tick':>8}"
+        f"{'case':72} {'writer CPU us/tick':>18} {'x JSON':>7} {'/ ring':>7} {'/ zstd':>7} "
+        f"{'wall us/tick':>12} {'record() us':>11} {'B/tick':>8} {'/ zstd':>7}"
     )
     for label, r in results.items():
         cpu = r.writer_cpu_us_per_tick
         print(
             f"{label:72} {cpu:18.1f} {base / cpu:7.2f} {cpu / ring:7.2f} "
-            f"{r.writer_us_per_tick:12.1f} {r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f}"
+            f"{cpu / zstd.writer_cpu_us_per_tick:7.2f} {r.writer_us_per_tick:12.1f} "
+            f"{r.caller_us_per_record:11.2f} {r.bytes_per_tick:8.0f} "
+            f"{r.bytes_per_tick / zstd.bytes_per_tick:7.2f}"
         )
 
 

@@ -26,6 +26,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
+from mcap.writer import CompressionType
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
@@ -231,6 +232,12 @@ class LogLayout(abc.ABC, Generic[H, R]):
     def __init__(self, header: H) -> None:
         self.header = header
         self._specs = {spec.topic.value: spec for spec in self.channels}
+
+    @property
+    def compression(self) -> CompressionType:
+        """How the recorder compresses this log's chunks unless told otherwise: zstd (level 1),
+        the smallest files for what it costs."""
+        return CompressionType.ZSTD
 
     @property
     def start_stamp_ns(self) -> int:

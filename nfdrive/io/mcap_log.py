@@ -171,7 +171,7 @@ class McapRecorder(Closing):
         block_when_full: bool,
         queue_size: int = 8192,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
-        compression: CompressionType = CompressionType.ZSTD,
+        compression: CompressionType | None = None,
         stream: IO[bytes] | None = None,
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
@@ -183,8 +183,9 @@ class McapRecorder(Closing):
         thread once they are written (the live view: each tick is encoded once for both); it
         must not block.
 
-        zstd (level 1) compresses these logs to about 40 %; ``LZ4`` costs about as much and
-        compresses less.
+        ``compression`` None: the layout's (:attr:`LogLayout.compression`: zstd level 1, which
+        compresses these logs to about 40 %, or lz4 where the writer's CPU matters more than 10 %
+        of the bytes: a mobile base's loop faster than the view).
 
         ``max_bytes`` and ``max_duration_s`` split the log into pieces (:func:`piece_path`):
         a piece ends before the first tick that finds it at least that big (it may pass the
@@ -208,7 +209,7 @@ class McapRecorder(Closing):
         self._busy_ns = 0
         self._cpu_ns = 0
         self._last_stamp_ns = layout.start_stamp_ns
-        self._options = (compression, chunk_size)
+        self._options = (layout.compression if compression is None else compression, chunk_size)
         self._max_bytes = max_bytes
         self._max_duration_ns = None if max_duration_s is None else round(max_duration_s * 1e9)
         self._paths: list[str] = []

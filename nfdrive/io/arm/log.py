@@ -1,7 +1,8 @@
 """An arm run's log, both ways: what the recorder writes (run header and scene once, then links,
 flange, frames, joints, state and the field every tick, and the sphere field on a sphere around
-the flange every tick or, for a loop faster than ``VIEW_RATE_HZ``, at that rate) and what reading it gives back (:class:`ArmLogData`: arrays over its ticks, each tick
-also as its record)."""
+the flange every tick or, for a loop faster than ``VIEW_RATE_HZ``, at that rate) and what
+reading it gives back (:class:`ArmLogData`: arrays over its ticks, each tick also as its
+record)."""
 
 from __future__ import annotations
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from mcap.writer import CompressionType
 
 from nfdrive.errors import LogError
 from nfdrive.interfaces import FloatArray
@@ -125,6 +126,8 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
     # those written every tick.
     stamp_topics = (Topic.SCAN.value, Topic.FIELD.value)
     required = (Topic.STATE.value, Topic.FIELD.value)
+    #: The bytes of a tick's ``nfdrive.FieldValues`` (the benchmark's reference: logs before).
+    encode_values = staticmethod(wire.field_values)
 
     def __init__(self, header: RunHeader) -> None:
         super().__init__(header)
@@ -134,6 +137,17 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         self._view = ViewRate(header.rate_hz)
         #: Whether the loop outruns the view: the values then go apart, the view at its rate.
         self.values_apart = self._view.thinned
+
+    @property
+    def compression(self) -> CompressionType:
+        """lz4 for a loop faster than the view (the daemon's 500 Hz), zstd otherwise.
+
+        With the values apart, lz4 costs the writer 13-19 % less CPU a tick than zstd for files
+        10 % bigger (the float64 values and ranges hardly compress either way; zstd's time goes
+        into Huffman-coding them as literals); with the ring every tick (a loop at the view's
+        rate or slower, a few dozen ticks a second) lz4's files are 1.57x zstd's, and the CPU
+        does not matter there: docs/performance.md, parts 5 and 8."""
+        return CompressionType.LZ4 if self.values_apart else CompressionType.ZSTD
 
     def start_messages(self) -> list[tuple[str, Message]]:
         """Run header and arena scene."""
@@ -150,7 +164,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
         state = state_message(record, beams_even=self.beams_even(record))
         values = None
         if self.values_apart:
-            values = wire.field_values(record.activation, record.stimulus)
+            values = self.encode_values(record.activation, record.stimulus)
             if not self.view_due(record.stamp_ns):
                 scan = laser_scan(record)
                 return [(Topic.SCAN, scan), (Topic.STATE, state), (Topic.FIELD, values)]
