@@ -120,11 +120,11 @@ def test_a_refused_real_time_case_says_it_ran_on_the_normal_scheduler(
     def fake_run(args: list[str], **kwargs: object) -> subprocess.CompletedProcess[str]:
         return subprocess.CompletedProcess(args, 0, json.dumps(summary) + "\n", caplog.text)
 
-    monkeypatch.setattr(bench.subprocess, "run", fake_run)
+    monkeypatch.setattr(subprocess, "run", fake_run)
     run = bench.daemon_run(tmp_path, 100.0, 0.1, log_and_zenoh=True, priority=50)
     assert run.label == "log and Zenoh, SCHED_FIFO 50 refused: ran on the normal scheduler"
     monkeypatch.setattr(
-        bench.subprocess,
+        subprocess,
         "run",
         lambda args, **kwargs: subprocess.CompletedProcess(args, 0, json.dumps(summary), ""),
     )
