@@ -15,7 +15,7 @@ import pytest
 from nfdrive.control.arm import ArmMode
 from nfdrive.errors import LogError
 from nfdrive.io.arm.log import ArmLayout, ArmLogData
-from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord, links_scene
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
 from nfdrive.io.arm.synthetic import (
     BLOCKED_REASON,
@@ -23,7 +23,16 @@ from nfdrive.io.arm.synthetic import (
     synthetic_arm_header,
     synthetic_arm_ticks,
 )
-from nfdrive.io.foxglove import quaternion_from_rotation, ring_values, rotation_from_quaternion
+from nfdrive.io.foxglove import (
+    LINE_STRIP,
+    capsule,
+    entity,
+    line,
+    quaternion_from_rotation,
+    ring_values,
+    rotation_from_quaternion,
+)
+from nfdrive.io.foxglove_schemas import encode
 from nfdrive.io.layouts import VIEW_RATE_HZ
 from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log, recover_log
@@ -34,6 +43,9 @@ from nfdrive.kinematics.arm import forward_kinematics
 from tests.foxglove_helpers import assert_every_channel_valid, log_channels
 
 TICKS = 150
+#: The arm's colours on /nfdrive/arm/links (nfdrive/io/arm/records.py).
+ARM_COLOR = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 1.0}
+CAPSULE_COLOR = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 0.35}
 
 
 def _write(path: Path, header: ArmRunHeader, ticks: list[ArmTickRecord], **kwargs: Any) -> None:
@@ -265,6 +277,28 @@ def test_a_fast_arm_loop_writes_its_sphere_at_the_view_rate_and_reads_back_exact
     assert data.ticks == len(ticks)
     for i, tick in enumerate(ticks):
         _assert_same_tick(data.record(i), tick)
+
+
+def test_the_links_scene_is_the_sdks_encoding_of_the_same_scene(
+    header: ArmRunHeader, ticks: list[ArmTickRecord]
+) -> None:
+    # links_scene builds the protobuf straight from the numbers; the reference is the scene as
+    # dicts (the helpers the arm's static scene uses) encoded through foxglove-sdk's objects.
+    def reference(tick: ArmTickRecord) -> dict[str, Any]:
+        points = tick.points_m
+        strip = line(LINE_STRIP, [tuple(p) for p in points.tolist()], ARM_COLOR, 0.02)
+        cylinders: list[Any] = []
+        spheres: list[Any] = []
+        for index, radius in enumerate(header.model.link_radii_m):
+            cylinder, caps = capsule(points[index], points[index + 1], radius, CAPSULE_COLOR)
+            cylinders += cylinder
+            spheres += caps[1:] if index else caps
+        arm = entity("arm", tick.stamp_ns, lines=[strip], cylinders=cylinders, spheres=spheres)
+        return {"deletions": [], "entities": [arm]}
+
+    for tick in ticks:  # moving, blocked and reached ticks
+        ours = links_scene(tick, header.model)
+        assert ours == encode("foxglove.SceneUpdate", reference(tick)), tick.tick
 
 
 def test_quaternions_round_trip_every_rotation() -> None:

@@ -32,6 +32,7 @@ __all__ = [
     "ORIGIN_POSE",
     "RING_DTYPE",
     "capsule",
+    "capsule_bytes",
     "contiguous",
     "delete_all",
     "entity",
@@ -165,7 +166,7 @@ def orientation(rotation: FloatArray) -> Message:
     return {"x": x, "y": y, "z": z, "w": w}
 
 
-def _z_to(direction: FloatArray) -> Message:
+def _z_to(direction: FloatArray | Sequence[float]) -> Message:
     """The quaternion turning +z onto unit ``direction`` (Foxglove cylinders lie along z)."""
     ux, uy, uz = (float(v) for v in direction)
     if uz < -1.0 + 1e-9:
@@ -186,14 +187,23 @@ def sphere(centre: FloatArray, radius: float, color: Message) -> Message:
     }
 
 
-def _cylinder(a: FloatArray, b: FloatArray, radius: float, color: Message) -> Message | None:
+def _cylinder_between(a: FloatArray, b: FloatArray) -> tuple[Message, float] | None:
+    """The pose and length of a cylinder from ``a`` to ``b`` (None: the points coincide)."""
     axis = b - a
     length = float(np.linalg.norm(axis))
     if length < 1e-9:
         return None
+    return pose(0.5 * (a + b), _z_to(axis / length)), length
+
+
+def _cylinder(a: FloatArray, b: FloatArray, radius: float, color: Message) -> Message | None:
+    between = _cylinder_between(a, b)
+    if between is None:
+        return None
+    centre, length = between
     diameter = 2.0 * float(radius)
     return {
-        "pose": pose(0.5 * (a + b), _z_to(axis / length)),
+        "pose": centre,
         "size": {"x": diameter, "y": diameter, "z": length},
         "bottom_scale": 1.0,
         "top_scale": 1.0,
@@ -208,6 +218,33 @@ def capsule(
     cylinder = _cylinder(a, b, radius, color)
     cylinders = [] if cylinder is None else [cylinder]
     return cylinders, [sphere(a, radius, color), sphere(b, radius, color)]
+
+
+def capsule_bytes(
+    a: Sequence[float], b: Sequence[float], radius: float, color: bytes
+) -> tuple[list[bytes], list[bytes]]:
+    """:func:`capsule` as protobuf (``foxglove.CylinderPrimitive``, ``SpherePrimitive``;
+    ``color`` from :func:`nfdrive.io.foxglove_wire.color`), the same bytes as the SDK's of
+    :func:`capsule`'s dicts, in plain floats (what a tick's scene writes: numpy's calls on
+    3-vectors cost more than the arithmetic)."""
+    diameter = 2.0 * float(radius)
+    ax, ay, az = a
+    bx, by, bz = b
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    cylinders = []
+    if length >= 1e-9:
+        turn = _z_to((dx / length, dy / length, dz / length))
+        centre = wire.pose(
+            (0.5 * (ax + bx), 0.5 * (ay + by), 0.5 * (az + bz)),
+            (turn["x"], turn["y"], turn["z"], turn["w"]),
+        )
+        cylinders.append(wire.cylinder_primitive(centre, diameter, length, color))
+    spheres = [wire.sphere_primitive(wire.pose(end, _UNTURNED), diameter, color) for end in (a, b)]
+    return cylinders, spheres
+
+
+_UNTURNED = (0.0, 0.0, 0.0, 1.0)
 
 
 def line(

@@ -33,13 +33,19 @@ import numpy as np
 from nfdrive.interfaces import FloatArray
 
 __all__ = [
+    "color",
+    "cylinder_primitive",
     "field_values",
     "frame_transform",
     "frame_transforms",
     "laser_scan",
+    "line_primitive",
     "point_cloud",
     "pose",
     "pose_in_frame",
+    "scene_entity",
+    "scene_update",
+    "sphere_primitive",
     "timestamp",
 ]
 
@@ -264,6 +270,97 @@ def frame_transform(
 def frame_transforms(transforms: Sequence[bytes]) -> bytes:
     """``foxglove.FrameTransforms`` of :func:`frame_transform` items."""
     return b"".join(_field(_LEN_KEYS[0], item) for item in transforms)
+
+
+def color(r: float, g: float, b: float, a: float) -> bytes:
+    """``foxglove.Color``'s fields (doubles 1-4, zeros left out: the quaternion's layout)."""
+    return _quaternion(r, g, b, a)
+
+
+def sphere_primitive(pose_bytes: bytes, diameter: float, color_bytes: bytes) -> bytes:
+    """``foxglove.SpherePrimitive``: a ball of ``diameter`` at the pose; ``color_bytes`` from
+    :func:`color`."""
+    size = _vector3(diameter, diameter, diameter)
+    return b"".join(
+        (
+            _short(_LEN_KEYS[0], pose_bytes),
+            _short(_LEN_KEYS[1], size),
+            _short(_LEN_KEYS[2], color_bytes),
+        )
+    )
+
+
+def cylinder_primitive(
+    pose_bytes: bytes, diameter: float, length: float, color_bytes: bytes
+) -> bytes:
+    """``foxglove.CylinderPrimitive`` of ``diameter`` and ``length`` along the pose's z, both
+    ends unscaled (``bottom_scale`` and ``top_scale`` 1)."""
+    return b"".join(
+        (
+            _short(_LEN_KEYS[0], pose_bytes),
+            _short(_LEN_KEYS[1], _vector3(diameter, diameter, length)),
+            _UNSCALED_ENDS,
+            _short(_LEN_KEYS[4], color_bytes),
+        )
+    )
+
+
+_UNSCALED_ENDS = _DOUBLE_KEYS[2] + _DOUBLE(1.0) + _DOUBLE_KEYS[3] + _DOUBLE(1.0)
+
+
+def line_primitive(
+    kind: int,
+    pose_bytes: bytes,
+    thickness: float,
+    points: Sequence[Sequence[float]],
+    color_bytes: bytes,
+) -> bytes:
+    """``foxglove.LinePrimitive`` of ``kind`` (its ``Type``) through ``points`` (x, y, z each),
+    one colour, not scale-invariant."""
+    return b"".join(
+        (
+            _VARINT_1 + _varint(kind) if kind else b"",
+            _short(_LEN_KEYS[1], pose_bytes),
+            _maybe(_DOUBLE_KEYS[2], thickness),
+            *[_short(_LEN_KEYS[4], _vector3(x, y, z)) for x, y, z in points],
+            _short(_LEN_KEYS[5], color_bytes),
+        )
+    )
+
+
+def scene_entity(
+    stamp_ns: int,
+    frame_id: str,
+    entity_id: str,
+    *,
+    spheres: Sequence[bytes] = (),
+    cylinders: Sequence[bytes] = (),
+    lines: Sequence[bytes] = (),
+) -> bytes:
+    """``foxglove.SceneEntity`` shown until replaced (``lifetime`` zero, written), not frame
+    locked, of :func:`sphere_primitive`, :func:`cylinder_primitive` and :func:`line_primitive`
+    items."""
+    return b"".join(
+        (
+            _time_field(stamp_ns),
+            _text(_LEN_KEYS[1], frame_id),
+            _text(_LEN_KEYS[2], entity_id),
+            _FOREVER,
+            *[_field(_SPHERES, item) for item in spheres],
+            *[_field(_CYLINDERS, item) for item in cylinders],
+            *[_field(_LINES, item) for item in lines],
+        )
+    )
+
+
+#: SceneEntity's ``lifetime`` (field 4) as an empty Duration, and the keys of fields 9-11.
+_FOREVER = _LEN_KEYS[3] + _SMALL[0]
+_SPHERES, _CYLINDERS, _LINES = b"\x4a", b"\x52", b"\x5a"
+
+
+def scene_update(entities: Sequence[bytes]) -> bytes:
+    """``foxglove.SceneUpdate`` of :func:`scene_entity` items, no deletions."""
+    return b"".join(_field(_LEN_KEYS[1], item) for item in entities)
 
 
 def field_values(activation: FloatArray, stimulus: FloatArray) -> bytes:

@@ -26,7 +26,7 @@ from nfdrive.io.arm.records import (
     decode_arm_tick,
     flange_message,
     joints_message,
-    links_message,
+    links_scene,
     tf_message,
 )
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
@@ -155,7 +155,7 @@ class ArmLayout(LogLayout[ArmRunHeader, ArmTickRecord]):
         field, exactly): for a loop faster than ``VIEW_RATE_HZ`` only when the view is due
         (:class:`~nfdrive.io.layouts.ViewRate`)."""
         messages: list[tuple[str, Message | bytes]] = [
-            (ArmTopic.LINKS, links_message(record, self.header.model)),
+            (ArmTopic.LINKS, links_scene(record, self.header.model)),
             (ArmTopic.FLANGE, flange_message(record)),
             (ArmTopic.TF, tf_message(record)),
             (ArmTopic.JOINTS, joints_message(record)),

@@ -34,6 +34,7 @@ import numpy as np
 from nfdrive import __version__
 from nfdrive.errors import LogError
 from nfdrive.interfaces import ArmGoal, FloatArray
+from nfdrive.io import foxglove_wire as wire
 from nfdrive.io.arm.schemas import ArmLogMode
 from nfdrive.io.foxglove import (
     GOAL_COLOR,
@@ -41,14 +42,16 @@ from nfdrive.io.foxglove import (
     OBSTACLE_COLOR,
     FoxgloveMessage,
     capsule,
+    capsule_bytes,
     contiguous,
     delete_all,
     entity,
     frame_transform,
     frame_transforms,
-    line,
     orientation,
+    planar_pose,
     pose,
+    pose_bytes,
     rotation_from_quaternion,
     sphere,
     time_of,
@@ -79,7 +82,7 @@ __all__ = [
     "decode_arm_tick",
     "flange_message",
     "joints_message",
-    "links_message",
+    "links_scene",
     "live_state_message",
     "status_message",
     "tf_message",
@@ -243,30 +246,37 @@ def arm_scene_message(header: ArmRunHeader, stamp_ns: int) -> Message:
     }
 
 
-def links_message(tick: ArmTickRecord, model: ArmModel) -> Message:
+def links_scene(tick: ArmTickRecord, model: ArmModel) -> FoxgloveMessage:
     """``foxglove.SceneUpdate`` replacing the entity ``arm``: a line strip through the five
-    points (what the reader reads back) and the links' capsules."""
-    points = tick.points_m
-    strip = line(
-        LINE_STRIP,
-        [(x, y, z) for x, y, z in points.tolist()],
-        _ARM_COLOR,
-        ARM_LINE_THICKNESS_M,
+    points (what the reader reads back) and the links' capsules, as protobuf (built straight
+    from the numbers: through the SDK's objects it cost 219 us a tick at 500 Hz,
+    docs/performance.md, part 8)."""
+    points = tick.points_m.tolist()
+    strip = wire.line_primitive(
+        LINE_STRIP, _LINE_POSE, ARM_LINE_THICKNESS_M, points, _ARM_COLOR_BYTES
     )
-    cylinders: list[Message] = []
-    spheres: list[Message] = []
+    cylinders: list[bytes] = []
+    spheres: list[bytes] = []
     for index, radius in enumerate(model.link_radii_m):
-        link_cylinders, caps = capsule(points[index], points[index + 1], radius, _ARM_CAPSULE_COLOR)
+        link_cylinders, caps = capsule_bytes(
+            points[index], points[index + 1], radius, _ARM_CAPSULE_COLOR_BYTES
+        )
         cylinders += link_cylinders
         spheres += caps[1:] if index else caps
-    return {
-        "deletions": [],
-        "entities": [
-            entity(
-                ARM_ENTITY_ID, tick.stamp_ns, lines=[strip], cylinders=cylinders, spheres=spheres
-            )
-        ],
-    }
+    arm = wire.scene_entity(
+        tick.stamp_ns,
+        WORLD_FRAME,
+        ARM_ENTITY_ID,
+        spheres=spheres,
+        cylinders=cylinders,
+        lines=[strip],
+    )
+    return wire.scene_update([arm])
+
+
+_LINE_POSE = pose_bytes(planar_pose(0.0, 0.0, 0.0))
+_ARM_COLOR_BYTES = wire.color(*_ARM_COLOR.values())
+_ARM_CAPSULE_COLOR_BYTES = wire.color(*_ARM_CAPSULE_COLOR.values())
 
 
 def flange_message(tick: ArmTickRecord) -> Message:
