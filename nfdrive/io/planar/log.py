@@ -142,7 +142,7 @@ class PlanarLayout(LogLayout[RunHeader, TickRecord]):
     def compression(self) -> CompressionType:
         """lz4 for a loop faster than the view (the daemon's 500 Hz), zstd otherwise.
 
-        With the values apart, lz4 costs the writer 13-19 % less CPU a tick than zstd for files
+        With the values apart, lz4 costs the writer 7-19 % less CPU a tick than zstd for files
         10 % bigger (the float64 values and ranges hardly compress either way; zstd's time goes
         into Huffman-coding them as literals); with the ring every tick (a loop at the view's
         rate or slower, a few dozen ticks a second) lz4's files are 1.57x zstd's, and the CPU
