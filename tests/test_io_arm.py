@@ -15,7 +15,7 @@ import pytest
 from nfdrive.control.arm import ArmMode
 from nfdrive.errors import LogError
 from nfdrive.io.arm.log import ArmLayout, ArmLogData
-from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord, links_scene
+from nfdrive.io.arm.records import ArmRunHeader, ArmTickRecord, flange_message, links_scene
 from nfdrive.io.arm.schemas import ARM_CHANNELS, ArmLogMode, ArmTopic
 from nfdrive.io.arm.synthetic import (
     BLOCKED_REASON,
@@ -28,9 +28,12 @@ from nfdrive.io.foxglove import (
     capsule,
     entity,
     line,
+    orientation,
+    pose,
     quaternion_from_rotation,
     ring_values,
     rotation_from_quaternion,
+    time_of,
 )
 from nfdrive.io.foxglove_schemas import encode
 from nfdrive.io.layouts import VIEW_RATE_HZ
@@ -279,7 +282,7 @@ def test_a_fast_arm_loop_writes_its_sphere_at_the_view_rate_and_reads_back_exact
         _assert_same_tick(data.record(i), tick)
 
 
-def test_the_links_scene_is_the_sdks_encoding_of_the_same_scene(
+def test_the_links_scene_and_flange_are_the_sdks_encoding_of_the_same_messages(
     header: ArmRunHeader, ticks: list[ArmTickRecord]
 ) -> None:
     # links_scene builds the protobuf straight from the numbers; the reference is the scene as
@@ -299,6 +302,12 @@ def test_the_links_scene_is_the_sdks_encoding_of_the_same_scene(
     for tick in ticks:  # moving, blocked and reached ticks
         ours = links_scene(tick, header.model)
         assert ours == encode("foxglove.SceneUpdate", reference(tick)), tick.tick
+        flange = {
+            "timestamp": time_of(tick.stamp_ns),
+            "frame_id": "world",
+            "pose": pose(tick.points_m[-1], orientation(tick.flange_rotation)),
+        }
+        assert flange_message(tick) == encode("foxglove.PoseInFrame", flange), tick.tick
 
 
 def test_quaternions_round_trip_every_rotation() -> None:

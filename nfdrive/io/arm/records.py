@@ -279,13 +279,10 @@ _ARM_COLOR_BYTES = wire.color(*_ARM_COLOR.values())
 _ARM_CAPSULE_COLOR_BYTES = wire.color(*_ARM_CAPSULE_COLOR.values())
 
 
-def flange_message(tick: ArmTickRecord) -> Message:
-    """``foxglove.PoseInFrame`` of the flange in the base frame."""
-    return {
-        "timestamp": time_of(tick.stamp_ns),
-        "frame_id": WORLD_FRAME,
-        "pose": pose(tick.points_m[-1], orientation(tick.flange_rotation)),
-    }
+def flange_message(tick: ArmTickRecord) -> FoxgloveMessage:
+    """``foxglove.PoseInFrame`` of the flange in the base frame, as protobuf."""
+    flange = pose_bytes(pose(tick.points_m[-1], orientation(tick.flange_rotation)))
+    return wire.pose_in_frame(tick.stamp_ns, WORLD_FRAME, flange)
 
 
 #: The frames of the arm's joints, base to flange, as ``/nfdrive/arm/tf`` names them.
