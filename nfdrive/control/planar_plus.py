@@ -77,6 +77,13 @@ class PlusParams:
     memory_radius_m: float = 4.0
     #: Grid on which remembered points are merged, m.
     memory_cell_m: float = 0.05
+    #: Each memory cell's point is the running mean of the returns it got, over at most this
+    #: many (0: off, the newest return only): a static surface's noise shrinks as
+    #: sigma / sqrt(n). A return farther than ``memory_restart_m`` from its cell's mean
+    #: restarts the mean there (the world moved, or the pose did).
+    memory_mean_n: int = 0
+    #: See ``memory_mean_n``, m.
+    memory_restart_m: float = 0.1
     #: Weight of the visited-places memory (0: off).
     visit_gain: float = 2.0
     #: Cell size of the visited-places memory, m.
@@ -121,6 +128,17 @@ class PlusParams:
     #: How far in front of what the history saw free a new arc must lie to count as a change
     #: of the world, m.
     carve_change_m: float = 0.3
+    #: Rays only (0: off, every remembered point kept for ``memory_s``): a remembered point in
+    #: the scan's field of view is forgotten when every beam within ``clear_width_m`` of it
+    #: (at its distance; at least its two nearest beams) reads more than this farther (m):
+    #: the scan saw past it. With range noise, the newest point of each memory cell holds the
+    #: extremes: over ``memory_s`` the cells in front of a surface collect the returns that
+    #: fell 2-3 sigma short, and every gap reads that much narrower. The scan in view says
+    #: where the surface is now; the memory keeps what it does not see.
+    clear_tolerance_m: float = 0.0
+    #: Half-width of the beams that must all see past a remembered point, m (an obstacle's
+    #: edge: a beam that grazes past it must not clear it).
+    clear_width_m: float = 0.02
 
     def __post_init__(self) -> None:
         require(self.horizon_m > 0.0, "horizon_m", "a positive distance", self.horizon_m)
@@ -134,6 +152,11 @@ class PlusParams:
         require(self.memory_s >= 0.0, "memory_s", "a time >= 0", self.memory_s)
         require(self.memory_radius_m > 0.0, "memory_radius_m", "> 0", self.memory_radius_m)
         require(self.memory_cell_m > 0.0, "memory_cell_m", "> 0", self.memory_cell_m)
+        require(
+            0 <= self.memory_mean_n <= 10_000, "memory_mean_n", "in [0, 10000]", self.memory_mean_n
+        )
+        restart = self.memory_restart_m
+        require(0.0 < restart < math.inf, "memory_restart_m", "a finite number > 0", restart)
         require(self.visit_gain >= 0.0, "visit_gain", "a number >= 0", self.visit_gain)
         require(self.visit_cell_m > 0.0, "visit_cell_m", "> 0", self.visit_cell_m)
         require(self.visit_lookahead_m >= 0.0, "visit_lookahead_m", ">= 0", self.visit_lookahead_m)
@@ -151,7 +174,7 @@ class PlusParams:
             self.carve_tolerance_m,
         )
         require(1 <= self.carve_votes <= 101, "carve_votes", "in [1, 101]", self.carve_votes)
-        for name in ("carve_confirm_m", "carve_change_m"):
+        for name in ("carve_confirm_m", "carve_change_m", "clear_tolerance_m", "clear_width_m"):
             value = getattr(self, name)
             require(0.0 <= value < math.inf, name, "a finite number >= 0", value)
 
@@ -341,6 +364,30 @@ def first_per_cell(cells: IntArray) -> IntArray:
     return sorted_first
 
 
+def _rays(scan: RangeScan) -> bool:
+    """Whether ``scan`` is of rays (no reading has a width)."""
+    return scan.widths_rad is None or not np.any(scan.widths_rad > 0.0)
+
+
+def _range_minimum(values: FloatArray, lo: IntArray, hi: IntArray) -> FloatArray:
+    """``min(values[lo[i]:hi[i]])`` for every ``i`` (each range non-empty): a sparse table of
+    minima over windows of powers of two, two lookups a range."""
+    tables = [values]
+    width = 1
+    while 2 * width <= values.size:
+        last = tables[-1]
+        tables.append(np.minimum(last[:-width], last[width:]))
+        width *= 2
+    length = hi - lo
+    level = np.floor(np.log2(length)).astype(np.int64)
+    out = np.empty(lo.size)
+    for k in np.unique(level).tolist():
+        at = level == k
+        table, span = tables[k], 1 << k
+        out[at] = np.minimum(table[lo[at]], table[hi[at] - span])
+    return out
+
+
 #: A point this close to a sector edge is taken as on it, rad (far above rounding, far below a
 #: beam's spacing).
 _EDGE_RAD = 1e-6
@@ -438,6 +485,9 @@ class PlanarPlusController(PlanarController):
         self.plus = plus if plus is not None else PlusParams()
         self._points = np.zeros((0, 2))
         self._seen_ns = np.zeros(0, dtype=np.int64)
+        #: With ``memory_mean_n``: each point's cell and how many returns its mean holds.
+        self._cells = np.zeros((0, 2), dtype=np.int64)
+        self._counts = np.zeros(0)
         self._visits: dict[tuple[int, int], float] = {}
         self.free_m = np.full(params.neurons, self.plus.horizon_m)
         self._brake_free = self.free_m
@@ -469,6 +519,8 @@ class PlanarPlusController(PlanarController):
         super().reset()
         self._points = np.zeros((0, 2))
         self._seen_ns = np.zeros(0, dtype=np.int64)
+        self._cells = np.zeros((0, 2), dtype=np.int64)
+        self._counts = np.zeros(0)
         self._visits.clear()
         self._wedges.clear()
         self._wedge_ns = None
@@ -481,7 +533,51 @@ class PlanarPlusController(PlanarController):
         scan = observation.scan
         if self.plus.carve_scans > 0 and scan.widths_rad is not None and scan.widths_rad.size:
             points = self._carve(observation, points, now_ns)
+        elif self.plus.clear_tolerance_m > 0.0 and self.plus.memory_s > 0.0 and _rays(scan):
+            points = self._clear_seen_past(observation, now_ns)
         return points
+
+    def _clear_seen_past(self, observation: PlanarObservation, now_ns: int) -> FloatArray:
+        """The memory without the remembered points this scan of rays saw past
+        (:attr:`PlusParams.clear_tolerance_m`): every beam within ``clear_width_m`` of such a
+        point (at least the two beams beside its bearing) reads more than the tolerance
+        beyond it. A beam without a return (``inf``) saw free space to the sensor's range; an
+        unknown reading (``nan``) saw nothing, and keeps every point behind it."""
+        q, pose, scan = self.plus, observation.pose, observation.scan
+        old = np.flatnonzero(self._seen_ns != now_ns)
+        if old.size == 0 or scan.angles_rad.size < 2:
+            return self._points
+        order = np.argsort(scan.angles_rad, kind="stable")
+        angles = scan.angles_rad[order]
+        reach = np.where(np.isnan(scan.ranges_m), 0.0, scan.ranges_m)[order]
+        np.minimum(reach, scan.range_max_m, out=reach)
+        points = self._points[old]
+        dx, dy = points[:, 0] - pose.x_m, points[:, 1] - pose.y_m
+        distance = np.hypot(dx, dy)
+        bearing = np.arctan2(dy, dx) - pose.yaw_rad
+        # Relative to the first beam, in [0, 2 pi): outside the field of view past the last.
+        bearing = np.mod(bearing - angles[0], 2.0 * math.pi) + angles[0]
+        inside = bearing <= angles[-1]
+        step = float(np.max(np.diff(angles)))
+        half = np.arctan2(q.clear_width_m, np.maximum(distance, 1e-9))
+        lo = np.searchsorted(angles, bearing - np.maximum(half, step), side="left")
+        hi = np.searchsorted(angles, bearing + np.maximum(half, step), side="right")
+        np.clip(lo, 0, angles.size - 1, out=lo)
+        np.clip(hi, lo + 1, angles.size, out=hi)
+        nearest = _range_minimum(reach, lo, hi)
+        gone = inside & (nearest > distance + q.clear_tolerance_m)
+        if not np.any(gone):
+            return self._points
+        keep = np.ones(self._points.shape[0], dtype=np.bool_)
+        keep[old[gone]] = False
+        self._keep(keep)
+        return self._points
+
+    def _keep(self, keep: npt.NDArray[np.bool_]) -> None:
+        """Only the remembered points ``keep`` marks (with their cells and counts)."""
+        self._points, self._seen_ns = self._points[keep], self._seen_ns[keep]
+        if self.plus.memory_mean_n > 0:
+            self._cells, self._counts = self._cells[keep], self._counts[keep]
 
     def _carve(self, observation: PlanarObservation, points: FloatArray, now_ns: int) -> FloatArray:
         """``points`` without those that ``carve_votes`` of the recent scans' free wedges and
@@ -506,7 +602,7 @@ class PlanarPlusController(PlanarController):
                 keep = ~free
                 points = points[keep]
                 if q.memory_s > 0.0:
-                    self._points, self._seen_ns = points, self._seen_ns[keep]
+                    self._keep(keep)
         if self._wedge_ns is None or now_ns - self._wedge_ns >= q.carve_every_s * 1e9:
             self._wedges.append(current)
             self._wedge_ns = now_ns
@@ -554,6 +650,8 @@ class PlanarPlusController(PlanarController):
         pose = observation.pose
         # A sector of a coarse sensor stands for the arc of points it may hold.
         scan_angles, scan_ranges = observation.scan.rays(SECTOR_RAY_STEP_RAD)
+        if q.memory_s > 0.0 and q.memory_mean_n > 0:
+            return self._merge_mean(observation, now_ns, scan_angles, scan_ranges)
         if q.memory_s > 0.0 and self.kernels is not None:  # the same merge, compiled
             merged, points, seen = self.kernels.remember(  # the misses skipped there
                 scan_ranges,
@@ -590,6 +688,66 @@ class PlanarPlusController(PlanarController):
         first = first_per_cell(np.floor(points / q.memory_cell_m).astype(np.int64))
         self._points, self._seen_ns = points[first], seen[first]
         return self._points
+
+    def _merge_mean(
+        self, observation: PlanarObservation, now_ns: int, angles: FloatArray, ranges: FloatArray
+    ) -> FloatArray:
+        """:meth:`_merge` with each cell's point the running mean of its returns
+        (:attr:`PlusParams.memory_mean_n`)."""
+        q, pose = self.plus, observation.pose
+        hit = np.isfinite(ranges)
+        bearing = angles[hit] + pose.yaw_rad
+        fresh = np.stack(
+            [pose.x_m + ranges[hit] * np.cos(bearing), pose.y_m + ranges[hit] * np.sin(bearing)], 1
+        )
+        keep = (now_ns - self._seen_ns <= q.memory_s * 1e9) & (
+            np.hypot(self._points[:, 0] - pose.x_m, self._points[:, 1] - pose.y_m)
+            <= q.memory_radius_m
+        )
+        self._keep(keep)
+        # This scan's returns, one mean per cell, then each cell's old mean (one per cell).
+        cells = np.floor(fresh / q.memory_cell_m).astype(np.int64)
+        keys, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        sums = np.zeros((keys.shape[0], 2))
+        np.add.at(sums, inverse, fresh)
+        means = sums / counts[:, None]
+        every, where = np.unique(np.vstack([keys, self._cells]), axis=0, return_inverse=True)
+        where = where.reshape(-1)
+        new_at, old_at = where[: keys.shape[0]], where[keys.shape[0] :]
+        points = np.full((every.shape[0], 2), np.nan)
+        total = np.zeros(every.shape[0])
+        seen = np.zeros(every.shape[0], dtype=np.int64)
+        points[old_at], total[old_at], seen[old_at] = self._points, self._counts, self._seen_ns
+        before, n_before = points[new_at], total[new_at]
+        same = np.isfinite(before[:, 0]) & (
+            np.hypot(*(means - np.nan_to_num(before)).T) <= q.memory_restart_m
+        )
+        n_before = np.where(same, n_before, 0.0)
+        n_after = n_before + counts
+        weight = counts / np.minimum(n_after, q.memory_mean_n)
+        np.minimum(weight, 1.0, out=weight)
+        merged = np.where(
+            same[:, None], before + (means - np.nan_to_num(before)) * weight[:, None], means
+        )
+        points[new_at] = merged
+        total[new_at] = np.minimum(n_after, q.memory_mean_n)
+        seen[new_at] = now_ns
+        self._points, self._seen_ns, self._cells, self._counts = points, seen, every, total
+        return self._points
+
+    def mark_visited(self, x_m: float, y_m: float, radius_m: float, spent_s: float) -> None:
+        """Count at least ``spent_s`` in every visited-places cell whose centre lies within
+        ``radius_m`` of ``(x_m, y_m)`` (the cell there always): a dead end the recovery
+        backs out of, so that the field stops choosing the directions into it."""
+        cell = self.plus.visit_cell_m
+        reach = math.ceil(radius_m / cell) + 1
+        cx, cy = math.floor(x_m / cell), math.floor(y_m / cell)
+        for a in range(cx - reach, cx + reach + 1):
+            for b in range(cy - reach, cy + reach + 1):
+                centre = math.hypot((a + 0.5) * cell - x_m, (b + 0.5) * cell - y_m)
+                if (a, b) == (cx, cy) or centre <= radius_m:
+                    self._visits[(a, b)] = max(self._visits.get((a, b), 0.0), spent_s)
 
     def _visit_penalty(self, x_m: float, y_m: float, period_s: float) -> FloatArray | None:
         q = self.plus
