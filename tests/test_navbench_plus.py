@@ -60,6 +60,114 @@ def test_memory_keeps_what_the_sensor_no_longer_sees() -> None:
     assert controller.free_m[0] == pytest.approx(1.0 - 0.25, abs=0.06)
 
 
+# -- range noise: the memory as a mean of the returns (issue 18, part 4) ----------------------
+#: The corridor's walls stand this far either side of the robot (m): on a boundary of the
+#: 5 cm cells, where a grid splits a wall's returns worst.
+WALL_X_M = 0.40
+#: The range noise of the ``robot`` profile (m), and what the median over 5 beams in front of
+#: the controller leaves of it: the median of 5 Gaussians has a standard deviation of about
+#: 0.536 sigma.
+NOISE_M = 0.03
+FILTERED_M = 0.536 * NOISE_M
+
+
+def _corridor_narrowing(plus: PlusParams, scans: int, seed: int) -> float:
+    """How much narrower than its true half-width the memory reads a corridor (m): a static
+    robot between two walls, ``scans`` noisy scans of 720 beams over 270 degrees, median-filtered
+    as the tuned variant does; the nearest remembered point beside the robot (within 1 m
+    along the walls) against the wall's true distance."""
+    from nfdrive.control.scan_filter import ScanFilterParams, filter_scan
+    from nfdrive.sim.sensor import RangeSensor
+    from nfdrive.sim.world import World
+
+    x = WALL_X_M
+    world = World(segments=np.array([[-x, -3.0, -x, 3.0], [x, -3.0, x, 3.0]]))
+    sensor = RangeSensor(
+        beams=720, fov_rad=math.radians(270), range_max_m=10.0, noise_std_m=NOISE_M, seed=seed
+    )
+    controller = PlanarPlusController(PlanarParams(), ROBOT, plus)
+    pose = Pose2D(0.0, 0.0, 0.5 * math.pi)
+    points = np.zeros((0, 2))
+    for tick in range(scans):
+        now_ns = tick * 50_000_000
+        scan = filter_scan(sensor.scan(world, pose, now_ns), 0.25, ScanFilterParams(median_beams=2))
+        points = controller._remember(PlanarObservation(now_ns, pose, now_ns, scan), now_ns)
+    beside = points[np.abs(points[:, 1]) < 1.0]
+    return x - float(np.min(np.abs(beside[:, 0])))
+
+
+def test_the_mean_memory_reads_a_noisy_corridor_at_its_width_the_newest_point_does_not() -> None:
+    # 40 scans (2 s at 20 Hz). The newest point of each cell: over the scans the cells in front
+    # of a wall collect the returns that fell farthest short, the extreme of some 12000
+    # filtered returns, about 3.5 sigma: the corridor reads more than 4.5 cm narrower a side.
+    # The mean (at most 20 returns a cell, each return joining the nearest mean): a cell mean
+    # of 20 returns has a standard error of sigma / sqrt(20); the nearest of some 60 such means
+    # along the walls lies within 3 of them, and a cell whose mean is split from its
+    # neighbour's along the beam is at worst the half-normal mean, 0.8 sigma, short: within
+    # 0.8 sigma + 3 sigma / sqrt(20) = 2.4 cm.
+    bound_m = 0.8 * FILTERED_M + 3.0 * FILTERED_M / math.sqrt(20.0)
+    mean = PlusParams(memory_mean_n=20, memory_cell_m=0.07, clear_tolerance_m=0.03)
+    for seed in range(3):
+        assert _corridor_narrowing(PlusParams(), 40, seed) > 4.5e-2
+        assert _corridor_narrowing(mean, 40, seed) < bound_m
+
+
+def test_the_mean_memory_takes_a_wall_that_stepped_nearer_at_once() -> None:
+    # The world may change: a return far (more than memory_restart_m) from every remembered
+    # mean around it starts its own, so an obstacle that steps 0.2 m in front of what was seen
+    # is there on its first scan, not averaged in over 20.
+    plus = PlusParams(memory_mean_n=20, memory_cell_m=0.07)
+    controller = PlanarPlusController(PlanarParams(), ROBOT, plus)
+    angles = np.linspace(-0.5, 0.5, 101)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    for tick, wall_m in enumerate([2.0] * 10 + [1.8]):
+        obs = PlanarObservation(
+            tick, pose, tick, RangeScan(tick, angles, wall_m / np.cos(angles), 30.0)
+        )
+        points = controller._remember(obs, tick)
+    assert float(np.min(points[:, 0])) == pytest.approx(1.8, abs=0.01)
+
+
+def test_a_remembered_point_the_scan_sees_past_is_forgotten() -> None:
+    # A return at 1 m that later scans see 3 m past: with clear_tolerance_m it is gone after
+    # one scan; without, remembered for memory_s, as before.
+    angles = np.linspace(-0.5, 0.5, 101)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    far = np.full(angles.size, 4.0)
+    near = far.copy()
+    near[50] = 1.0
+    kept = []
+    for tolerance in (0.0, 0.03):
+        controller = PlanarPlusController(
+            PlanarParams(), ROBOT, PlusParams(clear_tolerance_m=tolerance)
+        )
+        for tick, ranges in enumerate((near, far)):
+            obs = PlanarObservation(tick, pose, tick, RangeScan(tick, angles, ranges, 30.0))
+            points = controller._remember(obs, tick)
+        kept.append(bool(np.any(np.hypot(points[:, 0], points[:, 1]) < 2.0)))
+    assert kept == [True, False]
+
+
+def test_a_post_edge_is_not_cleared_by_the_beam_that_grazes_past_it() -> None:
+    # The beam beside a post's edge sees past the point at the edge: the beams within
+    # clear_width_m of it include the post's, so it stays (cells of 1 mm: every point its own).
+    angles = np.linspace(-0.5, 0.5, 201)
+    ranges = np.where(angles < 0.0, 1.0, 4.0)
+    ranges.setflags(write=False)
+    plus = PlusParams(clear_tolerance_m=0.03, memory_cell_m=0.001)
+    controller = PlanarPlusController(PlanarParams(), ROBOT, plus)
+    first = PlanarObservation(0, Pose2D(0.0, 0.0, 0.0), 0, RangeScan(0, angles, ranges, 30.0))
+    near = controller._remember(first, 0)
+    near = near[np.hypot(near[:, 0], near[:, 1]) < 2.0]
+    edge = near[np.argmax(np.arctan2(near[:, 1], near[:, 0]))]
+    # Turned by half a beam: the edge point lies halfway between a beam on the post and the
+    # first beam past it (4 m, far beyond the tolerance).
+    turned = Pose2D(0.0, 0.0, -0.5 * float(angles[1] - angles[0]))
+    later = PlanarObservation(1, turned, 1, RangeScan(1, angles, ranges, 30.0))
+    after = controller._remember(later, 1)
+    assert np.any(np.all(after == edge, axis=1))
+
+
 def test_plus_escapes_a_u_trap_only_with_the_visit_memory() -> None:
     ref = ArenaRef("generated:3:2", 2)  # the trap
     with_memory = run_job(Job(ref, Case("plus", 270.0, 1.0), 0, default_robot_path()))

@@ -79,8 +79,12 @@ class PlusParams:
     memory_cell_m: float = 0.05
     #: Each memory cell's point is the running mean of the returns it got, over at most this
     #: many (0: off, the newest return only): a static surface's noise shrinks as
-    #: sigma / sqrt(n). A return farther than ``memory_restart_m`` from its cell's mean
-    #: restarts the mean there (the world moved, or the pose did).
+    #: sigma / sqrt(n). A return joins the nearest remembered mean within
+    #: ``memory_restart_m`` among its own cell and the eight around it: a return that fell
+    #: 2 sigma short into the cell in front of a surface is one more return of the surface,
+    #: not the first of a new obstacle (cells smaller than the noise split each surface's
+    #: returns, and the inner cell's mean would be that of the short tail). A return with no
+    #: mean that near restarts its own cell (the world moved, or the pose did).
     memory_mean_n: int = 0
     #: See ``memory_mean_n``, m.
     memory_restart_m: float = 0.1
@@ -367,6 +371,12 @@ def first_per_cell(cells: IntArray) -> IntArray:
 def _rays(scan: RangeScan) -> bool:
     """Whether ``scan`` is of rays (no reading has a width)."""
     return scan.widths_rad is None or not np.any(scan.widths_rad > 0.0)
+
+
+def _cell_codes(cells: IntArray) -> IntArray:
+    """One integer per cell ``(ix, iy)`` (for cells within 2**31 of the origin)."""
+    codes: IntArray = cells[:, 0] * (1 << 32) + (cells[:, 1] + (1 << 31))
+    return codes
 
 
 def _range_minimum(values: FloatArray, lo: IntArray, hi: IntArray) -> FloatArray:
@@ -707,6 +717,8 @@ class PlanarPlusController(PlanarController):
         self._keep(keep)
         # This scan's returns, one mean per cell, then each cell's old mean (one per cell).
         cells = np.floor(fresh / q.memory_cell_m).astype(np.int64)
+        if self._cells.shape[0] and cells.shape[0]:
+            cells = self._join(fresh, cells)
         keys, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
         inverse = inverse.reshape(-1)
         sums = np.zeros((keys.shape[0], 2))
@@ -736,18 +748,27 @@ class PlanarPlusController(PlanarController):
         self._points, self._seen_ns, self._cells, self._counts = points, seen, every, total
         return self._points
 
-    def mark_visited(self, x_m: float, y_m: float, radius_m: float, spent_s: float) -> None:
-        """Count at least ``spent_s`` in every visited-places cell whose centre lies within
-        ``radius_m`` of ``(x_m, y_m)`` (the cell there always): a dead end the recovery
-        backs out of, so that the field stops choosing the directions into it."""
-        cell = self.plus.visit_cell_m
-        reach = math.ceil(radius_m / cell) + 1
-        cx, cy = math.floor(x_m / cell), math.floor(y_m / cell)
-        for a in range(cx - reach, cx + reach + 1):
-            for b in range(cy - reach, cy + reach + 1):
-                centre = math.hypot((a + 0.5) * cell - x_m, (b + 0.5) * cell - y_m)
-                if (a, b) == (cx, cy) or centre <= radius_m:
-                    self._visits[(a, b)] = max(self._visits.get((a, b), 0.0), spent_s)
+    def _join(self, fresh: FloatArray, cells: IntArray) -> IntArray:
+        """The cell each of the ``fresh`` returns joins (:attr:`PlusParams.memory_mean_n`): of
+        its own cell and the eight around it, the one whose remembered mean lies nearest to
+        it, within ``memory_restart_m``; its own cell where none does."""
+        q = self.plus
+        codes = _cell_codes(self._cells)
+        order = np.argsort(codes)
+        ordered = codes[order]
+        best = np.full(fresh.shape[0], q.memory_restart_m)
+        chosen = cells.copy()
+        for da in (-1, 0, 1):
+            for db in (-1, 0, 1):
+                candidate = cells + np.array([da, db])
+                code = _cell_codes(candidate)
+                at = np.minimum(np.searchsorted(ordered, code), ordered.size - 1)
+                found = ordered[at] == code
+                gap = np.hypot(*(self._points[order[at]] - fresh).T)
+                nearer = found & (gap <= best)
+                best = np.where(nearer, gap, best)
+                chosen[nearer] = candidate[nearer]
+        return chosen
 
     def _visit_penalty(self, x_m: float, y_m: float, period_s: float) -> FloatArray | None:
         q = self.plus

@@ -26,8 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from nfdrive.control.planar import PlanarMode, PlanarOutput
-from nfdrive.control.planar_plus import PlanarPlusController
-from nfdrive.control.wrapped import WrappedController, find_wrapped
+from nfdrive.control.wrapped import WrappedController
 from nfdrive.geometry import wrap_angle
 from nfdrive.interfaces import Goal2D, PlanarObservation, VelocityCommand, require
 
@@ -51,13 +50,6 @@ class RecoveryParams:
     align_rad: float = 0.05
     #: Breadcrumbs of the visited path are kept this far apart (m).
     crumb_m: float = 0.1
-    #: Where the peak collapsed is a dead end: with ``plus`` inside, each attempt marks the
-    #: visited-places cells within this of that place (m; 0: off) as visited for at least
-    #: ``dead_end_s``, so that after the back-out the field does not choose the directions
-    #: into the same pocket again (its look-ahead from 1 m back lands short of the pocket,
-    #: where the robot spent little time).
-    dead_end_m: float = 0.0
-    dead_end_s: float = 20.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -72,15 +64,6 @@ class RecoveryParams:
             value = getattr(self, name)
             require(0.0 < value < math.inf, name, "a positive finite number", value)
         require(self.max_attempts >= 0, "max_attempts", "an integer >= 0", self.max_attempts)
-        require(
-            0.0 <= self.dead_end_m < math.inf, "dead_end_m", "a finite number >= 0", self.dead_end_m
-        )
-        require(
-            0.0 < self.dead_end_s < math.inf,
-            "dead_end_s",
-            "a positive finite number",
-            self.dead_end_s,
-        )
 
 
 class Manoeuvre(enum.Enum):
@@ -163,10 +146,6 @@ class RecoveringController(WrappedController):
             self._crumbs.append((x_m, y_m))
 
     def _start(self, now_ns: int, x_m: float, y_m: float) -> None:
-        if self.recovery.dead_end_m > 0.0:
-            plus = find_wrapped(self.inner, PlanarPlusController)
-            if plus is not None:
-                plus.mark_visited(x_m, y_m, self.recovery.dead_end_m, self.recovery.dead_end_s)
         back_out = self.attempts % 2 == 1 and len(self._crumbs) >= 2
         self.attempts += 1
         self._started_ns = now_ns

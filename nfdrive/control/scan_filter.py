@@ -50,14 +50,6 @@ class ScanFilterParams:
     #: 1.6 cm over 5 beams), step edges stay where they are, and a lone dropped beam on a
     #: surface is filled in. Objects narrower than this many beams are lost.
     median_beams: int = 0
-    #: With ``median_beams``: each range's window reaches at least this far along the surface
-    #: on either side (m; 0: off), up to ``median_beams_max`` beams: a fixed count of beams is
-    #: a few millimetres of surface near the robot, where the gaps it squeezes through are
-    #: judged, and centimetres far away; a fixed width averages many beams near, few far
-    #: (at 0.4 m and 0.375 deg, 2 cm is 8 beams a side: noise 3 cm to about 0.9 cm).
-    median_width_m: float = 0.0
-    #: The most beams on either side the width may take.
-    median_beams_max: int = 10
     #: Persistence (0: off): a return is kept only when the scan before had one within this
     #: (m) in the same beam or sector or a neighbouring one. A real obstacle is there scan
     #: after scan; a spurious echo is not. It is the one rule that works on sectors too
@@ -74,10 +66,6 @@ class ScanFilterParams:
             self.speckle_tolerance_m,
         )
         require(0 <= self.median_beams <= 10, "median_beams", "in [0, 10]", self.median_beams)
-        width = self.median_width_m
-        require(0.0 <= width < math.inf, "median_width_m", "a finite number >= 0", width)
-        most = self.median_beams_max
-        require(0 <= most <= 50, "median_beams_max", "in [0, 50]", most)
         require(
             0.0 <= self.persist_tolerance_m < math.inf,
             "persist_tolerance_m",
@@ -101,7 +89,7 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
         lonely = np.isfinite(r) & ~(left | right)
         drop[order[lonely]] = True
     if rays and params.median_beams > 0 and ranges.size > 2 * params.median_beams:
-        ranges = _median(ranges, scan.angles_rad, params)
+        ranges = _median(ranges, scan.angles_rad, params.median_beams)
     elif not np.any(drop):
         return scan
     ranges[drop] = _dropped(scan)
@@ -109,28 +97,14 @@ def filter_scan(scan: RangeScan, radius_m: float, params: ScanFilterParams) -> R
     return dataclasses.replace(scan, ranges_m=ranges)
 
 
-def _median(ranges: FloatArray, angles_rad: FloatArray, params: ScanFilterParams) -> FloatArray:
-    """The median over ``2 k + 1`` beams neighbouring in angle (the ends padded with their
-    own values), ``k`` the filter's ``median_beams`` or, with ``median_width_m``, the beams
-    that span that width at the beam's own range (within ``median_beams_max``); ``inf``
-    counts as the farthest range."""
+def _median(ranges: FloatArray, angles_rad: FloatArray, half: int) -> FloatArray:
+    """The median over ``2 half + 1`` beams neighbouring in angle (the ends padded with their
+    own values); ``inf`` counts as the farthest range."""
     order = np.argsort(angles_rad, kind="stable")
-    ordered = ranges[order]
-    half = np.full(ordered.size, params.median_beams, dtype=np.int64)
-    if params.median_width_m > 0.0 and ordered.size > 1:
-        step = float(np.max(np.diff(angles_rad[order])))
-        with np.errstate(divide="ignore"):
-            span = np.arctan2(params.median_width_m, ordered) / max(step, 1e-12)
-        top = max(params.median_beams, min(params.median_beams_max, (ordered.size - 1) // 2))
-        np.clip(np.ceil(span).astype(np.int64), params.median_beams, top, out=half)
+    padded = np.pad(ranges[order], half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
     out = np.empty_like(ranges)
-    result = np.empty(ordered.size)
-    for k in np.unique(half).tolist():
-        at = np.flatnonzero(half == k)
-        padded = np.pad(ordered, k, mode="edge")
-        windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * k + 1)
-        result[at] = np.median(windows[at], axis=1)
-    out[order] = result
+    out[order] = np.median(windows, axis=1)
     return out
 
 
