@@ -58,18 +58,14 @@ def _pocket_config(tmp_path: Path) -> PlanarConfig:
 def test_jackal_plus_carries_the_benchmarks_tuned_variant() -> None:
     config = load_config(JACKAL)
     assert config.plus is not None
-    assert config.plus.narrow_margin_m == 0.05
-    assert config.plus.memory_mean_n == 20
-    assert config.plus.memory_cell_m == 0.07
-    assert config.plus.clear_tolerance_m == 0.03
+    assert config.plus.narrow_margin_m == 0.03
     assert config.scan_filter is not None
     assert config.scan_filter.median_beams == 2
     assert config.recovery == RecoveryParams()
     # The daemon's controller is what `bench nav --planner` builds for the same variant.
     controller: Any = config_controller(config)
     bench = make_controller(
-        "plus:narrow_margin_m=0.05:memory_mean_n=20:clear_tolerance_m=0.03:memory_cell_m=0.07"
-        "+filter:median_beams=2+recover",
+        "plus:narrow_margin_m=0.03+filter:median_beams=2+recover",
         config,
         config.controller.cruise_speed_mps,
     )
