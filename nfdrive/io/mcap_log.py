@@ -5,6 +5,12 @@ A writer thread encodes (protobuf for Foxglove's channels, orjson for ours) and 
 queue blocks the caller when ``block_when_full`` (simulation on the virtual clock: lose nothing)
 and otherwise drops the record and counts it (real time: the loop never waits for the disk).
 
+With ``on_caller_thread`` there is no writer thread: ``record``/``event`` encode and write before
+they return (the virtual clock: nothing is real time, so a thread would only keep the loop's
+period, and it cost the loop more than the writing itself: the two threads handed the GIL back
+and forth every tick, the loop's tick 2.4x as long with a log as without; docs/performance.md,
+part 9). The file, the bytes and the errors are the same either way.
+
 The MCAP writer is foxglove-sdk's (Rust: chunking, zstd/lz4 and indexes cost a few
 microseconds a message, where mcap's Python writer spent about 10 us a message plus the
 compression; see :mod:`nfdrive.io.benchmark`). It writes through :class:`_Sink`, our file
@@ -176,6 +182,7 @@ class McapRecorder(Closing):
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
         on_encoded: EncodedTick | None = None,
+        on_caller_thread: bool = False,
     ) -> None:
         """``stream`` replaces the file at ``path`` (tests inject failing streams with it).
 
@@ -191,6 +198,9 @@ class McapRecorder(Closing):
         a piece ends before the first tick that finds it at least that big (it may pass the
         size by up to a chunk) or that long; each piece is a whole MCAP file that starts with
         the run header and scene, and every tick is in exactly one piece.
+
+        ``on_caller_thread``: no writer thread, every record written before ``record`` returns
+        (``block_when_full`` and ``queue_size`` then do not apply: nothing is queued).
         """
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
@@ -216,10 +226,12 @@ class McapRecorder(Closing):
         #: Who else gets each tick's encoded messages (None: nobody).
         self.on_encoded = on_encoded
         self._open_piece(stream, layout.start_stamp_ns)
-        self._thread = threading.Thread(
-            target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
-        )
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if not on_caller_thread:
+            self._thread = threading.Thread(
+                target=self._run, name=f"mcap-writer:{os.path.basename(self._path)}", daemon=True
+            )
+            self._thread.start()
 
     def _open_piece(self, stream: IO[bytes] | None, start_ns: int) -> None:
         """Open the next piece (the first: ``stream`` or the path) and write its start."""
@@ -341,8 +353,12 @@ class McapRecorder(Closing):
         """
         if not self._closed:
             self._closed = True
-            self._put_blocking(_STOP)
-            self._thread.join()
+            if self._thread is None:
+                if self._error is None:
+                    self._guarded(self._finish)
+            else:
+                self._put_blocking(_STOP)
+                self._thread.join()
         self._raise_if_failed()
 
     def _put(self, item: Any) -> None:
@@ -350,6 +366,10 @@ class McapRecorder(Closing):
         self._raise_if_failed(again=True)
         if self._closed:
             raise LogError(f"log {self._path!r} is closed")
+        if self._thread is None:
+            self._guarded(lambda: self._write_item(item))
+            self._raise_if_failed()
+            return
         if self._block:
             self._put_blocking(item)
             return
@@ -366,6 +386,7 @@ class McapRecorder(Closing):
             try:
                 self._queue.put(item, timeout=self.PUT_POLL_S)
             except queue.Full:
+                assert self._thread is not None  # only the writer thread's queue fills
                 if not self._thread.is_alive():
                     self._raise_if_failed()
                     raise LogError(f"writer thread of {self._path!r} ended") from None
@@ -405,33 +426,43 @@ class McapRecorder(Closing):
         self._layout.write_event(self._add, event)
         self._events_written += 1
 
+    def _write_item(self, item: Any) -> None:
+        """Write one tick or event, timing it (on whichever thread writes)."""
+        started, started_cpu = time.perf_counter_ns(), time.thread_time_ns()
+        if isinstance(item, EventRecord):
+            self._write_event(item)
+        else:
+            self._write_tick(item)
+        self._busy_ns += time.perf_counter_ns() - started
+        self._cpu_ns += time.thread_time_ns() - started_cpu
+
     def _write_loop(self) -> None:
         get = self._queue.get
-        clock, cpu = time.perf_counter_ns, time.thread_time_ns
-        while True:
-            item = get()
-            if isinstance(item, _Stop):
-                break
-            started, started_cpu = clock(), cpu()
-            if isinstance(item, EventRecord):
-                self._write_event(item)
-            else:
-                self._write_tick(item)
-            self._busy_ns += clock() - started
-            self._cpu_ns += cpu() - started_cpu
+        while not isinstance(item := get(), _Stop):
+            self._write_item(item)
+        self._finish()
+
+    def _finish(self) -> None:
         if self._dropped:
             detail = f"{self._dropped} records dropped: the log queue was full"
             self._write_event(EventRecord(self._last_stamp_ns, DROPPED_EVENT_KIND, detail))
         self._finish_piece()
 
-    def _run(self) -> None:
+    def _guarded(self, write: Callable[[], None]) -> bool:
+        """Run ``write``; a failure is kept (raised as LogError by the caller's side) and the
+        file closed. True if it succeeded."""
         try:
-            self._write_loop()
+            write()
         # Any failure (OSError, an unencodable value, ...) ends writing; it is handed to the
-        # caller's thread, which raises it as LogError (python-can Notifier style).
+        # caller's side, which raises it as LogError (python-can Notifier style).
         except Exception as exc:  # noqa: BLE001
             self._error = exc
             self._close_stream_after_failure()
+            return False
+        return True
+
+    def _run(self) -> None:
+        if not self._guarded(self._write_loop):
             self._discard_until_stop()
 
     def _close_stream_after_failure(self) -> None:

@@ -1,8 +1,9 @@
 """Where the loop's results go, for every robot kind: events, the MCAP log, Zenoh, the answers to
 ``status``, the diagnostics and the status line.
 
-The loop hands over, and never waits: a tick record goes to the recorder's queue (encoded and
-written on its thread, :mod:`nfdrive.io.mcap_log`) and to the Zenoh link's publisher thread
+In real time the loop hands over, and never waits: a tick record goes to the recorder's queue
+(encoded and written on its thread, :mod:`nfdrive.io.mcap_log`; on the virtual clock, where no
+period is kept, it is written on the loop's thread) and to the Zenoh link's publisher thread
 (:mod:`nfdrive.io.zenoh_link`, the kind's messages at their rates), an event to both and to the
 caller's callback. The log opens at the first tick (the run header needs the first
 observation); events before it wait and go in first.
@@ -341,6 +342,9 @@ class Telemetry:
             self.log_path,
             layout,
             block_when_full=self.virtual,
+            # The virtual clock keeps no period: written on the loop's thread, without the GIL's
+            # hand-offs between two threads every tick (docs/performance.md, part 9).
+            on_caller_thread=self.virtual,
             queue_size=self.config.log.queue_size,
             max_bytes=self.config.log.max_bytes,
             max_duration_s=self.config.log.max_duration_s,
