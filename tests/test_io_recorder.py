@@ -9,12 +9,15 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from nfdrive.errors import LogError
 from nfdrive.io.benchmark import benchmark_recorder
 from nfdrive.io.mcap_log import DROPPED_EVENT_KIND, McapRecorder
 from nfdrive.io.mcap_read import read_log
+from nfdrive.io.messages import EventRecord
 from nfdrive.io.planar.log import LogData, PlanarLayout
 from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
 
@@ -149,3 +152,70 @@ def test_benchmark_reports_writer_cost(tmp_path: Path) -> None:
     assert result.writer_us_per_tick > 0
     assert result.writer_cpu_us_per_tick > 0  # the writer thread's own clock
     assert result.bytes_per_tick > 1000  # 360-element arrays: kilobytes per tick
+
+
+def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
+    """Every message of a log in file order: topic, log time, sequence, bytes."""
+    with path.open("rb") as stream:
+        return [
+            (channel.topic, message.log_time, message.sequence, message.data)
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)
+        ]
+
+
+@pytest.mark.parametrize("rate_hz", [50.0, 500.0])  # every message every tick; the view at 50 Hz
+def test_on_the_callers_thread_the_log_is_the_same_message_for_message(
+    tmp_path: Path, rate_hz: float
+) -> None:
+    header = synthetic_header(rate_hz=rate_hz)
+    ticks = list(synthetic_ticks(header, 400))
+    event = EventRecord(ticks[10].stamp_ns, "note", "in the middle")
+    paths = {}
+    for on_caller_thread in (False, True):
+        path = paths[on_caller_thread] = tmp_path / f"caller-{on_caller_thread}.mcap"
+        threads_before = threading.active_count()
+        with McapRecorder(
+            path,
+            PlanarLayout(header),
+            block_when_full=True,
+            chunk_size=16 * 1024,
+            on_caller_thread=on_caller_thread,
+        ) as recorder:
+            # No writer thread on the caller's: nothing is left queued, all is written already.
+            assert (threading.active_count() > threads_before) is not on_caller_thread
+            for index, tick in enumerate(ticks):
+                recorder.record(tick)
+                if index == 10:
+                    recorder.event(event)
+            if on_caller_thread:
+                assert recorder.stats.ticks_written == len(ticks)
+    threaded, on_caller = _messages(paths[False]), _messages(paths[True])
+    assert len(threaded) > 5 * len(ticks) // 2
+    assert on_caller == threaded
+    log = read_log(paths[True], LogData)
+    assert log.ticks == len(ticks)
+    np.testing.assert_array_equal(log.activation, np.stack([t.activation for t in ticks]))
+    assert [e.kind for e in log.events] == ["note"]
+
+
+def test_on_the_callers_thread_a_write_error_is_a_log_error_at_that_record(tmp_path: Path) -> None:
+    header = synthetic_header()
+    path = tmp_path / "full-disk.mcap"
+    stream = FailingFile(path)
+    recorder = McapRecorder(
+        path,
+        PlanarLayout(header),
+        block_when_full=True,
+        chunk_size=1,
+        stream=stream,
+        on_caller_thread=True,
+    )
+    ticks = synthetic_ticks(header, 10)
+    recorder.record(next(ticks))
+    stream.fail = True
+    with pytest.raises(LogError, match="No space left on device") as raised:
+        recorder.record(next(ticks))  # chunk_size=1: this record's own write fails
+    assert isinstance(raised.value.__cause__, OSError)
+    with pytest.raises(LogError):  # the log is dead: every further record says so
+        recorder.record(next(ticks))
+    recorder.close()  # already reported by record

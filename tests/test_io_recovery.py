@@ -95,7 +95,13 @@ _CHILD = textwrap.dedent(
     from nfdrive.io.planar.synthetic import synthetic_header, synthetic_ticks
     header = synthetic_header()
     layout = PlanarLayout(header)
-    recorder = McapRecorder(sys.argv[1], layout, block_when_full=True, chunk_size=16 * 1024)
+    recorder = McapRecorder(
+        sys.argv[1],
+        layout,
+        block_when_full=True,
+        chunk_size=16 * 1024,
+        on_caller_thread=sys.argv[2] == "caller",
+    )
     for tick in synthetic_ticks(header, 300):
         recorder.record(tick)
     while recorder.stats.ticks_written < 300:
@@ -106,10 +112,12 @@ _CHILD = textwrap.dedent(
 )
 
 
-def test_sigkilled_writer_leaves_a_recoverable_log(tmp_path: Path) -> None:
+@pytest.mark.parametrize("writer", ["thread", "caller"])
+def test_sigkilled_writer_leaves_a_recoverable_log(tmp_path: Path, writer: str) -> None:
+    # "caller": written on the recording thread (the virtual clock's recorder), no writer thread.
     path = tmp_path / "killed.mcap"
     with subprocess.Popen(
-        [sys.executable, "-c", _CHILD, os.fspath(path)], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", _CHILD, os.fspath(path), writer], stdout=subprocess.PIPE, text=True
     ) as child:
         try:
             assert child.stdout is not None

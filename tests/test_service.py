@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from pathlib import Path
 
@@ -18,11 +19,12 @@ from nfdrive.errors import (
     DriverStateError,
 )
 from nfdrive.interfaces import PlanarObservation, Pose2D, RangeScan, RobotSpec, VelocityCommand
+from nfdrive.io.mcap_log import McapRecorder
 from nfdrive.io.mcap_read import read_log
 from nfdrive.io.messages import Lifecycle
 from nfdrive.io.planar.log import LogData
 from nfdrive.kinds.planar import PlanarConfig
-from nfdrive.runtime.clock import VirtualClock
+from nfdrive.runtime.clock import MonotonicClock, VirtualClock
 from nfdrive.runtime.config import load_config, with_driver_options
 from nfdrive.runtime.safety import SafetyFilter
 from nfdrive.runtime.service import Outcome, RunResult, Service
@@ -160,6 +162,33 @@ def test_a_full_disk_stops_the_log_not_the_robot(tmp_path: Path) -> None:
     assert "log_failed" in events
 
 
+@pytest.mark.parametrize("clock", [VirtualClock, MonotonicClock])
+def test_the_log_is_written_on_the_loops_thread_on_the_virtual_clock_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, clock: type[VirtualClock | MonotonicClock]
+) -> None:
+    """In real time the recorder's writer thread keeps the disk off the loop; on the virtual
+    clock, which keeps no period, the loop writes (no GIL hand-offs); every tick is logged."""
+    writers: list[str] = []
+    write_tick = McapRecorder._write_tick
+
+    def spy(recorder: McapRecorder, tick: object) -> None:
+        writers.append(threading.current_thread().name)
+        write_tick(recorder, tick)
+
+    monkeypatch.setattr(McapRecorder, "_write_tick", spy)
+    log = tmp_path / "run.mcap"
+    config = indoor(REPO / "configs" / "arenas" / "gap.toml")
+    result = Service(config, clock(), log_path=log).run(0.5, hold_at_goal=False)
+    loop = threading.current_thread().name
+    if clock is VirtualClock:
+        assert set(writers) == {loop}
+    else:
+        assert writers
+        assert all(name.startswith("mcap-writer") for name in writers)
+    # Every tick, and the stop written at shutdown.
+    assert read_log(log, LogData).ticks == len(writers) == result.ticks + 1
+
+
 class FlakyDriver(SimPlanarDriver):
     """Fails once, after a second of driving, like a drive dropping off the bus."""
 
@@ -181,10 +210,6 @@ def lifecycle(service: Service) -> Lifecycle:
 
 
 def test_reset_restarts_a_faulted_driver_and_resume_moves_on() -> None:
-    import threading
-
-    from nfdrive.runtime.clock import MonotonicClock
-
     config = indoor(REPO / "configs" / "arenas" / "target_behind_obstacle.toml")
     FlakyDriver.failed_once = False
     service = Service(
