@@ -645,6 +645,9 @@ def _comparison_table(rows: list[Comparison]) -> None:
         )
 
 
+#: How many interleaved rounds of the virtual-clock runs (no log, recording) it takes the median
+#: of (``--quick``, full).
+VIRTUAL_RUN_ROUNDS = (2, 5)
 #: How long each daemon run of :func:`run_benchmarks` lasts (``--quick``, full), s.
 DAEMON_SECONDS = (8.0, 60.0)
 #: How many interleaved rounds of :data:`DAEMON_CASES` it runs (``--quick``, full).
@@ -698,10 +701,16 @@ def run_benchmarks(*, quick: bool = False, json_path: Path | None = None) -> dic
             "p99_us": math.nan,
             "calls": ours.ticks,
         }
-        for label, log in (("no log", None), ("recording", Path(tmp) / "bench.mcap")):
-            service = Service(config, VirtualClock(), log_path=log)
-            result = service.run()
-            rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = result.ticks_per_s
+        virtual_runs: dict[str, list[float]] = {"no log": [], "recording": []}
+        Service(config, VirtualClock()).run()  # untimed: what the first run in a process loads
+        for round_ in range(VIRTUAL_RUN_ROUNDS[0 if quick else 1]):
+            # Interleaved, the order alternating: one run's rate moves by 2x with the load.
+            for label in sorted(virtual_runs, reverse=bool(round_ % 2)):
+                log = None if label == "no log" else Path(tmp) / "bench.mcap"
+                result = Service(config, VirtualClock(), log_path=log).run()
+                virtual_runs[label].append(result.ticks_per_s)
+        for label, done in virtual_runs.items():
+            rates[f"virtual-clock run, paper arena, {label} (ticks/s)"] = float(np.median(done))
     daemon_runs = daemon_cases(
         DAEMON_SECONDS[0] if quick else DAEMON_SECONDS[1], DAEMON_ROUNDS[0 if quick else 1]
     )
