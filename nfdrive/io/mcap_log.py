@@ -7,9 +7,9 @@ and otherwise drops the record and counts it (real time: the loop never waits fo
 
 With ``on_caller_thread`` there is no writer thread: ``record``/``event`` encode and write before
 they return (the virtual clock: nothing is real time, so a thread would only keep the loop's
-period, and it cost the loop more than the writing itself: the two threads handed the GIL back
-and forth every tick, the loop's tick 2.4x as long with a log as without; docs/performance.md,
-part 9). The file, the bytes and the errors are the same either way.
+period; beside a loop that never sleeps it holds the GIL in turn with it and, on a free second
+core, made the recording cost 1.8x the CPU, 415 against 227 us a tick of the paper arena:
+docs/performance.md, part 9). The file, the bytes and the errors are the same either way.
 
 The MCAP writer is foxglove-sdk's (Rust: chunking, zstd/lz4 and indexes cost a few
 microseconds a message, where mcap's Python writer spent about 10 us a message plus the

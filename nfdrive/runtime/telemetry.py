@@ -342,8 +342,8 @@ class Telemetry:
             self.log_path,
             layout,
             block_when_full=self.virtual,
-            # The virtual clock keeps no period: written on the loop's thread, without the GIL's
-            # hand-offs between two threads every tick (docs/performance.md, part 9).
+            # The virtual clock keeps no period: written on the loop's thread, no second thread
+            # taking the GIL in turn with it (docs/performance.md, part 9).
             on_caller_thread=self.virtual,
             queue_size=self.config.log.queue_size,
             max_bytes=self.config.log.max_bytes,
