@@ -218,12 +218,15 @@ def test_service_drives_the_emulated_arm_to_the_fig8_target(interface: str) -> N
 def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interface: str) -> None:
     events: list[tuple[int, EventRecord, FloatArray]] = []
     broke_ns: list[int] = []
-    stops_before: list[int] = []
+    stops_at_break: list[int] = []
+    stopping_at_fault: list[bool] = []
     targets_at_fault: list[int] = []
     scale = time_scale(interface)
     with arm_rig(arm_config(), interface) as r:
 
         def stop_heartbeat() -> None:
+            with r.arm.lock:
+                stops_at_break.extend(len(joint.quick_stops) for joint in r.arm.joints)
             broke_ns.append(time.monotonic_ns())
             r.arm.joints[2].stop_heartbeat()
 
@@ -234,9 +237,12 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         def on_event(event: EventRecord) -> None:
             truth = r.arm.truth()
             events.append((time.monotonic_ns(), event, truth.positions_rad))
-            if event.kind == "fault" and not stops_before:
+            if event.kind == "fault" and not stopping_at_fault and stops_at_break:
                 with r.arm.lock:
-                    stops_before.extend(len(joint.quick_stops) for joint in r.arm.joints)
+                    stopping_at_fault.extend(
+                        len(joint.quick_stops) > before
+                        for joint, before in zip(r.arm.joints, stops_at_break, strict=True)
+                    )
                     targets_at_fault.extend(joint.target_position for joint in r.arm.joints)
             if event.kind == "start":
                 timer.start()
@@ -268,18 +274,20 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
     assert result.path_length_m > 0.1
     period_s = r.options.heartbeat_period_s
     assert 2 * period_s <= (at_ns - broke_ns[0]) / 1e9 <= 3 * period_s + 0.25 * scale
-    # Held by the quick stop: every joint began one after the fault. Until then it went no
-    # further from where it stood at the fault than the targets it was following (the one it
-    # had at the fault and the last before its quick stop: no new motion once the fault is
-    # seen, however late the loop and the SYNCs run on a loaded machine; a CSP joint that a
-    # late SYNC left behind catches up in bursts, up to its drive's limit); from there it
-    # braked within v^2 / 2a of the speed it had at that moment, at the quick stop
-    # deceleration. Two degrees of slack on each (targets between the two, rounding).
+    # Held by the quick stop: every joint began one after the heartbeat broke (the master may
+    # halt the drives before the fault event reaches this callback: on a loaded VM it did).
+    # From there it braked within v^2 / 2a of the speed it had at that moment, at the quick
+    # stop deceleration. A joint not yet stopping when the fault was reported went no further
+    # from where it stood then than the targets it was following (the one it had then and the
+    # last before its quick stop: no new motion once the fault is seen, however late the loop
+    # and the SYNCs run on a loaded machine; a CSP joint that a late SYNC left behind catches up
+    # in bursts, up to its drive's limit). Two degrees of slack on each (targets between the
+    # two, rounding).
     slack_rad = math.radians(2.0)
     decel_radps2 = r.options.quick_stop_decel_radps2
     for k, (joint, spec) in enumerate(zip(r.arm.joints, r.options.joints, strict=True)):
-        starts = joint.quick_stops[stops_before[k] :]
-        assert starts, f"joint {k + 1} never began a quick stop after the fault"
+        starts = joint.quick_stops[stops_at_break[k] :]
+        assert starts, f"joint {k + 1} never began a quick stop after the heartbeat broke"
         start, units = starts[0], spec.units()
 
         def angle_rad(counts: float, units: DriveUnits = units) -> float:
@@ -293,7 +301,7 @@ def test_a_joint_that_stops_heartbeating_holds_the_arm_and_names_the_node(interf
         went_rad = abs(at_stop_rad - float(at_fault[k]))
         ran_rad = abs(float(held[k]) - at_stop_rad)
         braking_rad = (start.velocity_counts * units.rad_per_count) ** 2 / (2 * decel_radps2)
-        assert went_rad <= reach_rad + slack_rad, (k, went_rad, reach_rad)
+        assert stopping_at_fault[k] or went_rad <= reach_rad + slack_rad, (k, went_rad, reach_rad)
         assert ran_rad <= braking_rad + slack_rad, (k, ran_rad, braking_rad)
 
 
